@@ -1,0 +1,171 @@
+"""The ``harness`` command line. Bad input ends as a message and an exit code, never a
+traceback: 0 = no error found, 1 = errors found, 2 = unusable input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(help="ARM-FM benchmark harness: Language-Aligned Reward Machines written by "
+                       "foundation models, policies trained with RLlib, MLflow leaderboards.",
+                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+larm_app = typer.Typer(help="Check, summarise and draw LARM files (plaintext or JSON).",
+                       no_args_is_help=True)
+app.add_typer(larm_app, name="larm")
+
+out = Console()
+err = Console(stderr=True)
+STYLE = {"error": "bold red", "warning": "yellow", "info": "dim"}
+
+
+class Unusable(Exception):
+    """Input the command cannot work with at all (exit 2)."""
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise Unusable(f"{path}: no such {what} file") from None
+    except IsADirectoryError:
+        raise Unusable(f"{path}: is a folder, not a {what} file") from None
+    except UnicodeDecodeError:
+        raise Unusable(f"{path}: not UTF-8 text") from None
+    except OSError as e:
+        raise Unusable(f"{path}: cannot read ({e.strerror})") from None
+
+
+def _parse(path: Path):
+    """(larm or None, diagnostics): a parse error is a finding about the file, not unusable."""
+    from harness.larm import LARMParseError, parse_larm, parse_larm_json
+    from harness.larm.verifier import diagnostic
+
+    text = _read_text(path, "LARM")
+    try:
+        if path.suffix == ".json" or text.lstrip().startswith("{"):
+            return parse_larm_json(text, str(path)), []
+        return parse_larm(text, str(path)), []
+    except LARMParseError as e:
+        return None, [diagnostic("parse-error", f"column {e.column}: {e.message}", e.line,
+                                 column=e.column)]
+
+
+@larm_app.command("check")
+def larm_check(
+    files: List[Path] = typer.Argument(..., help="LARM files (.rm/.txt plaintext or .json)."),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="Python file with the "
+                                          "labeling functions (checked against every FILE)."),
+    env: Optional[str] = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
+                                      "functions are also probed on states of it."),
+    samples: int = typer.Option(16, help="How many env states to probe with --env."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead."),
+) -> None:
+    """Verify LARMs (and their labeling functions): print the diagnostics."""
+    try:
+        code = _check(files, labels, env, samples, as_json)
+    except Unusable as e:
+        err.print(f"[bold red]error:[/] {e}")
+        code = 2
+    raise typer.Exit(code)
+
+
+def _check(files, labels, env, n_samples, as_json) -> int:
+    from harness.larm.labeling import MINIGRID, load_labeling
+    from harness.larm.verifier import has_errors, verify
+
+    if env and not labels:
+        raise Unusable("--env probes labeling functions: give them with --labels FILE.py")
+    source = _read_text(labels, "labeling") if labels else None
+    policy, samples = MINIGRID, None
+    if env:
+        from harness.envs.samples import UnsupportedEnvError, label_samples, policy_for
+
+        try:
+            policy, samples = policy_for(env), label_samples(env, n_samples)
+        except UnsupportedEnvError as e:
+            raise Unusable(str(e)) from None
+    reports = []
+    for path in files:
+        larm, diags = _parse(path)
+        if larm is not None:
+            diags = verify(larm)
+            if source is not None:
+                lab = load_labeling(source, larm.events, policy, samples)
+                diags += lab.diagnostics
+        reports.append({"path": str(path), "diagnostics": diags})
+    failed = any(has_errors(r["diagnostics"]) for r in reports)
+    if as_json:
+        print(json.dumps({"ok": not failed, "files": [
+            {"path": r["path"], "errors": sum(d.severity == "error" for d in r["diagnostics"]),
+             "diagnostics": [d.to_dict() for d in r["diagnostics"]]} for r in reports]},
+            indent=2))
+    else:
+        for r in reports:
+            n_err = sum(d.severity == "error" for d in r["diagnostics"])
+            head = "[bold red]FAIL[/]" if n_err else "[bold green]ok[/]"
+            out.print(f"{head} {r['path']}: {n_err} error(s), "
+                      f"{sum(d.severity == 'warning' for d in r['diagnostics'])} warning(s)")
+            for d in r["diagnostics"]:
+                where = f"{r['path']}:{d.line}" if d.line else r["path"]
+                out.print(f"  {where}: [{STYLE[d.severity]}]{d.severity}[/] {d.message} "
+                          f"[dim]\\[{d.code}][/]", highlight=False)
+    return 1 if failed else 0
+
+
+@larm_app.command("show")
+def larm_show(
+    file: Path = typer.Argument(..., help="A LARM file."),
+    png: Optional[Path] = typer.Option(None, "--png", help="Write the drawing as PNG here."),
+    dot: Optional[Path] = typer.Option(None, "--dot", help="Write the drawing as DOT here."),
+) -> None:
+    """A readable summary of a LARM, and its drawing."""
+    from harness.larm.render import RenderError, render_png, to_dot
+    from harness.larm.verifier import verify
+
+    try:
+        larm, diags = _parse(file)
+        if larm is None:
+            err.print(f"[bold red]error:[/] {file}:{diags[0].line}: {diags[0].message}")
+            raise typer.Exit(1)
+        table = Table(title=f"{file}", show_lines=False)
+        for col in ("state", "", "instruction", "transitions (event -> target: reward)"):
+            table.add_column(col)
+        rewards = larm.reward_table()
+        for s in larm.referenced_states:
+            mark = ("initial " if s == larm.initial_state else "") + \
+                   ("final" if s in larm.final_states else "")
+            moves = "\n".join(f"{t.event} -> {t.target}: "
+                              f"{rewards.get((s, t.event, t.target), 0)}"
+                              for t in larm.outgoing(s))
+            table.add_row(s, mark.strip(), larm.instructions.get(s, "-"), moves)
+        out.print(table)
+        diags = verify(larm)
+        counts = {sev: sum(d.severity == sev for d in diags) for sev in STYLE}
+        out.print(f"{len(larm.referenced_states)} states, {len(larm.events)} events, "
+                  f"{len(larm.transitions)} transitions; verifier: {counts['error']} error(s), "
+                  f"{counts['warning']} warning(s) (details: harness larm check {file})")
+        if dot:
+            dot.write_text(to_dot(larm, str(file.name)))
+            out.print(f"wrote {dot}")
+        if png:
+            render_png(larm, png, str(file.name))
+            out.print(f"wrote {png}")
+    except Unusable as e:
+        err.print(f"[bold red]error:[/] {e}")
+        raise typer.Exit(2)
+    except (RenderError, OSError) as e:
+        err.print(f"[bold red]error:[/] cannot draw: {e}")
+        raise typer.Exit(2)
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

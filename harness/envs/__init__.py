@@ -1,0 +1,1 @@
+"""Environments: product-MDP wrappers and the families (MiniGrid, XLand-MiniGrid, Meta-World)."""

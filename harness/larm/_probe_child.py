@@ -1,0 +1,109 @@
+"""The probe's child process (see :func:`harness.larm.labeling.probe`); not for direct use.
+
+stdin: a pickled list of function names, a newline, then the pickled payload (from the parent,
+trusted). stdout: one JSON object per line, ``{"start": name}`` before each function, then
+``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are set before any
+model-written code runs: no file may grow (RLIMIT_FSIZE 0), CPU and address space are capped,
+each call has a wall-clock alarm, and recursion is shallow.
+"""
+
+import json
+import pickle
+import resource
+import signal
+import sys
+import traceback
+
+
+class _CallTimeout(BaseException):
+    """Raised by the alarm; a BaseException so that model code cannot catch it by accident."""
+
+
+def _emit(**record):
+    sys.stdout.write(json.dumps(record) + "\n")
+    sys.stdout.flush()
+
+
+def _vm_bytes() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def _model_line(tb) -> int | None:
+    line = None
+    for frame in traceback.extract_tb(tb):
+        if frame.filename == "<labeling>":
+            line = frame.lineno
+    return line
+
+
+def main() -> None:
+    names, payload = _split(sys.stdin.buffer.read())
+    job = pickle.loads(payload)
+    from harness.larm.labeling import _build_namespace, check_source, is_boolean
+
+    policy, limits, samples = job["policy"], job["limits"], job["samples"]
+    tree, checked, _ = check_source(job["source"], policy)
+    namespace = _build_namespace(job["source"], {n: checked[n] for n in names if n in checked},
+                                 tree, policy)
+    snapshots = [pickle.dumps(s) for s in samples]
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+    resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_seconds, limits.cpu_seconds + 1))
+    cap = _vm_bytes() + limits.memory_mb * 2**20
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    sys.setrecursionlimit(len(traceback.extract_stack()) + 150)
+
+    def alarm(signum, frame):
+        raise _CallTimeout()
+
+    signal.signal(signal.SIGALRM, alarm)
+    for name in names:
+        _emit(start=name)
+        fn, values, failure = namespace.get(name), set(), None
+        for i, args in enumerate(samples):
+            signal.setitimer(signal.ITIMER_REAL, limits.call_seconds)
+            try:
+                value = fn(*args)
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            except _CallTimeout:
+                failure = dict(kind="timeout", detail=f"no answer within {limits.call_seconds}s")
+            except MemoryError:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+                failure = dict(kind="memory", detail=f"exceeded {limits.memory_mb} MB")
+            except RecursionError as e:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+                failure = dict(kind="exception", detail=f"RecursionError: {e}",
+                               line=_model_line(e.__traceback__))
+            except BaseException as e:  # noqa: BLE001 - everything model code can raise
+                signal.setitimer(signal.ITIMER_REAL, 0)
+                failure = dict(kind="exception", detail=f"{type(e).__name__}: {str(e)[:300]}",
+                               line=_model_line(e.__traceback__))
+            else:
+                if not is_boolean(value, policy):
+                    failure = dict(kind="non-bool", detail=f"returned {type(value).__name__} "
+                                   f"({repr(value)[:80]}); labeling functions return True or False")
+                elif pickle.dumps(args) != snapshots[i]:
+                    failure = dict(kind="mutation", detail="the input was changed by the call")
+                else:
+                    values.add(bool(value))
+            if failure:
+                _emit(fail=name, sample=i, **failure)
+                break
+        else:
+            _emit(done=name, constant=(values.pop() if len(values) == 1 else None))
+
+
+def _split(raw: bytes):
+    import io
+    stream = io.BytesIO(raw)
+    names = pickle.load(stream)
+    assert stream.read(1) == b"\n"
+    return names, stream.read()
+
+
+if __name__ == "__main__":
+    main()

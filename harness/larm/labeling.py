@@ -1,0 +1,462 @@
+"""Labeling functions: untrusted Python written by a model, checked before it is run.
+
+Admission has two gates (DESIGN.md):
+
+1. **Static** (:func:`check_source`): the source is parsed and walked against an AST allow-list.
+   No imports, classes, ``try``/``with``/``raise`` (a ``try`` could swallow the probe's timeout),
+   ``global``, generators or decorators; no attribute or name that starts with ``__``, no
+   attribute that starts with ``_``, no frame/code introspection attributes, no
+   ``str.format`` (it reads attributes by name); ``getattr``/``hasattr`` only with a constant,
+   public attribute name; no assignment to attributes or items and no mutating method called on
+   a function's own arguments (the env must not change); only a small set of builtins, with no
+   I/O. Module level holds only function definitions and literal constants, so loading the
+   module runs no model-written statement.
+2. **Probe** (:func:`probe`): every function that passed is called on sample inputs in a child
+   process with CPU, memory, file-size and wall-clock limits. Exceptions, timeouts, memory
+   exhaustion, crashes, non-boolean results and mutation of the input become diagnostics. The
+   child answers in JSON lines, never pickle, so nothing it says can run code in the caller.
+
+Only functions that pass both gates are admitted (:class:`LabelingFunctions`). The machine never
+imports the code: it knows event names, the registry maps names to admitted functions (PyCRM).
+
+Warning:
+    The static gate is the security boundary for the hot path, which runs admitted functions
+    in-process for speed. It is built for model mistakes and the known escape routes of
+    restricted Python; do not run code from a hostile party without the probe's process limits.
+"""
+
+from __future__ import annotations
+
+import ast
+import builtins
+import importlib
+import json
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .verifier import CODES, Diagnostic, diagnostic, labeling_coverage
+
+CODES.update({
+    "labeling-syntax-error": ("error", "the labeling source is not valid Python"),
+    "labeling-forbidden": ("error", "the labeling source uses something the sandbox forbids"),
+    "labeling-signature": ("error", "a labeling function has the wrong parameters"),
+    "labeling-duplicate-function": ("error", "a labeling function is defined twice"),
+    "labeling-probe-exception": ("error", "a labeling function raised on a sample input"),
+    "labeling-probe-timeout": ("error", "a labeling function ran past its time limit"),
+    "labeling-probe-memory": ("error", "a labeling function ran out of its memory limit"),
+    "labeling-probe-crash": ("error", "the probe process died while running a function"),
+    "labeling-probe-non-bool": ("error", "a labeling function returned something not boolean"),
+    "labeling-probe-mutation": ("error", "a labeling function changed its input"),
+    "labeling-probe-constant": ("info", "a labeling function gave the same answer on every "
+                                        "sample (it may never fire, or always fire)"),
+})
+
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+MAX_SOURCE_CHARS = 100_000
+MAX_AST_NODES = 20_000
+
+SAFE_BUILTINS = frozenset({
+    "abs", "all", "any", "bool", "dict", "enumerate", "filter", "float", "frozenset", "getattr",
+    "hasattr", "int", "isinstance", "len", "list", "map", "max", "min", "range", "reversed",
+    "round", "set", "sorted", "str", "sum", "tuple", "zip", "next", "iter",
+})
+# Builtins that are absent from the sandbox anyway; named so the diagnostic can say why.
+DANGEROUS_NAMES = frozenset({
+    "eval", "exec", "compile", "open", "input", "print", "breakpoint", "globals", "locals",
+    "vars", "dir", "setattr", "delattr", "type", "object", "super", "memoryview", "help", "exit",
+    "quit", "classmethod", "staticmethod", "property",
+})
+# Attributes that reach frames, code objects or the interpreter, or read attributes by name.
+FORBIDDEN_ATTRIBUTES = frozenset({
+    "format", "format_map", "mro", "gi_frame", "gi_code", "gi_yieldfrom", "cr_frame", "cr_code",
+    "cr_await", "ag_frame", "ag_code", "f_globals", "f_locals", "f_builtins", "f_back", "f_code",
+    "tb_frame", "tb_next", "func_globals", "func_code", "ctypes", "tofile", "dump", "dumps",
+    "setflags", "fill", "itemset", "put", "resize", "byteswap", "partition", "system", "popen",
+})
+# Methods that change what they are called on: refused on a function's own arguments.
+MUTATING_METHODS = frozenset({
+    "append", "extend", "insert", "remove", "pop", "clear", "update", "setdefault", "popitem",
+    "add", "discard", "sort", "reverse", "set", "put_obj", "place_obj", "place_agent", "step",
+    "reset", "close", "render", "seed", "gen_obs", "horizontal_wall", "vertical_wall",
+    "wall_rect", "toggle", "pickup", "drop", "encode", "decode", "write",
+})
+NUMERIC_MODULE_ATTRIBUTES = frozenset({
+    "abs", "absolute", "all", "allclose", "any", "arange", "argmax", "argmin", "array",
+    "asarray", "bool_", "clip", "concatenate", "cos", "count_nonzero", "diff", "dot", "equal",
+    "exp", "float32", "float64", "greater", "hypot", "inf", "int32", "int64", "isclose",
+    "isfinite", "isnan", "less", "linalg", "logical_and", "logical_not", "logical_or",
+    "logical_xor", "max", "maximum", "mean", "min", "minimum", "nan", "nonzero", "norm", "ones",
+    "pi", "prod", "round", "shape", "sign", "sin", "size", "sqrt", "square", "stack", "sum",
+    "take", "where", "zeros",
+})
+
+_ALLOWED_NODES = tuple(getattr(ast, n) for n in """
+    Module FunctionDef arguments arg Return Assign AugAssign For While If Break Continue Pass
+    Expr BoolOp And Or BinOp Add Sub Mult Div FloorDiv Mod Pow BitAnd BitOr BitXor LShift RShift
+    UnaryOp Not USub UAdd Invert Compare Eq NotEq Lt LtE Gt GtE Is IsNot In NotIn IfExp Call
+    keyword Attribute Subscript Slice Name Load Store Constant Tuple List Dict Set ListComp
+    SetComp DictComp GeneratorExp comprehension Lambda NamedExpr Starred JoinedStr
+    FormattedValue""".split())
+_WHY_FORBIDDEN = {
+    ast.Import: "imports", ast.ImportFrom: "imports", ast.ClassDef: "class definitions",
+    ast.Try: "try blocks", ast.With: "with blocks", ast.Raise: "raise", ast.Global: "global",
+    ast.Nonlocal: "nonlocal", ast.Delete: "del", ast.Yield: "generators (yield)",
+    ast.YieldFrom: "generators (yield)", ast.AsyncFunctionDef: "async functions",
+    ast.Await: "await", ast.Assert: "assert", ast.Match: "match statements",
+}
+
+
+@dataclass(frozen=True)
+class SandboxPolicy:
+    """What a family's labeling functions may use. Plain data, so the probe child can rebuild
+    it: ``modules`` maps a global name to an importable numeric module (``("np", "numpy")``)."""
+
+    arity: int = 1
+    modules: tuple[tuple[str, str], ...] = ()
+    allow_bool_arrays: bool = False  # 0-d boolean arrays count as booleans (JAX predicates)
+
+    def namespace(self) -> dict[str, Any]:
+        safe = {n: getattr(builtins, n) for n in SAFE_BUILTINS if hasattr(builtins, n)}
+        ns: dict[str, Any] = {"__builtins__": safe, "__name__": "labeling"}
+        for name, module in self.modules:
+            ns[name] = importlib.import_module(module)
+        return ns
+
+
+#: MiniGrid / BabyAI: ``def event(env) -> bool`` over the unwrapped env.
+MINIGRID = SandboxPolicy(arity=1)
+#: Meta-World: ``def event(obs, info) -> bool``.
+METAWORLD = SandboxPolicy(arity=2, modules=(("np", "numpy"),))
+#: XLand-MiniGrid: ``def event(state) -> bool array``, traced by jax.
+XLAND = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True)
+
+
+def check_source(source: str, policy: SandboxPolicy = MINIGRID
+                 ) -> tuple[ast.Module | None, dict[str, ast.FunctionDef], list[Diagnostic]]:
+    """The static gate. Returns the tree, the functions that passed, and the diagnostics."""
+    if not isinstance(source, str):
+        return None, {}, [diagnostic("labeling-syntax-error", "the labeling source is not text")]
+    if len(source) > MAX_SOURCE_CHARS:
+        return None, {}, [diagnostic("labeling-forbidden", f"the labeling source has "
+                                     f"{len(source):,} characters; the limit is "
+                                     f"{MAX_SOURCE_CHARS:,}")]
+    try:
+        tree = ast.parse(source, "<labeling>")
+    except SyntaxError as e:
+        return None, {}, [diagnostic("labeling-syntax-error", f"{e.msg} (column {e.offset})",
+                                     e.lineno, column=e.offset)]
+    except (ValueError, RecursionError, MemoryError) as e:
+        return None, {}, [diagnostic("labeling-syntax-error", f"cannot parse: {e!r:.200}")]
+    if sum(1 for _ in ast.walk(tree)) > MAX_AST_NODES:
+        return None, {}, [diagnostic("labeling-forbidden", f"the labeling source has more than "
+                                     f"{MAX_AST_NODES:,} syntax nodes")]
+    out: list[Diagnostic] = []
+    functions: dict[str, ast.FunctionDef] = {}
+    module_names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef):
+            problems = _check_function(node, policy, module_names)
+            if node.name in functions:
+                problems.append(diagnostic("labeling-duplicate-function", f"{node.name} is "
+                                           "defined twice; the later one would replace it",
+                                           node.lineno, function=node.name))
+            out += problems
+            if not problems:
+                functions[node.name] = node
+        elif isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue  # a docstring or stray constant
+        elif isinstance(node, ast.Assign) and all(isinstance(t, ast.Name) and
+                                                  not t.id.startswith("__")
+                                                  for t in node.targets) and _literal(node.value):
+            continue  # module-level constant, e.g. GOAL_COLOR = "green"
+        else:
+            out.append(_forbidden(node, "module-level statements other than function "
+                                        "definitions and literal constants"))
+    return tree, functions, out
+
+
+def _literal(node: ast.AST) -> bool:
+    try:
+        ast.literal_eval(node)
+        return True
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        return False
+
+
+def _forbidden(node: ast.AST, what: str, function: str | None = None) -> Diagnostic:
+    where = f" in {function}" if function else ""
+    return diagnostic("labeling-forbidden", f"{what} are not allowed{where} (column "
+                      f"{getattr(node, 'col_offset', 0) + 1})", getattr(node, "lineno", None),
+                      function=function)
+
+
+def _check_function(fn: ast.FunctionDef, policy: SandboxPolicy, module_names: set[str]
+                    ) -> list[Diagnostic]:
+    out: list[Diagnostic] = []
+    name = fn.name
+    if name.startswith("_"):
+        out.append(diagnostic("labeling-forbidden", f"function name {name} starts with '_'; "
+                              "event functions are public names", fn.lineno, function=name))
+    a = fn.args
+    if (a.vararg or a.kwarg or a.kwonlyargs or a.posonlyargs
+            or len(a.args) - len(a.defaults) != policy.arity):
+        wanted = ", ".join(["env"] if policy.arity == 1 else ["obs", "info"])
+        out.append(diagnostic("labeling-signature", f"{name} must take exactly ({wanted})",
+                              fn.lineno, function=name))
+    if fn.decorator_list:
+        out.append(_forbidden(fn.decorator_list[0], "decorators", name))
+    if not all(_literal(d) for d in a.defaults):
+        out.append(_forbidden(fn, "non-literal default arguments", name))
+    params = {arg.arg for arg in a.args}
+    modules = {n for n, _ in policy.modules}
+    for node in ast.walk(fn):
+        if node is not fn and isinstance(node, ast.FunctionDef):
+            if node.decorator_list or node.args.defaults:
+                out.append(_forbidden(node, "decorated or defaulted nested functions", name))
+            continue
+        if isinstance(node, tuple(_WHY_FORBIDDEN)):
+            out.append(_forbidden(node, _WHY_FORBIDDEN[type(node)], name))
+        elif not isinstance(node, _ALLOWED_NODES):
+            out.append(_forbidden(node, f"{type(node).__name__} nodes", name))
+        elif isinstance(node, ast.Attribute):
+            out += _check_attribute(node, name, modules)
+        elif isinstance(node, ast.Name):
+            if node.id.startswith("__"):
+                out.append(_forbidden(node, f"dunder names ({node.id})", name))
+            elif node.id in DANGEROUS_NAMES and node.id not in module_names:
+                out.append(_forbidden(node, f"the builtin {node.id} and other I/O or "
+                                            "introspection builtins", name))
+        elif isinstance(node, ast.Subscript) and isinstance(node.ctx, ast.Store):
+            out.append(_forbidden(node, "assignments to items (they could change the env)",
+                                  name))
+        elif isinstance(node, ast.Call):
+            out += _check_call(node, name, params)
+    return out
+
+
+def _check_attribute(node: ast.Attribute, function: str, modules: set[str]) -> list[Diagnostic]:
+    if isinstance(node.ctx, ast.Store):
+        return [_forbidden(node, "assignments to attributes (they would change the env)",
+                           function)]
+    if node.attr.startswith("_"):
+        return [_forbidden(node, f"private or dunder attributes (.{node.attr})", function)]
+    if node.attr in FORBIDDEN_ATTRIBUTES:
+        return [_forbidden(node, f"the attribute .{node.attr}", function)]
+    root = _root(node)
+    if isinstance(root, ast.Name) and root.id in modules and \
+            node.attr not in NUMERIC_MODULE_ATTRIBUTES:
+        return [_forbidden(node, f"{root.id}.{node.attr} (only numeric functions of "
+                                 f"{root.id} may be used)", function)]
+    return []
+
+
+def _check_call(node: ast.Call, function: str, params: set[str]) -> list[Diagnostic]:
+    f = node.func
+    if isinstance(f, ast.Name) and f.id in ("getattr", "hasattr"):
+        attr = node.args[1] if len(node.args) > 1 else None
+        if not (isinstance(attr, ast.Constant) and isinstance(attr.value, str)
+                and not attr.value.startswith("_") and attr.value not in FORBIDDEN_ATTRIBUTES):
+            return [_forbidden(node, f"{f.id} with anything but a constant public attribute "
+                                     "name", function)]
+    if isinstance(f, ast.Attribute) and f.attr in MUTATING_METHODS:
+        root = _root(f.value)
+        if isinstance(root, ast.Name) and root.id in params:
+            return [_forbidden(node, f"calls of .{f.attr}() on the function's input (they "
+                                     "would change the env)", function)]
+    return []
+
+
+def _root(node: ast.AST) -> ast.AST:
+    while isinstance(node, (ast.Attribute, ast.Subscript, ast.Call)):
+        node = node.func if isinstance(node, ast.Call) else node.value
+    return node
+
+
+def _build_namespace(source: str, functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
+                     policy: SandboxPolicy) -> dict[str, Any]:
+    """Execute only the checked definitions and constants (nothing else reaches exec)."""
+    kept = [n for n in tree.body if not isinstance(n, ast.FunctionDef) or
+            functions.get(n.name) is n]
+    module = ast.Module(body=[n for n in kept if not isinstance(n, ast.Expr)], type_ignores=[])
+    ns = policy.namespace()
+    exec(compile(module, "<labeling>", "exec"), ns)  # noqa: S102 - checked above
+    return ns
+
+
+def is_boolean(value: Any, policy: SandboxPolicy) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    return policy.allow_bool_arrays and getattr(value, "shape", None) == () and \
+        str(getattr(value, "dtype", "")) == "bool"
+
+
+class LabelingRuntimeError(RuntimeError):
+    """An admitted function failed in the hot path; names the function."""
+
+    def __init__(self, name: str, error: BaseException):
+        self.name, self.error = name, error
+        super().__init__(f"labeling function {name} raised {type(error).__name__}: {error}")
+
+
+@dataclass
+class LabelingFunctions:
+    """The admitted functions, by event name, with the diagnostics of admission."""
+
+    functions: dict[str, Callable[..., Any]]
+    diagnostics: list[Diagnostic] = field(default_factory=list)
+    policy: SandboxPolicy = MINIGRID
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.functions)
+
+    def __call__(self, name: str, *args: Any) -> bool:
+        try:
+            value = self.functions[name](*args)
+        except Exception as e:  # noqa: BLE001 - model code; the caller decides what to do
+            raise LabelingRuntimeError(name, e) from e
+        if not is_boolean(value, self.policy):
+            raise LabelingRuntimeError(name, TypeError(f"returned {type(value).__name__}"))
+        return bool(value)
+
+    def holds(self, events: Sequence[str], *args: Any) -> Callable[[int], bool]:
+        """``holds(column)`` for :meth:`LARMTables.step`: evaluates event ``events[column]``."""
+        return lambda column: self(events[column], *args)
+
+
+@dataclass(frozen=True)
+class ProbeLimits:
+    call_seconds: float = 1.0  # wall clock per call
+    total_seconds: float = 60.0  # wall clock per child process
+    cpu_seconds: int = 30  # CPU per child process
+    memory_mb: int = 256  # address space a child may add after loading its inputs
+
+
+def load_labeling(source: str, events: Iterable[str] | None = None,
+                  policy: SandboxPolicy = MINIGRID, samples: Sequence[tuple] | None = None,
+                  limits: ProbeLimits = ProbeLimits(), workdir: str | None = None
+                  ) -> LabelingFunctions:
+    """Check, probe (when ``samples`` are given) and admit the functions in ``source``.
+
+    ``events`` are the machine's event names: coverage (missing, extra, misnamed) is reported
+    against them. ``samples`` are argument tuples, e.g. ``[(env_snapshot,), ...]``; they are
+    pickled to the probe child. Never raises for bad source: everything ends as diagnostics.
+    """
+    tree, checked, out = check_source(source, policy)
+    functions: dict[str, Callable[..., Any]] = {}
+    if tree is not None and checked:
+        if samples:
+            failed, probe_diags = probe(source, list(checked), samples, policy, limits, workdir)
+            out += probe_diags
+            checked = {n: f for n, f in checked.items() if n not in failed}
+        try:
+            ns = _build_namespace(source, checked, tree, policy)
+        except Exception as e:  # noqa: BLE001 - e.g. a constant too large to build
+            out.append(diagnostic("labeling-forbidden", f"defining the functions failed: {e!r}"))
+            ns = {}
+        functions = {n: ns[n] for n in checked if n in ns}
+    if events is not None:
+        defined = [n.name for n in tree.body if isinstance(n, ast.FunctionDef)] if tree else []
+        cov = labeling_coverage(events, defined)
+        out += [diagnostic("event-without-labeling-function", f"event {e} has no labeling "
+                           "function", event=e) for e in cov.missing]
+        out += [diagnostic("labeling-function-without-event", f"labeling function {f} matches "
+                           "no event of the machine", function=f) for f in cov.extra]
+        out += [diagnostic("labeling-function-misnamed", f"labeling function {f} matches no "
+                           f"event; did you mean {e}?", function=f, event=e)
+                for f, e in cov.misnamed]
+    return LabelingFunctions(functions, out, policy)
+
+
+def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
+          policy: SandboxPolicy = MINIGRID, limits: ProbeLimits = ProbeLimits(),
+          workdir: str | None = None) -> tuple[set[str], list[Diagnostic]]:
+    """Run ``names`` on every sample in child processes. Returns the names that failed and the
+    diagnostics. A child that dies or hangs costs only the function it was running: the others
+    are probed again in a fresh child."""
+    payload = pickle.dumps({"source": source, "samples": list(samples), "policy": policy,
+                            "limits": limits})
+    failed: set[str] = set()
+    out: list[Diagnostic] = []
+    pending = list(names)
+    with tempfile.TemporaryDirectory(prefix="larm-probe-", dir=workdir) as cwd:
+        while pending:
+            records, running, crash = _run_child(payload, pending, limits, cwd)
+            for rec in records:
+                if rec.get("done"):
+                    name = rec["done"]
+                    if rec.get("constant") is not None and len(samples) > 1:
+                        out.append(diagnostic("labeling-probe-constant", f"{name} returned "
+                                              f"{rec['constant']} on all {len(samples)} "
+                                              "samples", function=name))
+                    pending.remove(name)
+                elif rec.get("fail"):
+                    name = rec["fail"]
+                    failed.add(name)
+                    pending.remove(name)
+                    out.append(diagnostic(f"labeling-probe-{rec['kind']}", f"{name} on sample "
+                                          f"{rec['sample']}: {rec['detail']}", rec.get("line"),
+                                          function=name, sample=rec["sample"]))
+            if running is not None and running in pending:
+                failed.add(running)
+                pending.remove(running)
+                kind = "timeout" if crash == "timeout" else "crash"
+                out.append(diagnostic(f"labeling-probe-{kind}", f"{running}: the probe process "
+                                      f"{'ran past its time limit' if kind == 'timeout' else crash}",
+                                      function=running))
+            elif crash and pending:  # died before starting any function: inputs unusable
+                for name in pending:
+                    failed.add(name)
+                    out.append(diagnostic("labeling-probe-crash", f"{name}: the probe process "
+                                          f"could not run ({crash})", function=name))
+                pending = []
+    return failed, out
+
+
+def _run_child(payload: bytes, names: list[str], limits: ProbeLimits, cwd: str):
+    """One child; returns (records, the function running when it died or None, why)."""
+    env = {"PATH": os.environ.get("PATH", ""), "HOME": cwd, "TMPDIR": cwd,
+           "PYTHONPATH": os.pathsep.join([_PACKAGE_ROOT, *(p for p in sys.path if p)]),
+           "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "JAX_PLATFORMS": "cpu", "PYTHONDONTWRITEBYTECODE": "1"}
+    message = pickle.dumps(names) + b"\n" + payload
+    try:
+        proc = subprocess.run([sys.executable, "-m", "harness.larm._probe_child"], input=message,
+                              capture_output=True, cwd=cwd, env=env,
+                              timeout=limits.total_seconds)
+        stdout, crash = proc.stdout, (None if proc.returncode == 0 else
+                                      _describe_exit(proc.returncode, proc.stderr))
+    except subprocess.TimeoutExpired as e:
+        stdout, crash = e.stdout or b"", "timeout"
+    records, running = [], None
+    for line in stdout.decode("utf-8", "replace").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if not isinstance(rec, dict):
+            continue
+        if "start" in rec:
+            running = rec["start"]
+        else:
+            records.append(rec)
+            running = None
+    return records, (running if crash else None), crash
+
+
+def _describe_exit(code: int, stderr: bytes) -> str:
+    if code < 0:
+        import signal
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    tail = stderr.decode("utf-8", "replace").strip().splitlines()[-1:] or [""]
+    return f"exited with status {code} ({tail[0][:200]})"

@@ -1,0 +1,394 @@
+"""Static checks of a LARM, as structured diagnostics.
+
+Every check of DESIGN.md is here, each with a stable code (:data:`CODES`). The graph checks
+(reachability, a path to a final state, Proposition 1's positive-reward cycles and terminal
+dominance) run over the whole machine with networkx, on the transitions that the step rule can
+actually fire (:meth:`LARM.outgoing`); final states are absorbing, so their own transitions take
+no part. Sums are exact (rewards are Decimals).
+"""
+
+from __future__ import annotations
+
+import difflib
+import keyword
+from dataclasses import asdict, dataclass, field
+from decimal import Decimal
+from typing import Any, Iterable
+
+import networkx as nx
+
+from .model import ELSE, LARM, is_absorbing
+
+ERROR, WARNING, INFO = "error", "warning", "info"
+
+#: code -> (severity, what it means). The README's table is generated from this.
+CODES: dict[str, tuple[str, str]] = {
+    "parse-error": (ERROR, "the text is not a LARM in the plaintext or JSON format"),
+    "undeclared-state": (ERROR, "a state is used but not listed in STATES"),
+    "duplicate-state": (WARNING, "a state is listed twice in STATES"),
+    "unused-state": (WARNING, "a declared state appears in no transition"),
+    "initial-state-missing": (ERROR, "there is no INITIAL_STATE"),
+    "invalid-name": (ERROR, "a state or event name is a Python keyword, a dunder name or 'else'"),
+    "duplicate-transition": (WARNING, "the same transition is listed twice"),
+    "conflicting-transition": (ERROR, "(state, event) is listed again with another target; "
+                                      "the later one can never fire"),
+    "missing-else": (INFO, "a state has no else transition (it stays put when nothing holds)"),
+    "reward-without-transition": (ERROR, "a reward is given for a transition that does not "
+                                         "exist"),
+    "duplicate-reward": (WARNING, "the same reward entry is listed twice"),
+    "conflicting-reward": (ERROR, "a transition is given two different rewards"),
+    "unreachable-state": (WARNING, "a state cannot be reached from the initial state"),
+    "no-final-state": (ERROR, "the machine has no final state"),
+    "no-path-to-final": (ERROR, "no final state can be reached from the initial state"),
+    "dead-end-state": (WARNING, "a reachable state from which no final state can be reached"),
+    "final-state-not-absorbing": (WARNING, "a final state lists transitions to other states "
+                                           "(ignored: final states are absorbing)"),
+    "initial-state-final": (WARNING, "the initial state is final: the task is done at start"),
+    "positive-reward-cycle": (ERROR, "a cycle whose rewards sum to more than zero "
+                                     "(breaks Proposition 1: the agent can farm it)"),
+    "terminal-dominance": (ERROR, "a transition into a final state pays no more than some "
+                                  "non-terminal trajectory (breaks Proposition 1)"),
+    "missing-instruction": (WARNING, "a state has no natural-language instruction"),
+    "event-without-labeling-function": (ERROR, "an event has no labeling function"),
+    "labeling-function-without-event": (WARNING, "a labeling function matches no event"),
+    "labeling-function-misnamed": (ERROR, "a labeling function's name is close to, but not, "
+                                          "the name of an event that has none"),
+}
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    code: str
+    severity: str
+    message: str
+    line: int | None = None
+    data: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __str__(self) -> str:
+        where = f"line {self.line}: " if self.line else ""
+        return f"{where}{self.severity}: {self.message} [{self.code}]"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (v if k != "data" else _jsonable(v)) for k, v in asdict(self).items()}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Decimal):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def diagnostic(code: str, message: str, line: int | None = None, **data: Any) -> Diagnostic:
+    return Diagnostic(code, CODES[code][0], message, line, data)
+
+
+def has_errors(diagnostics: Iterable[Diagnostic]) -> bool:
+    return any(d.severity == ERROR for d in diagnostics)
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Labeling functions against the machine's events."""
+
+    missing: tuple[str, ...]
+    extra: tuple[str, ...]
+    misnamed: tuple[tuple[str, str], ...]  # (function name, the event it was probably meant for)
+
+
+def labeling_coverage(events: Iterable[str], functions: Iterable[str]) -> Coverage:
+    events, functions = list(dict.fromkeys(events)), list(dict.fromkeys(functions))
+    missing = [e for e in events if e not in functions]
+    extra = [f for f in functions if f not in events]
+    misnamed = []
+    for fn in list(extra):
+        close = difflib.get_close_matches(fn, missing, n=1, cutoff=0.75)
+        if close:
+            misnamed.append((fn, close[0]))
+            extra.remove(fn)
+            missing.remove(close[0])
+    return Coverage(tuple(missing), tuple(extra), tuple(misnamed))
+
+
+def verify(larm: LARM, labeling_functions: Iterable[str] | None = None) -> list[Diagnostic]:
+    """All diagnostics of ``larm``, sorted by line. ``labeling_functions`` are the names of the
+    functions that label it; when given, their coverage of the events is checked too."""
+    out: list[Diagnostic] = []
+    out += _declarations(larm)
+    out += _transitions(larm)
+    out += _rewards(larm)
+    out += _graph(larm)
+    out += _instructions(larm)
+    if labeling_functions is not None:
+        out += _coverage(larm, labeling_functions)
+    return sorted(out, key=lambda d: (d.line or 0, d.code))
+
+
+def _declarations(larm: LARM) -> list[Diagnostic]:
+    out = []
+    declared = set(larm.states)
+    states_line = larm.lines.get("STATES")
+    seen: set[str] = set()
+    for s in larm.states:
+        if s in seen:
+            out.append(diagnostic("duplicate-state", f"state {s} is listed twice in STATES",
+                                  states_line, state=s))
+        seen.add(s)
+    first_use: dict[str, int | None] = {}
+    for t in larm.transitions:
+        for s in (t.source, t.target):
+            first_use.setdefault(s, t.line)
+    for r in larm.rewards:
+        for s in (r.source, r.target):
+            first_use.setdefault(s, r.line)
+    if larm.initial_state is not None:
+        first_use.setdefault(larm.initial_state, larm.lines.get("INITIAL_STATE"))
+    for s in larm.final_states:
+        first_use.setdefault(s, larm.lines.get("FINAL_STATES"))
+    for s in larm.instructions:
+        first_use.setdefault(s, larm.lines.get("INSTRUCTIONS"))
+    for s, line in first_use.items():
+        if s not in declared:
+            out.append(diagnostic("undeclared-state", f"state {s} is used but not declared in "
+                                  "STATES", line, state=s))
+    in_transitions = {s for t in larm.transitions for s in (t.source, t.target)}
+    for s in dict.fromkeys(larm.states):
+        if s not in in_transitions and s != larm.initial_state:
+            out.append(diagnostic("unused-state", f"state {s} is declared but appears in no "
+                                  "transition", states_line, state=s))
+    if larm.initial_state is None:
+        out.append(diagnostic("initial-state-missing", "the machine has no INITIAL_STATE line"))
+    for s in larm.referenced_states:
+        if _bad_name(s) or s == ELSE:
+            out.append(diagnostic("invalid-name", f"{s!r} cannot be a state name",
+                                  first_use.get(s, states_line), name=s))
+    return out
+
+
+def _bad_name(name: str) -> bool:
+    return keyword.iskeyword(name) or name.startswith("__")
+
+
+def _transitions(larm: LARM) -> list[Diagnostic]:
+    out = []
+    first: dict[tuple[str, str], object] = {}
+    for t in larm.transitions:
+        if t.event != ELSE and _bad_name(t.event):
+            out.append(diagnostic("invalid-name", f"event {t.event!r} is not a valid Python "
+                                  "function name", t.line, name=t.event))
+        earlier = first.get((t.source, t.event))
+        if earlier is None:
+            first[(t.source, t.event)] = t
+        elif earlier.target == t.target:
+            out.append(diagnostic("duplicate-transition", f"({t.source}, {t.event}) -> "
+                                  f"{t.target} is listed again (first on line {earlier.line})",
+                                  t.line))
+        else:
+            out.append(diagnostic("conflicting-transition", f"({t.source}, {t.event}) goes to "
+                                  f"{earlier.target} on line {earlier.line} and to {t.target} "
+                                  "here; this one can never fire", t.line))
+    sources = {t.source for t in larm.transitions}
+    with_else = {t.source for t in larm.transitions if t.is_else}
+    for s in larm.referenced_states:
+        if s in sources and s not in with_else and s not in larm.final_states:
+            line = next(t.line for t in larm.transitions if t.source == s)
+            out.append(diagnostic("missing-else", f"state {s} has no else transition; when "
+                                  "none of its events holds it stays in place", line, state=s))
+    return out
+
+
+def _rewards(larm: LARM) -> list[Diagnostic]:
+    out = []
+    fireable = {(t.source, t.event, t.target) for s in larm.referenced_states
+                for t in larm.outgoing(s)}
+    listed = {(t.source, t.event, t.target) for t in larm.transitions}
+    seen: dict[tuple[str, str, str], object] = {}
+    for r in larm.rewards:
+        text = f"({r.source}, {r.event}, {r.target})"
+        if r.key not in listed:
+            hint = ""
+            actual = [t.target for t in larm.outgoing(r.source) if t.event == r.event]
+            if actual:
+                hint = f"; ({r.source}, {r.event}) goes to {actual[0]}"
+            out.append(diagnostic("reward-without-transition", f"reward for {text}, which is "
+                                  f"not a transition{hint}", r.line))
+        elif r.key not in fireable:
+            out.append(diagnostic("reward-without-transition", f"reward for {text}, which is "
+                                  "shadowed by an earlier transition and never fires", r.line))
+        earlier = seen.get(r.key)
+        if earlier is None:
+            seen[r.key] = r
+        elif earlier.value == r.value:
+            out.append(diagnostic("duplicate-reward", f"reward for {text} is listed again",
+                                  r.line))
+        else:
+            out.append(diagnostic("conflicting-reward", f"{text} is given {earlier.value} on "
+                                  f"line {earlier.line} and {r.value} here", r.line))
+    return out
+
+
+def transition_graph(larm: LARM) -> nx.MultiDiGraph:
+    """The transitions the step rule can fire, as a multigraph; edge key = event, with
+    ``reward`` (Decimal) and ``line``. Final states keep no outgoing edges (absorbing); a state
+    without an else transition gets its implicit else self-loop."""
+    graph = nx.MultiDiGraph()
+    graph.add_nodes_from(larm.referenced_states)
+    rewards = larm.reward_table()
+    finals = set(larm.final_states)
+    for s in larm.referenced_states:
+        if s in finals:
+            continue
+        outgoing = larm.outgoing(s)
+        for t in outgoing:
+            graph.add_edge(s, t.target, key=t.event, line=t.line,
+                           reward=rewards.get((s, t.event, t.target), Decimal(0)))
+        if not any(t.is_else for t in outgoing):
+            graph.add_edge(s, s, key=ELSE, line=None, reward=Decimal(0))
+    return graph
+
+
+def _best_edges(graph: nx.MultiDiGraph) -> nx.DiGraph:
+    """Collapse parallel edges to the one with the largest reward; weight = -reward, so that
+    shortest paths are the highest-paying walks and negative cycles are positive-reward ones."""
+    best = nx.DiGraph()
+    best.add_nodes_from(graph)
+    for u, v, event, data in graph.edges(keys=True, data=True):
+        if not best.has_edge(u, v) or data["reward"] > best[u][v]["reward"]:
+            best.add_edge(u, v, event=event, reward=data["reward"], line=data["line"],
+                          weight=-data["reward"])
+    return best
+
+
+def positive_cycles(larm: LARM) -> list[tuple[list[str], list[str], Decimal]]:
+    """One positive-reward cycle per strongly connected component that has one:
+    ``(states u_i..u_i, events, sum)``. Bellman-Ford over the whole machine, any cycle length."""
+    best = _best_edges(transition_graph(larm))
+    found = []
+    for u in best:
+        if best.has_edge(u, u) and best[u][u]["reward"] > 0:
+            found.append(_cycle(best, [u, u]))
+    # A self-loop is a cycle of its own; one that pays nothing cannot make a longer cycle
+    # positive, and networkx's find_negative_cycle mis-reports cycles when zero-weight
+    # self-loops are present, so they are dropped before the search.
+    loops = best.copy()
+    loops.remove_edges_from([(u, u) for u in best if best.has_edge(u, u)])
+    for component in nx.strongly_connected_components(loops):
+        if len(component) < 2:
+            continue
+        sub = loops.subgraph(component)
+        try:
+            cycle = _cycle(sub, nx.find_negative_cycle(sub, next(iter(component))))
+        except nx.NetworkXError:
+            continue
+        if cycle[2] <= 0:  # never trust a search result unchecked: fall back to enumeration
+            cycle = next((c for c in map(lambda c: _cycle(sub, c + c[:1]), nx.simple_cycles(sub))
+                          if c[2] > 0), None)
+        if cycle:
+            found.append(cycle)
+    return found
+
+
+def _cycle(graph: nx.DiGraph, states: list[str]) -> tuple[list[str], list[str], Decimal]:
+    pairs = list(zip(states, states[1:]))
+    return (states, [graph[a][b]["event"] for a, b in pairs],
+            sum((graph[a][b]["reward"] for a, b in pairs), Decimal(0)))
+
+
+def _graph(larm: LARM) -> list[Diagnostic]:
+    out = []
+    if larm.initial_state is None:
+        return out
+    graph = transition_graph(larm)
+    u0 = larm.initial_state
+    reachable = nx.descendants(graph, u0) | {u0}
+    first_line = {s: next((t.line for t in larm.transitions if t.source == s), None)
+                  for s in graph}
+    for s in larm.referenced_states:
+        if s not in reachable:
+            out.append(diagnostic("unreachable-state", f"state {s} cannot be reached from {u0}",
+                                  first_line[s], state=s))
+    finals = [f for f in larm.final_states if f in graph]
+    if not finals:
+        out.append(diagnostic("no-final-state", "the machine has no final state: no "
+                              "FINAL_STATES line, and no absorbing state is entered with the "
+                              "largest reward on its path (see the inference rule)",
+                              larm.lines.get("TRANSITION_FUNCTION")))
+    elif not reachable & set(finals):
+        out.append(diagnostic("no-path-to-final", f"no final state ({', '.join(finals)}) can "
+                              f"be reached from {u0}", larm.lines.get("INITIAL_STATE")))
+    else:
+        can_finish = set(finals).union(*(nx.ancestors(graph, f) for f in finals))
+        for s in larm.referenced_states:
+            if s in reachable and s not in can_finish:
+                out.append(diagnostic("dead-end-state", f"from state {s} no final state can be "
+                                      "reached", first_line[s], state=s))
+    for f in larm.final_states:
+        if f == u0:
+            out.append(diagnostic("initial-state-final", f"the initial state {u0} is final",
+                                  larm.lines.get("INITIAL_STATE")))
+        if not is_absorbing(larm, f):
+            out.append(diagnostic("final-state-not-absorbing", f"final state {f} lists "
+                                  "transitions to other states; they are ignored",
+                                  first_line.get(f), state=f))
+    cycles = positive_cycles(larm)
+    best = _best_edges(graph)
+    for states, events, total in cycles:
+        path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
+        out.append(diagnostic("positive-reward-cycle", f"cycle {path} sums to {total} > 0",
+                              best[states[0]][states[1]]["line"], cycle=states, events=events,
+                              sum=total))
+    if not cycles and finals:
+        out += _terminal_dominance(larm, best, reachable)
+    return out
+
+
+def _terminal_dominance(larm: LARM, best: nx.DiGraph, reachable: set[str]) -> list[Diagnostic]:
+    finals = set(larm.final_states)
+    inner = best.subgraph(n for n in best if n not in finals)
+    # No positive cycle, so the highest non-terminal return is a longest-path problem.
+    if larm.initial_state in finals:
+        return []
+    distance = nx.single_source_bellman_ford_path_length(inner, larm.initial_state)
+    best_node = min(distance, key=distance.get)
+    ceiling = -distance[best_node]
+    out = []
+    rewards = larm.reward_table()
+    for s in larm.referenced_states:
+        if s in finals or s not in reachable:
+            continue
+        for t in larm.outgoing(s):
+            if t.target in finals:
+                r = rewards.get((s, t.event, t.target), Decimal(0))
+                if not r > ceiling:
+                    out.append(diagnostic(
+                        "terminal-dominance", f"({s}, {t.event}) -> {t.target} pays {r}, but a "
+                        f"non-terminal trajectory from {larm.initial_state} to {best_node} "
+                        f"collects {ceiling}; the final reward must be larger",
+                        t.line, reward=r, non_terminal_return=ceiling))
+    return out
+
+
+def _instructions(larm: LARM) -> list[Diagnostic]:
+    missing = [s for s in dict.fromkeys(larm.states) if s not in larm.instructions]
+    if not missing:
+        return []
+    return [diagnostic("missing-instruction", f"{'state' if len(missing) == 1 else 'states'} "
+                       f"{', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no "
+                       "instruction (add an INSTRUCTIONS: block)", larm.lines.get("INSTRUCTIONS"),
+                       states=missing)]
+
+
+def _coverage(larm: LARM, functions: Iterable[str]) -> list[Diagnostic]:
+    cov = labeling_coverage(larm.events, functions)
+    line_of = {t.event: t.line for t in reversed(larm.transitions)}
+    out = [diagnostic("event-without-labeling-function", f"event {e} has no labeling function",
+                      line_of.get(e), event=e) for e in cov.missing]
+    out += [diagnostic("labeling-function-without-event", f"labeling function {f} matches no "
+                       "event of the machine", None, function=f) for f in cov.extra]
+    out += [diagnostic("labeling-function-misnamed", f"labeling function {f} matches no event; "
+                       f"did you mean {e}?", line_of.get(e), function=f, event=e)
+            for f, e in cov.misnamed]
+    return out

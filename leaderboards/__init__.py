@@ -1,0 +1,1 @@
+"""MLflow-backed leaderboards: record schema, submission, ranking. Filled by the evaluation issue."""
