@@ -18,8 +18,8 @@ larm_app = typer.Typer(help="Check, summarise and draw LARM files (plaintext or 
                        no_args_is_help=True)
 app.add_typer(larm_app, name="larm")
 
-out = Console()
-err = Console(stderr=True)
+out = Console(soft_wrap=True)  # long paths and messages stay on one line in logs
+err = Console(stderr=True, soft_wrap=True)
 STYLE = {"error": "bold red", "warning": "yellow", "info": "dim"}
 
 

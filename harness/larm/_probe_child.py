@@ -45,11 +45,11 @@ def main() -> None:
     job = pickle.loads(payload)
     from harness.larm.labeling import _build_namespace, check_source, is_boolean
 
-    policy, limits, samples = job["policy"], job["limits"], job["samples"]
+    policy, limits = job["policy"], job["limits"]
     tree, checked, _ = check_source(job["source"], policy)
     namespace = _build_namespace(job["source"], {n: checked[n] for n in names if n in checked},
                                  tree, policy)
-    snapshots = [pickle.dumps(s) for s in samples]
+    snapshots = [pickle.dumps(s) for s in job.pop("samples")]
 
     resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
     resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_seconds, limits.cpu_seconds + 1))
@@ -64,7 +64,8 @@ def main() -> None:
     for name in names:
         _emit(start=name)
         fn, values, failure = namespace.get(name), set(), None
-        for i, args in enumerate(samples):
+        for i, snapshot in enumerate(snapshots):
+            args = pickle.loads(snapshot)  # a fresh copy: no call sees another's mutation
             signal.setitimer(signal.ITIMER_REAL, limits.call_seconds)
             try:
                 value = fn(*args)

@@ -160,16 +160,20 @@ def check_source(source: str, policy: SandboxPolicy = MINIGRID
     out: list[Diagnostic] = []
     functions: dict[str, ast.FunctionDef] = {}
     module_names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    hostile_module = False
+    defined: dict[str, int] = {}
     for node in tree.body:
         if isinstance(node, ast.FunctionDef):
             problems = _check_function(node, policy, module_names)
-            if node.name in functions:
+            if node.name in defined:
                 problems.append(diagnostic("labeling-duplicate-function", f"{node.name} is "
-                                           "defined twice; the later one would replace it",
-                                           node.lineno, function=node.name))
-            out += problems
-            if not problems:
+                                           f"defined twice (first on line {defined[node.name]}); "
+                                           "neither is admitted", node.lineno, function=node.name))
+                functions.pop(node.name, None)
+            elif not problems:
                 functions[node.name] = node
+            defined.setdefault(node.name, node.lineno)
+            out += problems
         elif isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
             continue  # a docstring or stray constant
         elif isinstance(node, ast.Assign) and all(isinstance(t, ast.Name) and
@@ -177,8 +181,12 @@ def check_source(source: str, policy: SandboxPolicy = MINIGRID
                                                   for t in node.targets) and _literal(node.value):
             continue  # module-level constant, e.g. GOAL_COLOR = "green"
         else:
-            out.append(_forbidden(node, "module-level statements other than function "
-                                        "definitions and literal constants"))
+            out.append(_forbidden(node, _WHY_FORBIDDEN.get(
+                type(node), "module-level statements other than function definitions and "
+                            "literal constants")))
+            hostile_module = True
+    if hostile_module:  # the module as a whole is not labeling code: admit none of it
+        functions = {}
     return tree, functions, out
 
 

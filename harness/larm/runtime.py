@@ -109,9 +109,9 @@ class BatchTables:
 def stack_tables(tables: Sequence[LARMTables]) -> BatchTables:
     n_b = len(tables)
     u_max = max(len(t.states) for t in tables)
-    e_max = max(len(t.events) for t in tables)
-    next_state = np.repeat(np.arange(u_max, dtype=np.int32)[None, :, None], e_max + 1, axis=2)
-    next_state = np.ascontiguousarray(np.broadcast_to(next_state, (n_b, u_max, e_max + 1)))
+    e_max = max(1, max(len(t.events) for t in tables))  # argmin needs one column at least
+    next_state = np.broadcast_to(np.arange(u_max, dtype=np.int32)[None, :, None],
+                                 (n_b, u_max, e_max + 1)).copy()  # padding loops in place
     reward = np.zeros((n_b, u_max, e_max + 1), np.float32)
     priority = np.full((n_b, u_max, e_max), NOT_LISTED, np.int32)
     final = np.zeros((n_b, u_max), bool)
@@ -133,6 +133,7 @@ def batch_step(next_state, reward, priority, u, holds, xp=np):
     """Step B machines at once: ``u`` [B] current states, ``holds`` [B, E] truth of each
     machine's events (in its own column order). Returns ``(u_next, reward, fired)`` with
     ``fired`` the column that fired (``E`` for else). Pure; ``xp`` may be ``jax.numpy``."""
+    next_state, reward, priority = xp.asarray(next_state), xp.asarray(reward), xp.asarray(priority)
     rows = xp.arange(u.shape[0])
     listed = priority[rows, u]  # [B, E]
     candidates = xp.where(holds, listed, NOT_LISTED)

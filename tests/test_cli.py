@@ -1,0 +1,102 @@
+"""`harness larm check|show` through the real console script: exit codes, JSON, no tracebacks."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import PAPER
+
+HARNESS = [str(Path(sys.executable).parent / "harness")]
+
+
+def run(*args, cwd=None):
+    proc = subprocess.run(HARNESS + list(args), capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+    assert "Traceback" not in proc.stdout + proc.stderr, proc.stdout + proc.stderr
+    return proc
+
+
+def test_check_sound_machine_exits_0():
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"))
+    assert proc.returncode == 0 and "0 error(s)" in proc.stdout
+
+
+def test_check_paper_machines_reports_errors_as_json():
+    proc = run("larm", "check", *sorted(map(str, PAPER.glob("*.rm"))), "--json")
+    assert proc.returncode == 1
+    report = json.loads(proc.stdout)
+    errors = {Path(f["path"]).stem: sorted({d["code"] for d in f["diagnostics"]
+                                            if d["severity"] == "error"})
+              for f in report["files"]}
+    assert errors == {
+        "blocked_unlock_pickup": [], "doorkey": [],
+        "craftium": ["no-final-state", "reward-without-transition", "undeclared-state"],
+        "key_corridor": ["terminal-dominance"], "metaworld": ["positive-reward-cycle"],
+        "unlock_to_unlock": ["terminal-dominance"]}
+    (cycle,) = [d for f in report["files"] for d in f["diagnostics"]
+                if d["code"] == "positive-reward-cycle"]
+    assert cycle["data"]["sum"] == pytest.approx(0.2) and cycle["line"]
+
+
+def test_check_with_labels_and_env_probes_for_real():
+    proc = run("larm", "check", str(PAPER / "key_corridor.rm"), "--labels",
+               str(PAPER / "key_corridor_labels.py"), "--env", "MiniGrid-KeyCorridorS3R3-v0",
+               "--json")
+    report = json.loads(proc.stdout)
+    codes = {d["code"] for d in report["files"][0]["diagnostics"]}
+    assert "labeling-function-without-event" in codes  # reached_goal
+    assert proc.returncode == 1  # the machine's own terminal-dominance errors
+
+
+def test_hostile_labels_are_diagnosed_not_run(tmp_path):
+    labels = tmp_path / "labels.py"
+    labels.write_text("import os\ndef has_key(env):\n    return os.system('touch pwned') == 0\n")
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--labels", str(labels), "--env",
+               "MiniGrid-DoorKey-5x5-v0", cwd=tmp_path)
+    assert proc.returncode == 1 and "labeling-forbidden" in proc.stdout
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_parse_errors_are_findings_with_line_and_column(tmp_path):
+    bad = tmp_path / "bad.rm"
+    bad.write_text("STATES: u0\nTRANSITION_FUNCTION:\n(u0, has key) -> u0\n")
+    proc = run("larm", "check", str(bad))
+    assert proc.returncode == 1
+    assert f"{bad}:3:" in proc.stdout and "parse-error" in proc.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["larm", "check", "missing.rm"], "no such LARM file"),
+    (["larm", "check", "{binary}"], "not UTF-8"),
+    (["larm", "check", "{doorkey}", "--labels", "nope.py"], "no such labeling file"),
+    (["larm", "check", "{doorkey}", "--env", "MiniGrid-DoorKey-5x5-v0"], "--labels"),
+    (["larm", "check", "{doorkey}", "--labels", "{labels}", "--env", "CartPole-v1"],
+     "MiniGrid"),
+    (["larm", "check", "{doorkey}", "--labels", "{labels}", "--env", "MiniGrid-Nope-v0"],
+     "MiniGrid-Nope-v0"),
+    (["larm", "show", "missing.rm"], "no such LARM file"),
+])
+def test_unusable_input_exits_2_with_a_message(args, message, tmp_path):
+    binary = tmp_path / "b.rm"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    args = [a.format(binary=binary, doorkey=PAPER / "doorkey.rm",
+                     labels=PAPER / "doorkey_labels.py") for a in args]
+    proc = run(*args)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert message in proc.stderr
+
+
+def test_show_prints_summary_and_draws(tmp_path):
+    png, dot = tmp_path / "m.png", tmp_path / "m.dot"
+    proc = run("larm", "show", str(PAPER / "metaworld.rm"), "--png", str(png), "--dot", str(dot))
+    assert proc.returncode == 0
+    assert "not_grasp_success -> u0: -0.40" in proc.stdout and "1 error(s)" in proc.stdout
+    assert png.read_bytes()[:4] == b"\x89PNG" and "digraph" in dot.read_text()
+
+
+def test_help_reads_like_the_readme():
+    proc = run("--help")
+    assert proc.returncode == 0 and "larm" in proc.stdout

@@ -1,0 +1,41 @@
+"""The default embedder is the real all-MiniLM-L6-v2 from its PyPI package, offline."""
+
+import numpy as np
+import pytest
+
+from harness.larm.embeddings import (EmbedderError, SentenceTransformerEmbedder,
+                                     instruction_embeddings, resolve_model_path)
+from harness.larm.synthetic import chain_larm
+
+
+def test_default_model_embeds_in_384_dimensions_and_caches(embedder):
+    first = embedder.embed(["Pick up the blue key", "Open the red door", "Pick up the blue key"])
+    assert first.shape == (3, 384) and first.dtype == np.float32
+    assert np.allclose(first[0], first[2])
+    size = embedder.cache_size
+    again = embedder.embed(["Open the red door"])
+    assert embedder.cache_size == size and np.allclose(again[0], first[1])
+    assert np.allclose(np.linalg.norm(first, axis=1), 1, atol=1e-5)
+
+
+def test_similar_instructions_are_closer(embedder):
+    blue, red, door = embedder.embed(["pick up a blue key", "pick up a red key",
+                                      "go to the green goal square"])
+    assert blue @ red > blue @ door
+
+
+def test_instruction_table_follows_compiled_state_order(embedder):
+    larm = chain_larm(3)
+    z = instruction_embeddings(larm, embedder)
+    assert z.shape == (3, 384)
+    assert np.allclose(z[1], embedder.embed([larm.instructions["u1"]])[0])
+    with pytest.raises(EmbedderError, match="u2"):
+        instruction_embeddings(larm.with_instructions({"u0": "a", "u1": "b"}), embedder)
+
+
+def test_models_by_path_work_and_hub_names_are_refused_clearly(tmp_path):
+    path = resolve_model_path("all-MiniLM-L6-v2")
+    by_path = SentenceTransformerEmbedder(path)
+    assert by_path.dim == 384
+    with pytest.raises(EmbedderError, match="not a local folder"):
+        resolve_model_path("some-org/some-model-that-needs-the-hub")
