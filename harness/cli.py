@@ -43,7 +43,7 @@ def _read_text(path: Path, what: str) -> str:
 def _parse(path: Path):
     """(larm or None, diagnostics): a parse error is a finding about the file, not unusable."""
     from harness.larm import LARMParseError, parse_larm, parse_larm_json
-    from harness.larm.verifier import diagnostic
+    from harness.larm.diagnostics import diagnostic
 
     text = _read_text(path, "LARM")
     try:
@@ -76,7 +76,8 @@ def larm_check(
 
 def _check(files, labels, env, n_samples, as_json) -> int:
     from harness.larm.labeling import MINIGRID, load_labeling
-    from harness.larm.verifier import has_errors, verify
+    from harness.larm.diagnostics import has_errors
+    from harness.larm.verifier import verify
 
     if env and not labels:
         raise Unusable("--env probes labeling functions: give them with --labels FILE.py")

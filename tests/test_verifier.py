@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from conftest import PAPER
 from harness.larm import load_larm, parse_larm
 from harness.larm.synthetic import chain_larm, random_larm
-from harness.larm.verifier import (CODES, has_errors, labeling_coverage, positive_cycles,
+from harness.larm.diagnostics import CODES, has_errors
+from harness.larm.verifier import (labeling_coverage, positive_cycles,
                                    transition_graph, verify)
 
 GOOD = """STATES: u0, u1, u2

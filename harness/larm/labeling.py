@@ -41,22 +41,9 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .verifier import CODES, Diagnostic, diagnostic, labeling_coverage
+from .diagnostics import Diagnostic, diagnostic
+from .verifier import labeling_coverage
 
-CODES.update({
-    "labeling-syntax-error": ("error", "the labeling source is not valid Python"),
-    "labeling-forbidden": ("error", "the labeling source uses something the sandbox forbids"),
-    "labeling-signature": ("error", "a labeling function has the wrong parameters"),
-    "labeling-duplicate-function": ("error", "a labeling function is defined twice"),
-    "labeling-probe-exception": ("error", "a labeling function raised on a sample input"),
-    "labeling-probe-timeout": ("error", "a labeling function ran past its time limit"),
-    "labeling-probe-memory": ("error", "a labeling function ran out of its memory limit"),
-    "labeling-probe-crash": ("error", "the probe process died while running a function"),
-    "labeling-probe-non-bool": ("error", "a labeling function returned something not boolean"),
-    "labeling-probe-mutation": ("error", "a labeling function changed its input"),
-    "labeling-probe-constant": ("info", "a labeling function gave the same answer on every "
-                                        "sample (it may never fire, or always fire)"),
-})
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MAX_SOURCE_CHARS = 100_000

@@ -1,0 +1,92 @@
+"""Diagnostics: what the verifier and the labeling sandbox report, with stable codes."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from decimal import Decimal
+from typing import Any, Iterable
+
+ERROR, WARNING, INFO = "error", "warning", "info"
+
+#: code -> (severity, what it means); the README lists them all (a test keeps it so).
+CODES: dict[str, tuple[str, str]] = {
+    "parse-error": (ERROR, "the text is not a LARM in the plaintext or JSON format"),
+    "undeclared-state": (ERROR, "a state is used but not listed in STATES"),
+    "duplicate-state": (WARNING, "a state is listed twice in STATES"),
+    "unused-state": (WARNING, "a declared state appears in no transition"),
+    "initial-state-missing": (ERROR, "there is no INITIAL_STATE"),
+    "invalid-name": (ERROR, "a state or event name is a Python keyword, a dunder name or 'else'"),
+    "duplicate-transition": (WARNING, "the same transition is listed twice"),
+    "conflicting-transition": (ERROR, "(state, event) is listed again with another target; "
+                                      "the later one can never fire"),
+    "missing-else": (INFO, "a state has no else transition (it stays put when nothing holds)"),
+    "reward-without-transition": (ERROR, "a reward is given for a transition that does not "
+                                         "exist"),
+    "duplicate-reward": (WARNING, "the same reward entry is listed twice"),
+    "conflicting-reward": (ERROR, "a transition is given two different rewards"),
+    "unreachable-state": (WARNING, "a state cannot be reached from the initial state"),
+    "no-final-state": (ERROR, "the machine has no final state"),
+    "no-path-to-final": (ERROR, "no final state can be reached from the initial state"),
+    "dead-end-state": (WARNING, "a reachable state from which no final state can be reached"),
+    "final-state-not-absorbing": (WARNING, "a final state lists transitions to other states "
+                                           "(ignored: final states are absorbing)"),
+    "initial-state-final": (WARNING, "the initial state is final: the task is done at start"),
+    "positive-reward-cycle": (ERROR, "a cycle whose rewards sum to more than zero "
+                                     "(breaks Proposition 1: the agent can farm it)"),
+    "terminal-dominance": (ERROR, "a transition into a final state pays no more than some "
+                                  "non-terminal trajectory (breaks Proposition 1)"),
+    "missing-instruction": (WARNING, "a state has no natural-language instruction"),
+    "event-without-labeling-function": (ERROR, "an event has no labeling function"),
+    "labeling-function-without-event": (WARNING, "a labeling function matches no event"),
+    "labeling-function-misnamed": (ERROR, "a labeling function's name is close to, but not, "
+                                          "the name of an event that has none"),
+    # the labeling sandbox (harness.larm.labeling)
+    "labeling-syntax-error": ("error", "the labeling source is not valid Python"),
+    "labeling-forbidden": ("error", "the labeling source uses something the sandbox forbids"),
+    "labeling-signature": ("error", "a labeling function has the wrong parameters"),
+    "labeling-duplicate-function": ("error", "a labeling function is defined twice"),
+    "labeling-probe-exception": ("error", "a labeling function raised on a sample input"),
+    "labeling-probe-timeout": ("error", "a labeling function ran past its time limit"),
+    "labeling-probe-memory": ("error", "a labeling function ran out of its memory limit"),
+    "labeling-probe-crash": ("error", "the probe process died while running a function"),
+    "labeling-probe-non-bool": ("error", "a labeling function returned something not boolean"),
+    "labeling-probe-mutation": ("error", "a labeling function changed its input"),
+    "labeling-probe-constant": ("info", "a labeling function gave the same answer on every "
+                                        "sample (it may never fire, or always fire)"),
+}
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    code: str
+    severity: str
+    message: str
+    line: int | None = None
+    data: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __str__(self) -> str:
+        where = f"line {self.line}: " if self.line else ""
+        return f"{where}{self.severity}: {self.message} [{self.code}]"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (v if k != "data" else _jsonable(v)) for k, v in asdict(self).items()}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Decimal):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def diagnostic(code: str, message: str, line: int | None = None, **data: Any) -> Diagnostic:
+    return Diagnostic(code, CODES[code][0], message, line, data)
+
+
+def has_errors(diagnostics: Iterable[Diagnostic]) -> bool:
+    return any(d.severity == ERROR for d in diagnostics)
+
+

@@ -1,0 +1,25 @@
+"""The README documents every diagnostic code; the benchmark runs and ends in one JSON line."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from harness.larm.diagnostics import CODES
+
+ROOT = Path(__file__).parent.parent
+
+
+def test_readme_lists_every_diagnostic_code():
+    readme = (ROOT / "README.md").read_text()
+    assert [c for c in CODES if f"| `{c}` |" not in readme] == []
+
+
+def test_larm_core_benchmark_prints_json_last():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/larm_core.py"), "--machines",
+                           "32", "--steps", "10", "--verify", "20"], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["machines"] == 32
+    assert result["batch_numpy_machine_steps_per_s"] > 0 and result["verify_machines_per_s"] > 0
