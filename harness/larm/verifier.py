@@ -205,20 +205,30 @@ def positive_cycles(larm: LARM) -> list[tuple[list[str], list[str], Decimal]]:
     # self-loops are present, so they are dropped before the search.
     loops = best.copy()
     loops.remove_edges_from([(u, u) for u in best if best.has_edge(u, u)])
+    order = {s: i for i, s in enumerate(larm.referenced_states)}
     for component in nx.strongly_connected_components(loops):
         if len(component) < 2:
             continue
         sub = loops.subgraph(component)
         try:
-            cycle = _cycle(sub, nx.find_negative_cycle(sub, next(iter(component))))
+            found_states = nx.find_negative_cycle(sub, min(component, key=order.get))
+            cycle = _cycle(sub, _rotate(found_states, order))
         except nx.NetworkXError:
             continue
         if cycle[2] <= 0:  # never trust a search result unchecked: fall back to enumeration
-            cycle = next((c for c in map(lambda c: _cycle(sub, c + c[:1]), nx.simple_cycles(sub))
-                          if c[2] > 0), None)
+            cycle = next((c for c in (_cycle(sub, _rotate(c + c[:1], order))
+                                      for c in nx.simple_cycles(sub)) if c[2] > 0), None)
         if cycle:
             found.append(cycle)
-    return found
+    # Same machine, same report: start each cycle at its earliest-declared state.
+    return sorted(found, key=lambda c: order[c[0][0]])
+
+
+def _rotate(cycle: list[str], order: dict[str, int]) -> list[str]:
+    ring = cycle[:-1]
+    start = min(range(len(ring)), key=lambda i: order[ring[i]])
+    ring = ring[start:] + ring[:start]
+    return ring + ring[:1]
 
 
 def _cycle(graph: nx.DiGraph, states: list[str]) -> tuple[list[str], list[str], Decimal]:
