@@ -79,7 +79,7 @@ def main() -> None:
 
     def run_reference():
         for b, larm in enumerate(larms):
-            states, events = larm.referenced_states, larm.events
+            events = larm.events
             u = larm.initial_state
             for t in range(ref_steps):
                 row = holds[t, b]

@@ -33,7 +33,7 @@ def test_instruction_table_follows_compiled_state_order(embedder):
         instruction_embeddings(larm.with_instructions({"u0": "a", "u1": "b"}), embedder)
 
 
-def test_models_by_path_work_and_hub_names_are_refused_clearly(tmp_path):
+def test_models_by_path_work_and_hub_names_are_refused_clearly():
     path = resolve_model_path("all-MiniLM-L6-v2")
     by_path = SentenceTransformerEmbedder(path)
     assert by_path.dim == 384

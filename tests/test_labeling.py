@@ -188,13 +188,9 @@ def test_paper_labeling_functions_on_real_states(name, env_id):
     samples = label_samples(env_id, n=6)
     lab = load_labeling((PAPER / f"{name}_labels.py").read_text(), larm.events, MINIGRID,
                         samples)
-    errors = {(d.code, d.data.get("function")) for d in lab.diagnostics if d.severity == "error"}
-    if name == "unlock_to_unlock":
-        # agent_pos is a numpy array there: `env.agent_pos[0] < 5` is np.bool_, which is
-        # accepted; the paper's function is admitted.
-        assert errors == set()
-    else:
-        assert errors == set()
+    # UnlockToUnlock's entered_goal_room returns np.bool_ (agent_pos is an array): accepted.
+    assert {(d.code, d.data.get("function")) for d in lab.diagnostics
+            if d.severity == "error"} == set()
     assert set(lab.names) >= set(larm.events)
     for (env,) in samples:
         for event in larm.events:

@@ -47,8 +47,7 @@ def main() -> None:
 
     policy, limits = job["policy"], job["limits"]
     tree, checked, _ = check_source(job["source"], policy)
-    namespace = _build_namespace(job["source"], {n: checked[n] for n in names if n in checked},
-                                 tree, policy)
+    namespace = _build_namespace({n: checked[n] for n in names if n in checked}, tree, policy)
     snapshots = [pickle.dumps(s) for s in job.pop("samples")]
 
     resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))

@@ -274,7 +274,7 @@ def _root(node: ast.AST) -> ast.AST:
     return node
 
 
-def _build_namespace(source: str, functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
+def _build_namespace(functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
                      policy: SandboxPolicy) -> dict[str, Any]:
     """Execute only the checked definitions and constants (nothing else reaches exec)."""
     kept = [n for n in tree.body if not isinstance(n, ast.FunctionDef) or
@@ -352,7 +352,7 @@ def load_labeling(source: str, events: Iterable[str] | None = None,
             out += probe_diags
             checked = {n: f for n, f in checked.items() if n not in failed}
         try:
-            ns = _build_namespace(source, checked, tree, policy)
+            ns = _build_namespace(checked, tree, policy)
         except Exception as e:  # noqa: BLE001 - e.g. a constant too large to build
             out.append(diagnostic("labeling-forbidden", f"defining the functions failed: {e!r}"))
             ns = {}

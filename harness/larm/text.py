@@ -160,29 +160,34 @@ def parse_larm(text: str, source: str = "<text>") -> LARM:
 
 
 def _transition(cursor: _Line) -> Transition:
-    cursor.literal("(", "'(' to open a transition such as (u0, event) -> u1")
-    source = cursor.name("a state name")
-    cursor.literal(",", "',' after the state name")
-    event = cursor.name("an event name or 'else'")
-    cursor.literal(")", "')' after the event name")
-    cursor.literal("->", "'->' after ')'")
+    source, event, _ = _arrow_head(cursor, "a transition such as (u0, event) -> u1", False)
     target = cursor.name("the target state's name")
     cursor.end()
     return Transition(source, event, target, cursor.lineno)
 
 
 def _reward(cursor: _Line) -> RewardEntry:
-    cursor.literal("(", "'(' to open a reward such as (u0, event, u1) -> 0.5")
-    source = cursor.name("a state name")
-    cursor.literal(",", "',' after the state name")
-    event = cursor.name("an event name or 'else'")
-    cursor.literal(",", "',' and the target state after the event name")
-    target = cursor.name("the target state's name")
-    cursor.literal(")", "')' after the target state")
-    cursor.literal("->", "'->' after ')'")
+    source, event, target = _arrow_head(cursor, "a reward such as (u0, event, u1) -> 0.5", True)
     value = cursor.number("a number")
     cursor.end()
     return RewardEntry(source, event, target, value, cursor.lineno)
+
+
+def _arrow_head(cursor: _Line, example: str, with_target: bool):
+    """``(source, event) ->`` or ``(source, event, target) ->``."""
+    cursor.literal("(", f"'(' to open {example}")
+    source = cursor.name("a state name")
+    cursor.literal(",", "',' after the state name")
+    event = cursor.name("an event name or 'else'")
+    target = None
+    if with_target:
+        cursor.literal(",", "',' and the target state after the event name")
+        target = cursor.name("the target state's name")
+        cursor.literal(")", "')' after the target state")
+    else:
+        cursor.literal(")", "')' after the event name")
+    cursor.literal("->", "'->' after ')'")
+    return source, event, target
 
 
 def write_larm(larm: LARM) -> str:
