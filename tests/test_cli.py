@@ -77,6 +77,8 @@ def test_parse_errors_are_findings_with_line_and_column(tmp_path):
      "MiniGrid"),
     (["larm", "check", "{doorkey}", "--labels", "{labels}", "--env", "MiniGrid-Nope-v0"],
      "MiniGrid-Nope-v0"),
+    (["larm", "check", "{doorkey}", "--labels", "{labels}", "--env", "Meta-World/nope-v3"],
+     "Meta-World/nope-v3"),
     (["larm", "show", "missing.rm"], "no such LARM file"),
 ])
 def test_unusable_input_exits_2_with_a_message(args, message, tmp_path):
@@ -100,3 +102,15 @@ def test_show_prints_summary_and_draws(tmp_path):
 def test_help_reads_like_the_readme():
     proc = run("--help")
     assert proc.returncode == 0 and "larm" in proc.stdout
+
+
+def test_check_probes_metaworld_labels():
+    from conftest import FIXTURES
+
+    proc = run("larm", "check", str(PAPER / "metaworld.rm"), "--labels",
+               str(FIXTURES / "metaworld_labels.py"), "--env", "Meta-World/pick-place-v3",
+               "--samples", "4", "--json")
+    diags = json.loads(proc.stdout)["files"][0]["diagnostics"]
+    errors = [d["code"] for d in diags if d["severity"] == "error"]
+    assert errors == ["positive-reward-cycle"]  # the paper's machine; the labels are fine
+    assert proc.returncode == 1

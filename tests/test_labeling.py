@@ -209,3 +209,28 @@ def test_hot_path_errors_name_the_function(samples):
     with pytest.raises(LabelingRuntimeError, match="labeling function event raised "
                                                    "AttributeError"):
         lab("event", samples[0][0])
+
+
+def test_samples_include_states_where_predicates_hold():
+    samples = label_samples("MiniGrid-DoorKey-6x6-v0", n=8)
+    lab = load_labeling((PAPER / "doorkey_labels.py").read_text(), None, samples=samples)
+    assert {lab("has_key", env) for (env,) in samples} == {True, False}
+    assert {lab("is_door_in_env_open", env) for (env,) in samples} == {True, False}
+    assert not [d for d in lab.diagnostics if d.data.get("function") == "has_key"]
+
+
+def test_metaworld_functions_take_obs_and_info_from_real_steps():
+    from conftest import FIXTURES
+
+    samples = label_samples("Meta-World/pick-place-v3", n=6)
+    obs, info = samples[0]
+    assert obs.shape == (39,) and {"success", "near_object", "obj_to_target"} <= set(info)
+    larm = load_larm(str(PAPER / "metaworld.rm"))
+    lab = load_labeling((FIXTURES / "metaworld_labels.py").read_text(), larm.events, METAWORLD,
+                        samples)
+    assert set(lab.names) == set(larm.events)
+    assert not [d for d in lab.diagnostics if d.severity == "error"]
+    # info values are floats: returning one as is is a non-boolean answer
+    raw = load_labeling("def success(obs, info):\n    return info['success']\n", ["success"],
+                        METAWORLD, samples)
+    assert [d.code for d in raw.diagnostics] == ["labeling-probe-non-bool"]

@@ -1,4 +1,8 @@
-"""Sample inputs for probing labeling functions, taken from real environments."""
+"""Sample inputs for probing labeling functions, taken from real environments.
+
+Env ids: any ``MiniGrid-*`` / ``BabyAI-*`` id (functions take the unwrapped env), and
+``Meta-World/<task>-v3`` (functions take ``(obs, info)``, info from a real step).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,9 @@ import pickle
 import gymnasium as gym
 import numpy as np
 
-from harness.larm.labeling import MINIGRID, SandboxPolicy
+from harness.larm.labeling import METAWORLD, MINIGRID, SandboxPolicy
+
+METAWORLD_PREFIX = "Meta-World/"
 
 
 class UnsupportedEnvError(ValueError):
@@ -17,31 +23,79 @@ class UnsupportedEnvError(ValueError):
 def policy_for(env_id: str) -> SandboxPolicy:
     if env_id.startswith(("MiniGrid-", "BabyAI-")):
         return MINIGRID
-    raise UnsupportedEnvError(f"--env {env_id}: labeling probes support MiniGrid-* and BabyAI-* "
-                              "ids so far (XLand-MiniGrid and Meta-World come with their task "
-                              "sets)")
+    if env_id.startswith(METAWORLD_PREFIX):
+        return METAWORLD
+    raise UnsupportedEnvError(f"--env {env_id}: labeling probes support MiniGrid-*, BabyAI-* and "
+                              f"{METAWORLD_PREFIX}<task>-v3 ids (XLand-MiniGrid comes with its "
+                              "task sets)")
 
 
 def label_samples(env_id: str, n: int = 16, seed: int = 0) -> list[tuple]:
-    """``n`` argument tuples for the labeling functions of ``env_id``: snapshots of the unwrapped
-    env along random episodes (fresh resets included), as the hot path would see them."""
+    """``n`` argument tuples for the labeling functions of ``env_id``, as the hot path would see
+    them, along random episodes (fresh resets included)."""
     policy_for(env_id)
+    if env_id.startswith(METAWORLD_PREFIX):
+        return _metaworld_samples(env_id[len(METAWORLD_PREFIX):], n, seed)
+    return _minigrid_samples(env_id, n, seed)
+
+
+def _random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
+                 include_reset: bool = True) -> list[tuple]:
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    obs, info = env.reset(seed=seed)
+    samples = [pickle.loads(pickle.dumps(snapshot(env, obs, info)))] if include_reset else []
+    while len(samples) < n:
+        for _ in range(int(rng.integers(1, max_gap))):
+            obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+            if terminated or truncated:
+                obs, info = env.reset(seed=int(rng.integers(2**31)))
+                break
+        # Copy through pickle: the probe child receives the same bytes.
+        samples.append(pickle.loads(pickle.dumps(snapshot(env, obs, info))))
+    env.close()
+    return samples
+
+
+def _minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
     import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
 
     try:
-        env = gym.make(env_id)
+        env = gym.make(env_id, disable_env_checker=True)
     except gym.error.Error as e:
         raise UnsupportedEnvError(f"--env {env_id}: {e}") from None
-    rng = np.random.default_rng(seed)
-    samples: list[tuple] = []
-    env.reset(seed=seed)
-    while len(samples) < n:
-        # Copy through pickle: the probe child receives the same bytes.
-        samples.append((pickle.loads(pickle.dumps(env.unwrapped)),))
-        for _ in range(int(rng.integers(1, 8))):
-            _, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
-            if terminated or truncated:
-                env.reset(seed=int(rng.integers(2**31)))
-                break
-    env.close()
-    return samples
+    walk = _random_walk(env, n - n // 4, seed, lambda env, obs, info: (env.unwrapped,))
+    return walk + _minigrid_variants(walk, n // 4)
+
+
+def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:
+    """States a random walk rarely reaches, so that predicates' True branches run too: the
+    agent carrying each pickable object of the grid (these first), then each door open."""
+    base = walk[0][0]
+    cells = [(i, j) for j in range(base.grid.height) for i in range(base.grid.width)
+             if base.grid.get(i, j) is not None]
+    pickable = [c for c in cells if base.grid.get(*c).can_pickup()]
+    doors = [c for c in cells if base.grid.get(*c).type == "door"]
+    variants: list[tuple] = []
+    for i, j in (pickable + doors)[:n]:
+        env = pickle.loads(pickle.dumps(base))
+        obj = env.grid.get(i, j)
+        if obj.can_pickup():
+            env.grid.set(i, j, None)
+            env.carrying = obj
+        else:
+            obj.is_locked, obj.is_open = False, True
+        variants.append((env,))
+    return variants
+
+
+def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
+    import metaworld  # noqa: F401 - registers the Meta-World ids
+
+    try:
+        env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
+    except (gym.error.Error, ValueError, KeyError) as e:
+        raise UnsupportedEnvError(f"--env {METAWORLD_PREFIX}{task}: {e}") from None
+    # Step infos carry success, near_object, grasp_success, obj_to_target, ...; reset's is empty.
+    return _random_walk(env, n, seed, lambda env, obs, info: (obs, dict(info)), max_gap=20,
+                        include_reset=False)

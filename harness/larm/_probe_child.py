@@ -24,12 +24,17 @@ def _emit(**record):
     sys.stdout.flush()
 
 
-def _vm_bytes() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) * 1024
-    return 0
+def _vm_bytes() -> int | None:
+    """The process's address space now; None where /proc is missing (macOS), where the
+    memory cap is then not set (RLIMIT_AS is not enforced there anyway)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
 
 
 def _model_line(tb) -> int | None:
@@ -52,8 +57,10 @@ def main() -> None:
 
     resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
     resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_seconds, limits.cpu_seconds + 1))
-    cap = _vm_bytes() + limits.memory_mb * 2**20
-    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    vm = _vm_bytes()
+    if vm is not None:
+        cap = vm + limits.memory_mb * 2**20
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     sys.setrecursionlimit(len(traceback.extract_stack()) + 150)
 
     def alarm(signum, frame):
