@@ -55,6 +55,15 @@ STATIC = [
     ("delete", fn("del env.carrying\nreturn True"), "labeling-forbidden"),
     ("grid-set", fn("env.grid.set(1, 1, None)\nreturn True"), "labeling-forbidden"),
     ("env-step", fn("env.step(0)\nreturn True"), "labeling-forbidden"),
+    ("getattr-step", fn("getattr(env, 'step')(0)\nreturn True"), "labeling-forbidden"),
+    ("method-alias", fn("act = env.step\nact(0)\nreturn True"), "labeling-forbidden"),
+    ("toggle-door", fn("obj = env.grid.get(1, 1)\nobj.toggle(env, (1, 1))\nreturn True"),
+     "labeling-forbidden"),
+    ("rng-advance", fn("return env.np_random.integers(3) > 0"), "labeling-forbidden"),
+    ("append-through-alias", fn("cells = env.grid.grid\ncells.append(None)\nreturn True"),
+     "labeling-forbidden"),
+    ("append-through-loop", fn("for cell in env.grid.grid:\n    cell.append(1)\nreturn True"),
+     "labeling-forbidden"),
     ("class-def", "class Spy:\n    pass\n" + fn("return True"), "labeling-forbidden"),
     ("try-swallows-timeout", fn("try:\n    return True\nexcept BaseException:\n    return False"),
      "labeling-forbidden"),
@@ -91,8 +100,8 @@ PROBED = [
     ("returns-int", "return 1", "labeling-probe-non-bool"),
     ("returns-none", "x = env.carrying", "labeling-probe-non-bool"),
     ("returns-string", "return 'yes'", "labeling-probe-non-bool"),
-    ("mutates-through-alias", "cells = env.grid.grid\ncells.append(None)\nreturn True",
-     "labeling-probe-mutation"),
+    ("mutates-past-the-taint-analysis", "max([env.grid.grid], key=len).append(None)\n"
+     "return True", "labeling-probe-mutation"),
     ("mutates-carrying", "objs = [env]\nfor e in objs:\n    e.carrying = None\nreturn True",
      "labeling-forbidden"),  # even through a loop variable: an attribute store
 ]

@@ -7,9 +7,9 @@ Admission has two gates (DESIGN.md):
    ``global``, generators or decorators; no attribute or name that starts with ``__``, no
    attribute that starts with ``_``, no frame/code introspection attributes, no
    ``str.format`` (it reads attributes by name); ``getattr``/``hasattr`` only with a constant,
-   public attribute name; no assignment to attributes or items and no mutating method called on
-   a function's own arguments (the env must not change); only a small set of builtins, with no
-   I/O. Module level holds only function definitions and literal constants, so loading the
+   public attribute name; no assignment to attributes or items, no env-mutating method at all
+   and no container-mutating method on anything bound to the function's arguments (a small
+   taint analysis follows local names); only a small set of builtins, with no I/O. Module level holds only function definitions and literal constants, so loading the
    module runs no model-written statement.
 2. **Probe** (:func:`probe`): every function that passed is called on sample inputs in a child
    process with CPU, memory, file-size and wall-clock limits. Exceptions, timeouts, memory
@@ -67,12 +67,17 @@ FORBIDDEN_ATTRIBUTES = frozenset({
     "tb_frame", "tb_next", "func_globals", "func_code", "ctypes", "tofile", "dump", "dumps",
     "setflags", "fill", "itemset", "put", "resize", "byteswap", "partition", "system", "popen",
 })
-# Methods that change what they are called on: refused on a function's own arguments.
-MUTATING_METHODS = frozenset({
+# Environment methods that change the environment: never reachable, called or not.
+ENV_MUTATORS = frozenset({
+    "step", "reset", "close", "render", "seed", "gen_obs", "set", "put_obj", "place_obj",
+    "place_agent", "horizontal_wall", "vertical_wall", "wall_rect", "toggle", "pickup", "drop",
+    "np_random", "set_state", "set_env_state", "reset_model", "set_xyz_action", "write",
+})
+# Container methods that change their container: refused on anything that comes from the
+# function's arguments (directly or through local names bound to them); fine on new locals.
+CONTAINER_MUTATORS = frozenset({
     "append", "extend", "insert", "remove", "pop", "clear", "update", "setdefault", "popitem",
-    "add", "discard", "sort", "reverse", "set", "put_obj", "place_obj", "place_agent", "step",
-    "reset", "close", "render", "seed", "gen_obs", "horizontal_wall", "vertical_wall",
-    "wall_rect", "toggle", "pickup", "drop", "encode", "decode", "write",
+    "add", "discard", "sort", "reverse",
 })
 NUMERIC_MODULE_ATTRIBUTES = frozenset({
     "abs", "absolute", "all", "allclose", "any", "arange", "argmax", "argmin", "array",
@@ -209,7 +214,7 @@ def _check_function(fn: ast.FunctionDef, policy: SandboxPolicy, module_names: se
         out.append(_forbidden(fn.decorator_list[0], "decorators", name))
     if not all(_literal(d) for d in a.defaults):
         out.append(_forbidden(fn, "non-literal default arguments", name))
-    params = {arg.arg for arg in a.args}
+    tainted = _bound_to_arguments(fn)
     modules = {n for n, _ in policy.modules}
     for node in ast.walk(fn):
         if node is not fn and isinstance(node, ast.FunctionDef):
@@ -221,7 +226,7 @@ def _check_function(fn: ast.FunctionDef, policy: SandboxPolicy, module_names: se
         elif not isinstance(node, _ALLOWED_NODES):
             out.append(_forbidden(node, f"{type(node).__name__} nodes", name))
         elif isinstance(node, ast.Attribute):
-            out += _check_attribute(node, name, modules)
+            out += _check_attribute(node, name, modules, tainted)
         elif isinstance(node, ast.Name):
             if node.id.startswith("__"):
                 out.append(_forbidden(node, f"dunder names ({node.id})", name))
@@ -232,11 +237,12 @@ def _check_function(fn: ast.FunctionDef, policy: SandboxPolicy, module_names: se
             out.append(_forbidden(node, "assignments to items (they could change the env)",
                                   name))
         elif isinstance(node, ast.Call):
-            out += _check_call(node, name, params)
+            out += _check_getattr(node, name)
     return out
 
 
-def _check_attribute(node: ast.Attribute, function: str, modules: set[str]) -> list[Diagnostic]:
+def _check_attribute(node: ast.Attribute, function: str, modules: set[str],
+                     tainted: set[str]) -> list[Diagnostic]:
     if isinstance(node.ctx, ast.Store):
         return [_forbidden(node, "assignments to attributes (they would change the env)",
                            function)]
@@ -244,7 +250,12 @@ def _check_attribute(node: ast.Attribute, function: str, modules: set[str]) -> l
         return [_forbidden(node, f"private or dunder attributes (.{node.attr})", function)]
     if node.attr in FORBIDDEN_ATTRIBUTES:
         return [_forbidden(node, f"the attribute .{node.attr}", function)]
+    if node.attr in ENV_MUTATORS:
+        return [_forbidden(node, f"the env-changing method .{node.attr}", function)]
     root = _root(node)
+    if node.attr in CONTAINER_MUTATORS and isinstance(root, ast.Name) and root.id in tainted:
+        return [_forbidden(node, f".{node.attr}() on data of the function's input (it would "
+                                 "change the env)", function)]
     if isinstance(root, ast.Name) and root.id in modules and \
             node.attr not in NUMERIC_MODULE_ATTRIBUTES:
         return [_forbidden(node, f"{root.id}.{node.attr} (only numeric functions of "
@@ -252,20 +263,54 @@ def _check_attribute(node: ast.Attribute, function: str, modules: set[str]) -> l
     return []
 
 
-def _check_call(node: ast.Call, function: str, params: set[str]) -> list[Diagnostic]:
+def _check_getattr(node: ast.Call, function: str) -> list[Diagnostic]:
     f = node.func
     if isinstance(f, ast.Name) and f.id in ("getattr", "hasattr"):
         attr = node.args[1] if len(node.args) > 1 else None
         if not (isinstance(attr, ast.Constant) and isinstance(attr.value, str)
-                and not attr.value.startswith("_") and attr.value not in FORBIDDEN_ATTRIBUTES):
-            return [_forbidden(node, f"{f.id} with anything but a constant public attribute "
-                                     "name", function)]
-    if isinstance(f, ast.Attribute) and f.attr in MUTATING_METHODS:
-        root = _root(f.value)
-        if isinstance(root, ast.Name) and root.id in params:
-            return [_forbidden(node, f"calls of .{f.attr}() on the function's input (they "
-                                     "would change the env)", function)]
+                and not attr.value.startswith("_")
+                and attr.value not in FORBIDDEN_ATTRIBUTES | ENV_MUTATORS | CONTAINER_MUTATORS):
+            return [_forbidden(node, f"{f.id} with anything but a constant, public, "
+                                     "non-mutating attribute name", function)]
     return []
+
+
+def _bound_to_arguments(fn: ast.FunctionDef) -> set[str]:
+    """The function's parameters and every local name bound to a value rooted at one of them
+    (``g = env.grid.grid``, ``for row in g``), to a fixpoint. A call's result counts as new
+    data (``list(env.grid.grid)`` is a copy); the probe's mutation check covers the rest."""
+    tainted = {a.arg for a in fn.args.args}
+    bindings: list[tuple[ast.AST, ast.AST]] = []
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Assign):
+            bindings += [(t, node.value) for t in node.targets]
+        elif isinstance(node, (ast.AugAssign, ast.NamedExpr)):
+            bindings.append((node.target, node.value))
+        elif isinstance(node, (ast.For, ast.comprehension)):
+            bindings.append((node.target, node.iter))
+    changed = True
+    while changed:
+        changed = False
+        for target, value in bindings:
+            root = _root_through_data(value)
+            if isinstance(root, ast.Name) and root.id in tainted:
+                for name in ast.walk(target):
+                    if isinstance(name, ast.Name) and name.id not in tainted:
+                        tainted.add(name.id)
+                        changed = True
+    return tainted
+
+
+def _root_through_data(node: ast.AST) -> ast.AST:
+    """Like :func:`_root`, but stops at calls: ``env.grid.get(1, 2)`` is rooted at ``env``
+    (a method of the input returns the input's data), ``list(env.x)`` at nothing."""
+    while isinstance(node, (ast.Attribute, ast.Subscript, ast.Call, ast.Starred)):
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Attribute):
+                return node
+            node = node.func
+        node = node.value
+    return node
 
 
 def _root(node: ast.AST) -> ast.AST:
