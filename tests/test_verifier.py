@@ -6,14 +6,14 @@ from decimal import Decimal
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import PAPER
 from harness.larm import load_larm, parse_larm
 from harness.larm.synthetic import chain_larm, random_larm
 from harness.larm.diagnostics import CODES, has_errors
-from harness.larm.verifier import (labeling_coverage, positive_cycles,
+from harness.larm.verifier import (best_non_terminal_return, labeling_coverage, positive_cycles,
                                    transition_graph, verify)
 
 GOOD = """STATES: u0, u1, u2
@@ -224,3 +224,30 @@ REWARD_FUNCTION:
 def test_chain_machines_of_any_size_verify_clean():
     for n in (2, 5, 10):
         assert [d.code for d in verify(chain_larm(n))] == []
+
+
+def _brute_force_best_return(larm):
+    g = transition_graph(larm)
+    finals = set(larm.final_states)
+    best_edge = {}
+    for u, v, data in g.edges(data=True):
+        if u not in finals and v not in finals:
+            best_edge[(u, v)] = max(best_edge.get((u, v), Decimal("-inf")), data["reward"])
+    best, stack = Decimal(0), [(larm.initial_state, Decimal(0), {larm.initial_state})]
+    while stack:  # every simple path from u0 through non-final states
+        node, total, seen = stack.pop()
+        best = max(best, total)
+        for (u, v), r in best_edge.items():
+            if u == node and v not in seen:
+                stack.append((v, total + r, seen | {v}))
+    return best
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_states=st.integers(2, 7), n_events=st.integers(1, 4))
+def test_best_non_terminal_return_matches_brute_force(seed, n_states, n_events):
+    larm = random_larm(np.random.default_rng(seed), n_states, n_events, edge_prob=0.5)
+    assume(larm.initial_state not in larm.final_states)
+    assume(not positive_cycles(larm))  # with one the return can be unbounded
+    found = best_non_terminal_return(larm)
+    assert found is not None and found[0] == _brute_force_best_return(larm)

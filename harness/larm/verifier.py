@@ -274,28 +274,42 @@ def _graph(larm: LARM) -> list[Diagnostic]:
                                   "transitions to other states; they are ignored",
                                   first_line.get(f), state=f))
     cycles = positive_cycles(larm)
-    best = _best_edges(graph)
+    best = _best_edges(graph)  # the cycle's first edge gives the line
     for states, events, total in cycles:
         path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
         out.append(diagnostic("positive-reward-cycle", f"cycle {path} sums to {total} > 0",
                               best[states[0]][states[1]]["line"], cycle=states, events=events,
                               sum=total))
     if not cycles and finals:
-        out += _terminal_dominance(larm, best, reachable)
+        out += _terminal_dominance(larm, reachable)
     return out
 
 
-def _terminal_dominance(larm: LARM, best: nx.DiGraph, reachable: set[str]) -> list[Diagnostic]:
+def best_non_terminal_return(larm: LARM) -> tuple[Decimal, str] | None:
+    """The highest return of a trajectory from the initial state that never enters a final
+    state, and where it ends; None when it is unbounded (a positive cycle) or undefined.
+    Without positive cycles this is a longest-path problem: Bellman-Ford on negated rewards."""
     finals = set(larm.final_states)
+    if larm.initial_state is None or larm.initial_state in finals:
+        return None
+    best = _best_edges(transition_graph(larm))
     inner = best.subgraph(n for n in best if n not in finals)
-    # No positive cycle, so the highest non-terminal return is a longest-path problem.
-    if larm.initial_state in finals:
+    try:
+        distance = nx.single_source_bellman_ford_path_length(inner, larm.initial_state)
+    except nx.NetworkXUnbounded:
+        return None
+    end = min(distance, key=lambda s: (distance[s], s != larm.initial_state))
+    return -distance[end], end
+
+
+def _terminal_dominance(larm: LARM, reachable: set[str]) -> list[Diagnostic]:
+    found = best_non_terminal_return(larm)
+    if found is None:
         return []
-    distance = nx.single_source_bellman_ford_path_length(inner, larm.initial_state)
-    best_node = min(distance, key=distance.get)
-    ceiling = -distance[best_node]
-    out = []
+    ceiling, end = found
+    finals = set(larm.final_states)
     rewards = larm.reward_table()
+    out = []
     for s in larm.referenced_states:
         if s in finals or s not in reachable:
             continue
@@ -305,7 +319,7 @@ def _terminal_dominance(larm: LARM, best: nx.DiGraph, reachable: set[str]) -> li
                 if not r > ceiling:
                     out.append(diagnostic(
                         "terminal-dominance", f"({s}, {t.event}) -> {t.target} pays {r}, but a "
-                        f"non-terminal trajectory from {larm.initial_state} to {best_node} "
+                        f"non-terminal trajectory from {larm.initial_state} to {end} "
                         f"collects {ceiling}; the final reward must be larger",
                         t.line, reward=r, non_terminal_return=ceiling))
     return out
