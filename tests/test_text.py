@@ -126,3 +126,48 @@ def test_multiline_instruction_cannot_be_written_as_plaintext_but_can_as_json():
         write_larm(larm)
     assert parse_larm_json(write_larm_json(larm)) == larm
     assert isinstance(larm, LARM)
+
+
+_names = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,8}", fullmatch=True).filter(
+    lambda n: n not in ("else", "REWARD_MACHINE", "STATES", "INITIAL_STATE", "FINAL_STATES",
+                        "TRANSITION_FUNCTION", "REWARD_FUNCTION", "INSTRUCTIONS"))
+_texts = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\r\n"),
+                 min_size=1, max_size=40).filter(lambda t: t.strip())
+
+
+@settings(max_examples=150, deadline=None)
+@given(states=st.lists(_names, min_size=1, max_size=6, unique=True),
+       events=st.lists(_names, min_size=1, max_size=4, unique=True),
+       data=st.data())
+def test_round_trip_with_arbitrary_names_rewards_and_instructions(states, events, data):
+    from harness.larm import RewardEntry, Transition
+
+    transitions = data.draw(st.lists(st.builds(
+        Transition, st.sampled_from(states), st.sampled_from(events + ["else"]),
+        st.sampled_from(states)), max_size=12))
+    rewards = data.draw(st.lists(st.builds(
+        RewardEntry, st.sampled_from(states), st.sampled_from(events + ["else"]),
+        st.sampled_from(states), st.decimals(allow_nan=False, allow_infinity=False,
+                                             places=3, min_value=-100, max_value=100)),
+        max_size=6))
+    instructions = data.draw(st.dictionaries(st.sampled_from(states), _texts, max_size=6))
+    larm = LARM(tuple(states), states[0], tuple(transitions), tuple(rewards), (),
+                instructions)
+    from harness.larm import infer_final_states
+
+    larm = larm.with_final_states(infer_final_states(larm))
+    assert parse_larm(write_larm(larm)) == larm
+    assert parse_larm_json(write_larm_json(larm)) == larm
+
+
+def test_line_numbers_count_newlines_only():
+    with pytest.raises(LARMParseError) as info:
+        parse_larm("STATES: u0\nINSTRUCTIONS:\nu0: a\x0cb\nTRANSITION_FUNCTION:\n(u0 else) -> u0\n")
+    assert info.value.line == 5
+
+
+def test_instructions_are_trimmed_text():
+    larm = chain_larm(2).with_instructions({"u0": "  Pick up the key  ", "u1": "Done"})
+    assert larm.instructions["u0"] == "Pick up the key"
+    with pytest.raises(ValueError, match="u1"):
+        chain_larm(2).with_instructions({"u0": "a", "u1": "   "})

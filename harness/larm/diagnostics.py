@@ -15,7 +15,8 @@ CODES: dict[str, tuple[str, str]] = {
     "duplicate-state": (WARNING, "a state is listed twice in STATES"),
     "unused-state": (WARNING, "a declared state appears in no transition"),
     "initial-state-missing": (ERROR, "there is no INITIAL_STATE"),
-    "invalid-name": (ERROR, "a state or event name is a Python keyword, a dunder name or 'else'"),
+    "invalid-name": (ERROR, "a state or event name is a Python keyword, a dunder name, 'else' or "
+                            "a section name (STATES, ...)"),
     "duplicate-transition": (WARNING, "the same transition is listed twice"),
     "conflicting-transition": (ERROR, "(state, event) is listed again with another target; "
                                       "the later one can never fire"),

@@ -88,8 +88,14 @@ class LARM:
     lines: Mapping[str, int] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        # Freeze the mappings so that the value really is immutable.
-        object.__setattr__(self, "instructions", _FrozenDict(self.instructions))
+        # Freeze the mappings so that the value really is immutable. Instructions are one
+        # trimmed, non-empty text each: what the text format can hold and the embedder sees.
+        instructions = {}
+        for state, text in dict(self.instructions).items():
+            if not isinstance(text, str) or not text.strip():
+                raise ValueError(f"the instruction of {state} must be non-empty text")
+            instructions[state] = text.strip()
+        object.__setattr__(self, "instructions", _FrozenDict(instructions))
         object.__setattr__(self, "lines", _FrozenDict(self.lines))
 
     def __hash__(self) -> int:

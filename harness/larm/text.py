@@ -109,7 +109,10 @@ def parse_larm(text: str, source: str = "<text>") -> LARM:
     instructions: dict[str, str] = {}
     lines: dict[str, int] = {}
     section = None
-    for number, raw in enumerate(text.splitlines(), start=1):
+    # Lines end at \n (and \r\n) only, as editors count them; str.splitlines would also split
+    # at form feeds and U+2028 and shift every line number after them.
+    raw_lines = [line.removesuffix("\r") for line in text.split("\n")]
+    for number, raw in enumerate(raw_lines, start=1):
         if not raw.strip():
             continue
         header = _HEADER.match(raw)
@@ -148,7 +151,7 @@ def parse_larm(text: str, source: str = "<text>") -> LARM:
         else:
             raise _Line(raw, number, source).fail(
                 "a section header (" + ", ".join(s + ":" for s in SECTIONS) + ")")
-    end = len(text.splitlines()) + 1
+    end = len(raw_lines) + (0 if raw_lines[-1] == "" else 1)
     if states is None:
         raise LARMParseError("expected a 'STATES:' line, found none", end, 1, source)
     if "TRANSITION_FUNCTION" not in lines:
@@ -204,10 +207,13 @@ def write_larm(larm: LARM) -> str:
     if larm.instructions:
         out.append("INSTRUCTIONS:")
         for state, text in larm.instructions.items():
-            if "\n" in text or "\r" in text or not text.strip():
-                raise ValueError(f"the instruction of {state} must be one non-empty line to be "
-                                 "written as plaintext; use the JSON form (write_larm_json)")
-            out.append(f"{state}: {text.strip()}")
+            if state in SECTIONS:
+                raise ValueError(f"a state named {state} cannot carry an instruction in "
+                                 "plaintext (it reads as a section header); use the JSON form")
+            if "\n" in text or "\r" in text:
+                raise ValueError(f"the instruction of {state} must be one line to be written "
+                                 "as plaintext; use the JSON form (write_larm_json)")
+            out.append(f"{state}: {text}")
     return "\n".join(out) + "\n"
 
 

@@ -19,6 +19,7 @@ import networkx as nx
 
 from .diagnostics import CODES, ERROR, Diagnostic, diagnostic, has_errors  # noqa: F401
 from .model import ELSE, LARM, is_absorbing
+from .text import SECTIONS
 
 @dataclass(frozen=True)
 class Coverage:
@@ -99,7 +100,8 @@ def _declarations(larm: LARM) -> list[Diagnostic]:
 
 
 def _bad_name(name: str) -> bool:
-    return keyword.iskeyword(name) or name.startswith("__")
+    # Section names are reserved: "STATES: ..." in an INSTRUCTIONS block reads as a header.
+    return keyword.iskeyword(name) or name.startswith("__") or name in SECTIONS
 
 
 def _transitions(larm: LARM) -> list[Diagnostic]:
