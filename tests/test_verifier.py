@@ -251,3 +251,11 @@ def test_best_non_terminal_return_matches_brute_force(seed, n_states, n_events):
     assume(not positive_cycles(larm))  # with one the return can be unbounded
     found = best_non_terminal_return(larm)
     assert found is not None and found[0] == _brute_force_best_return(larm)
+
+
+def test_regression_cycle_that_networkx_detects_but_cannot_find():
+    # networkx.find_negative_cycle raised "Negative cycle is detected but not found" here.
+    larm = random_larm(np.random.default_rng(1275), 5, 4, edge_prob=0.5)
+    ((states, events, total),) = positive_cycles(larm)
+    assert states == ["u0", "u4", "u1", "u3", "u0"] and total == Decimal("0.54")
+    assert _brute_force_positive(larm)

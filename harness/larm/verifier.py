@@ -198,32 +198,53 @@ def positive_cycles(larm: LARM) -> list[tuple[list[str], list[str], Decimal]]:
     """One positive-reward cycle per strongly connected component that has one:
     ``(states u_i..u_i, events, sum)``. Bellman-Ford over the whole machine, any cycle length."""
     best = _best_edges(transition_graph(larm))
+    order = {s: i for i, s in enumerate(larm.referenced_states)}
     found = []
     for u in best:
         if best.has_edge(u, u) and best[u][u]["reward"] > 0:
             found.append(_cycle(best, [u, u]))
-    # A self-loop is a cycle of its own; one that pays nothing cannot make a longer cycle
-    # positive, and networkx's find_negative_cycle mis-reports cycles when zero-weight
-    # self-loops are present, so they are dropped before the search.
+    # A self-loop is a cycle of its own, and one that pays nothing cannot make a longer cycle
+    # positive: the search below runs without them.
     loops = best.copy()
     loops.remove_edges_from([(u, u) for u in best if best.has_edge(u, u)])
-    order = {s: i for i, s in enumerate(larm.referenced_states)}
     for component in nx.strongly_connected_components(loops):
         if len(component) < 2:
             continue
         sub = loops.subgraph(component)
-        try:
-            found_states = nx.find_negative_cycle(sub, min(component, key=order.get))
-            cycle = _cycle(sub, _rotate(found_states, order))
-        except nx.NetworkXError:
-            continue
-        if cycle[2] <= 0:  # never trust a search result unchecked: fall back to enumeration
-            cycle = next((c for c in (_cycle(sub, _rotate(c + c[:1], order))
-                                      for c in nx.simple_cycles(sub)) if c[2] > 0), None)
+        states = _negative_cycle(sub, sorted(component, key=order.get))
+        cycle = _cycle(sub, _rotate(states, order)) if states else None
+        if cycle is not None and cycle[2] <= 0:  # never trust a search unchecked
+            raise AssertionError(f"Bellman-Ford returned a non-positive cycle {cycle}")
         if cycle:
             found.append(cycle)
     # Same machine, same report: start each cycle at its earliest-declared state.
     return sorted(found, key=lambda c: order[c[0][0]])
+
+
+def _negative_cycle(graph: nx.DiGraph, nodes: list[str]) -> list[str] | None:
+    """A cycle of negative total ``weight`` as ``[a, ..., a]``, or None. Bellman-Ford from a
+    virtual source joined to every node; a relaxation in round n means the predecessor graph
+    holds a negative cycle, which is walked back from the last relaxed node. (networkx's
+    find_negative_cycle raises "detected but not found" on some machines, so it is not used.)"""
+    dist = {v: Decimal(0) for v in nodes}
+    pred: dict[str, str] = {}
+    edges = [(u, v, d["weight"]) for u, v, d in graph.edges(data=True)]
+    last = None
+    for _ in range(len(nodes)):
+        last = None
+        for u, v, w in edges:
+            if dist[u] + w < dist[v]:
+                dist[v], pred[v], last = dist[u] + w, u, v
+        if last is None:
+            return None
+    for _ in range(len(nodes)):  # step back into the cycle itself
+        last = pred[last]
+    cycle, node = [last], pred[last]
+    while node != last:
+        cycle.append(node)
+        node = pred[node]
+    cycle.append(last)
+    return cycle[::-1]
 
 
 def _rotate(cycle: list[str], order: dict[str, int]) -> list[str]:
