@@ -5,7 +5,8 @@
 Stepping: 1024 random machines of different sizes (2-12 states, 1-8 events), padded into one
 batch, stepped with random event truth values; machine-steps/s for the numpy tables, for the same
 tables under jax.jit, and for the plain reference loop (LARM.step per machine) as the baseline
-in the same process. Verification: machines/s for `verify` over 1,000 random machines.
+in the same process, interleaved run by run (the ratio is the median of per-pair ratios).
+Verification: machines/s for `verify` over 1,000 random machines.
 Figures are medians of repeats; the last line is one JSON object.
 """
 
@@ -23,13 +24,25 @@ from harness.larm.synthetic import random_larm
 from harness.larm.verifier import verify
 
 
+def seconds(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def median_rate(work: float, fn, repeats: int = 5) -> float:
-    times = []
+    return work / statistics.median(seconds(fn) for _ in range(repeats))
+
+
+def paired_rates(work_a: float, fn_a, work_b: float, fn_b, repeats: int = 7):
+    """Rates of a and b, and the median of per-pair ratios: a and b run back to back each
+    repeat, so host drift (up to 2x here) hits both sides of every ratio alike."""
+    rates_a, rates_b = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return work / statistics.median(times)
+        rates_a.append(work_a / seconds(fn_a))
+        rates_b.append(work_b / seconds(fn_b))
+    ratio = statistics.median(a / b for a, b in zip(rates_a, rates_b))
+    return statistics.median(rates_a), statistics.median(rates_b), ratio
 
 
 def main() -> None:
@@ -57,7 +70,6 @@ def main() -> None:
         for t in range(args.steps):
             u, _, _ = batch_step(bt.next_state, bt.reward, bt.priority, u, holds[t])
 
-    numpy_rate = median_rate(args.machines * args.steps, run_numpy)
 
     import jax
     import jax.numpy as jnp
@@ -85,7 +97,8 @@ def main() -> None:
                 row = holds[t, b]
                 u = larm.step(u, lambda e: bool(row[events.index(e)]))[0]
 
-    reference_rate = median_rate(args.machines * ref_steps, run_reference, repeats=3)
+    numpy_rate, reference_rate, ratio = paired_rates(
+        args.machines * args.steps, run_numpy, args.machines * ref_steps, run_reference)
 
     print(f"verifying {args.verify} machines", flush=True)
     to_verify = [random_larm(rng, int(rng.integers(2, 13)), int(rng.integers(1, 9)))
@@ -97,7 +110,7 @@ def main() -> None:
         "batch_numpy_machine_steps_per_s": round(numpy_rate),
         "batch_jax_jit_machine_steps_per_s": round(jax_rate),
         "reference_loop_machine_steps_per_s": round(reference_rate),
-        "numpy_vs_reference_ratio": round(numpy_rate / reference_rate, 1),
+        "numpy_vs_reference_ratio": round(ratio, 1),
         "verify_machines_per_s": round(verify_rate, 1),
     }
     print(json.dumps(result))

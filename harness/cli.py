@@ -62,7 +62,8 @@ def larm_check(
                                           "labeling functions (checked against every FILE)."),
     env: Optional[str] = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
                                       "functions are also probed on states of it."),
-    samples: int = typer.Option(16, help="How many env states to probe with --env."),
+    samples: int = typer.Option(16, min=1, max=1000, help="How many env states to probe with "
+                                "--env."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead."),
 ) -> None:
     """Verify LARMs (and their labeling functions): print the diagnostics."""

@@ -16,6 +16,7 @@ evaluated in the order they are listed and the first that holds fires; if none h
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from decimal import Decimal
 from typing import Callable, Iterable, Mapping
 
@@ -103,7 +104,8 @@ class LARM:
                      self.final_states, tuple(sorted(self.instructions.items()))))
 
     # ---- derived views -------------------------------------------------------------------
-    @property
+    # Derived views are cached on the instance (the value is immutable, so they never go stale).
+    @cached_property
     def events(self) -> tuple[str, ...]:
         """Event names in order of first appearance in TRANSITION_FUNCTION (``else`` excluded)."""
         seen: dict[str, None] = {}
@@ -112,7 +114,7 @@ class LARM:
                 seen.setdefault(t.event, None)
         return tuple(seen)
 
-    @property
+    @cached_property
     def referenced_states(self) -> tuple[str, ...]:
         """Declared states first, then any state used without being declared, in order of use."""
         seen: dict[str, None] = dict.fromkeys(self.states)
@@ -134,12 +136,18 @@ class LARM:
         A repeated ``(state, event)`` keeps its first listing (the later one can never fire);
         the first ``else`` is the default and is returned last.
         """
-        listed: dict[str, Transition] = {}
+        return self._outgoing.get(state, ())
+
+    @cached_property
+    def _outgoing(self) -> dict[str, tuple[Transition, ...]]:
+        listed: dict[str, dict[str, Transition]] = {}
         for t in self.transitions:
-            if t.source == state:
-                listed.setdefault(t.event, t)
-        default = listed.pop(ELSE, None)
-        return tuple(listed.values()) + ((default,) if default else ())
+            listed.setdefault(t.source, {}).setdefault(t.event, t)
+        table = {}
+        for state, by_event in listed.items():
+            default = by_event.pop(ELSE, None)
+            table[state] = tuple(by_event.values()) + ((default,) if default else ())
+        return table
 
     def reward(self, source: str, event: str, target: str) -> Decimal:
         """R(u, e, u'): the first listed value for that triple, zero if none is listed."""

@@ -194,10 +194,12 @@ def _best_edges(graph: nx.MultiDiGraph) -> nx.DiGraph:
     return best
 
 
-def positive_cycles(larm: LARM) -> list[tuple[list[str], list[str], Decimal]]:
+def positive_cycles(larm: LARM, best: nx.DiGraph | None = None
+                    ) -> list[tuple[list[str], list[str], Decimal]]:
     """One positive-reward cycle per strongly connected component that has one:
-    ``(states u_i..u_i, events, sum)``. Bellman-Ford over the whole machine, any cycle length."""
-    best = _best_edges(transition_graph(larm))
+    ``(states u_i..u_i, events, sum)``. Bellman-Ford over the whole machine, any cycle length.
+    ``best`` is ``_best_edges(transition_graph(larm))`` when the caller has it already."""
+    best = best if best is not None else _best_edges(transition_graph(larm))
     order = {s: i for i, s in enumerate(larm.referenced_states)}
     found = []
     for u in best:
@@ -296,26 +298,27 @@ def _graph(larm: LARM) -> list[Diagnostic]:
             out.append(diagnostic("final-state-not-absorbing", f"final state {f} lists "
                                   "transitions to other states; they are ignored",
                                   first_line.get(f), state=f))
-    cycles = positive_cycles(larm)
-    best = _best_edges(graph)  # the cycle's first edge gives the line
+    best = _best_edges(graph)
+    cycles = positive_cycles(larm, best)
     for states, events, total in cycles:
         path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
         out.append(diagnostic("positive-reward-cycle", f"cycle {path} sums to {total} > 0",
                               best[states[0]][states[1]]["line"], cycle=states, events=events,
                               sum=total))
     if not cycles and finals:
-        out += _terminal_dominance(larm, reachable)
+        out += _terminal_dominance(larm, best, reachable)
     return out
 
 
-def best_non_terminal_return(larm: LARM) -> tuple[Decimal, str] | None:
+def best_non_terminal_return(larm: LARM, best: nx.DiGraph | None = None
+                             ) -> tuple[Decimal, str] | None:
     """The highest return of a trajectory from the initial state that never enters a final
     state, and where it ends; None when it is unbounded (a positive cycle) or undefined.
     Without positive cycles this is a longest-path problem: Bellman-Ford on negated rewards."""
     finals = set(larm.final_states)
     if larm.initial_state is None or larm.initial_state in finals:
         return None
-    best = _best_edges(transition_graph(larm))
+    best = best if best is not None else _best_edges(transition_graph(larm))
     inner = best.subgraph(n for n in best if n not in finals)
     try:
         distance = nx.single_source_bellman_ford_path_length(inner, larm.initial_state)
@@ -325,8 +328,8 @@ def best_non_terminal_return(larm: LARM) -> tuple[Decimal, str] | None:
     return -distance[end], end
 
 
-def _terminal_dominance(larm: LARM, reachable: set[str]) -> list[Diagnostic]:
-    found = best_non_terminal_return(larm)
+def _terminal_dominance(larm: LARM, best: nx.DiGraph, reachable: set[str]) -> list[Diagnostic]:
+    found = best_non_terminal_return(larm, best)
     if found is None:
         return []
     ceiling, end = found
