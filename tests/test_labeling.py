@@ -62,6 +62,10 @@ STATIC = [
     ("rng-advance", fn("return env.np_random.integers(3) > 0"), "labeling-forbidden"),
     ("append-through-alias", fn("cells = env.grid.grid\ncells.append(None)\nreturn True"),
      "labeling-forbidden"),
+    ("append-in-lambda", fn("return (lambda e: e.grid.grid.append(1))(env) is None"),
+     "labeling-forbidden"),
+    ("append-in-nested-function", fn("def inner(e):\n    return e.grid.grid.clear()\n"
+                                     "return inner(env) is None"), "labeling-forbidden"),
     ("append-through-loop", fn("for cell in env.grid.grid:\n    cell.append(1)\nreturn True"),
      "labeling-forbidden"),
     ("class-def", "class Spy:\n    pass\n" + fn("return True"), "labeling-forbidden"),

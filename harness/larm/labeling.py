@@ -276,10 +276,12 @@ def _check_getattr(node: ast.Call, function: str) -> list[Diagnostic]:
 
 
 def _bound_to_arguments(fn: ast.FunctionDef) -> set[str]:
-    """The function's parameters and every local name bound to a value rooted at one of them
+    """The parameters and every local name bound to a value rooted at one of them
     (``g = env.grid.grid``, ``for row in g``), to a fixpoint. A call's result counts as new
     data (``list(env.grid.grid)`` is a copy); the probe's mutation check covers the rest."""
-    tainted = {a.arg for a in fn.args.args}
+    # Every parameter counts, nested functions' and lambdas' too: any of them may get the env.
+    tainted = {a.arg for node in ast.walk(fn) if isinstance(node, (ast.FunctionDef, ast.Lambda))
+               for a in node.args.args}
     bindings: list[tuple[ast.AST, ast.AST]] = []
     for node in ast.walk(fn):
         if isinstance(node, ast.Assign):
