@@ -37,5 +37,26 @@ def test_models_by_path_work_and_hub_names_are_refused_clearly():
     path = resolve_model_path("all-MiniLM-L6-v2")
     by_path = SentenceTransformerEmbedder(path)
     assert by_path.dim == 384
-    with pytest.raises(EmbedderError, match="not a local folder"):
+    with pytest.raises(EmbedderError, match="neither a local folder nor in the local"):
         resolve_model_path("some-org/some-model-that-needs-the-hub")
+
+
+def test_models_by_name_come_from_the_local_cache_offline(tmp_path, monkeypatch):
+    # Lay out a Hugging Face cache entry by hand (what a past download leaves behind), then ask
+    # for the model by its hub name: it must load from there, with the network off.
+    import shutil
+
+    commit = "0" * 40
+    entry = tmp_path / "hub" / "models--example--minilm-copy"
+    shutil.copytree(resolve_model_path("all-MiniLM-L6-v2"), entry / "snapshots" / commit)
+    (entry / "refs").mkdir()
+    (entry / "refs" / "main").write_text(commit)
+    import huggingface_hub.constants
+
+    # the cache location is read once at import, so set the module's value as well
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    assert resolve_model_path("example/minilm-copy").endswith(commit)
+    by_name = SentenceTransformerEmbedder("example/minilm-copy")
+    assert by_name.embed(["open the door"]).shape == (1, 384)
