@@ -42,17 +42,17 @@ CODES: dict[str, tuple[str, str]] = {
     "labeling-function-misnamed": (ERROR, "a labeling function's name is close to, but not, "
                                           "the name of an event that has none"),
     # the labeling sandbox (harness.larm.labeling)
-    "labeling-syntax-error": ("error", "the labeling source is not valid Python"),
-    "labeling-forbidden": ("error", "the labeling source uses something the sandbox forbids"),
-    "labeling-signature": ("error", "a labeling function has the wrong parameters"),
-    "labeling-duplicate-function": ("error", "a labeling function is defined twice"),
-    "labeling-probe-exception": ("error", "a labeling function raised on a sample input"),
-    "labeling-probe-timeout": ("error", "a labeling function ran past its time limit"),
-    "labeling-probe-memory": ("error", "a labeling function ran out of its memory limit"),
-    "labeling-probe-crash": ("error", "the probe process died while running a function"),
-    "labeling-probe-non-bool": ("error", "a labeling function returned something not boolean"),
-    "labeling-probe-mutation": ("error", "a labeling function changed its input"),
-    "labeling-probe-constant": ("info", "a labeling function gave the same answer on every "
+    "labeling-syntax-error": (ERROR, "the labeling source is not valid Python"),
+    "labeling-forbidden": (ERROR, "the labeling source uses something the sandbox forbids"),
+    "labeling-signature": (ERROR, "a labeling function has the wrong parameters"),
+    "labeling-duplicate-function": (ERROR, "a labeling function is defined twice"),
+    "labeling-probe-exception": (ERROR, "a labeling function raised on a sample input"),
+    "labeling-probe-timeout": (ERROR, "a labeling function ran past its time limit"),
+    "labeling-probe-memory": (ERROR, "a labeling function ran out of its memory limit"),
+    "labeling-probe-crash": (ERROR, "the probe process died while running a function"),
+    "labeling-probe-non-bool": (ERROR, "a labeling function returned something not boolean"),
+    "labeling-probe-mutation": (ERROR, "a labeling function changed its input"),
+    "labeling-probe-constant": (INFO, "a labeling function gave the same answer on every "
                                         "sample (it may never fire, or always fire)"),
 }
 

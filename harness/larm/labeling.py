@@ -9,8 +9,9 @@ Admission has two gates (DESIGN.md):
    ``str.format`` (it reads attributes by name); ``getattr``/``hasattr`` only with a constant,
    public attribute name; no assignment to attributes or items, no env-mutating method at all
    and no container-mutating method on anything bound to the function's arguments (a small
-   taint analysis follows local names); only a small set of builtins, with no I/O. Module level holds only function definitions and literal constants, so loading the
-   module runs no model-written statement.
+   taint analysis follows local names); only a small set of builtins, with no I/O. Module
+   level holds only function definitions and literal constants, so loading the module runs no
+   model-written statement.
 2. **Probe** (:func:`probe`): every function that passed is called on sample inputs in a child
    process with CPU, memory, file-size and wall-clock limits. Exceptions, timeouts, memory
    exhaustion, crashes, non-boolean results and mutation of the input become diagnostics. The
@@ -42,7 +43,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from .diagnostics import Diagnostic, diagnostic
-from .verifier import labeling_coverage
+from .verifier import coverage_diagnostics
 
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -294,7 +295,7 @@ def _bound_to_arguments(fn: ast.FunctionDef) -> set[str]:
     while changed:
         changed = False
         for target, value in bindings:
-            root = _root_through_data(value)
+            root = _root(value)
             if isinstance(root, ast.Name) and root.id in tainted:
                 for name in ast.walk(target):
                     if isinstance(name, ast.Name) and name.id not in tainted:
@@ -303,21 +304,16 @@ def _bound_to_arguments(fn: ast.FunctionDef) -> set[str]:
     return tainted
 
 
-def _root_through_data(node: ast.AST) -> ast.AST:
-    """Like :func:`_root`, but stops at calls: ``env.grid.get(1, 2)`` is rooted at ``env``
-    (a method of the input returns the input's data), ``list(env.x)`` at nothing."""
+def _root(node: ast.AST) -> ast.AST:
+    """The name an expression's data comes from: ``env.grid.get(1, 2)[0]`` is rooted at ``env``
+    (a method of the input returns the input's data); ``list(env.x)`` is new data, rooted at
+    the call itself."""
     while isinstance(node, (ast.Attribute, ast.Subscript, ast.Call, ast.Starred)):
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Attribute):
                 return node
             node = node.func
         node = node.value
-    return node
-
-
-def _root(node: ast.AST) -> ast.AST:
-    while isinstance(node, (ast.Attribute, ast.Subscript, ast.Call)):
-        node = node.func if isinstance(node, ast.Call) else node.value
     return node
 
 
@@ -406,14 +402,7 @@ def load_labeling(source: str, events: Iterable[str] | None = None,
         functions = {n: ns[n] for n in checked if n in ns}
     if events is not None:
         defined = [n.name for n in tree.body if isinstance(n, ast.FunctionDef)] if tree else []
-        cov = labeling_coverage(events, defined)
-        out += [diagnostic("event-without-labeling-function", f"event {e} has no labeling "
-                           "function", event=e) for e in cov.missing]
-        out += [diagnostic("labeling-function-without-event", f"labeling function {f} matches "
-                           "no event of the machine", function=f) for f in cov.extra]
-        out += [diagnostic("labeling-function-misnamed", f"labeling function {f} matches no "
-                           f"event; did you mean {e}?", function=f, event=e)
-                for f, e in cov.misnamed]
+        out += coverage_diagnostics(events, defined)
     return LabelingFunctions(functions, out, policy)
 
 
@@ -450,9 +439,9 @@ def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
                 failed.add(running)
                 pending.remove(running)
                 kind = "timeout" if crash == "timeout" else "crash"
+                why = "ran past its time limit" if kind == "timeout" else crash
                 out.append(diagnostic(f"labeling-probe-{kind}", f"{running}: the probe process "
-                                      f"{'ran past its time limit' if kind == 'timeout' else crash}",
-                                      function=running))
+                                      f"{why}", function=running))
             elif crash and pending:  # died before starting any function: inputs unusable
                 for name in pending:
                     failed.add(name)

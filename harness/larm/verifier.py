@@ -1,8 +1,8 @@
 """Static checks of a LARM, as structured diagnostics.
 
-Every check of DESIGN.md is here, each with a stable code (:data:`CODES`). The graph checks
-(reachability, a path to a final state, Proposition 1's positive-reward cycles and terminal
-dominance) run over the whole machine with networkx, on the transitions that the step rule can
+Every check of DESIGN.md is here, each with a stable code (:data:`diagnostics.CODES`). The
+graph checks (reachability, a path to a final state, Proposition 1's positive-reward cycles and
+terminal dominance) run over the whole machine, on the transitions that the step rule can
 actually fire (:meth:`LARM.outgoing`); final states are absorbing, so their own transitions take
 no part. Sums are exact (rewards are Decimals).
 """
@@ -17,7 +17,7 @@ from typing import Iterable
 
 import networkx as nx
 
-from .diagnostics import CODES, ERROR, Diagnostic, diagnostic, has_errors  # noqa: F401
+from .diagnostics import Diagnostic, diagnostic
 from .model import ELSE, LARM, is_absorbing
 from .text import SECTIONS
 
@@ -362,8 +362,16 @@ def _instructions(larm: LARM) -> list[Diagnostic]:
 
 
 def _coverage(larm: LARM, functions: Iterable[str]) -> list[Diagnostic]:
-    cov = labeling_coverage(larm.events, functions)
     line_of = {t.event: t.line for t in reversed(larm.transitions)}
+    return coverage_diagnostics(larm.events, functions, line_of)
+
+
+def coverage_diagnostics(events: Iterable[str], functions: Iterable[str],
+                         line_of: dict[str, int | None] | None = None) -> list[Diagnostic]:
+    """Missing, extra and misnamed labeling functions as diagnostics; ``line_of`` gives each
+    event's first line in the machine's text, when there is one."""
+    cov = labeling_coverage(events, functions)
+    line_of = line_of or {}
     out = [diagnostic("event-without-labeling-function", f"event {e} has no labeling function",
                       line_of.get(e), event=e) for e in cov.missing]
     out += [diagnostic("labeling-function-without-event", f"labeling function {f} matches no "
