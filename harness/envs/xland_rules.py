@@ -1,0 +1,281 @@
+"""XLand-MiniGrid rulesets as small frozen values: decode/encode xminigrid's integer encodings,
+describe them in plain English, and read/write benchmark files.
+
+A ruleset is a goal, production rules and the initial objects. The classes mirror
+``xminigrid.core.goals`` / ``core.rules`` (ids and encodings are theirs), but stay plain Python
+so that generators, descriptions and the reference compiler need no tracing.
+
+Directions are absolute: *up* is towards row 0 (``row - 1``), *right* towards the last column.
+Note the paper's goal table swaps the ids of AgentOnPosition (6 in code) and TileOnPosition (5).
+"""
+
+from __future__ import annotations
+
+import bz2
+import os
+import pickle
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+TILE_NAMES = {0: "empty", 1: "floor", 2: "wall", 3: "ball", 4: "square", 5: "pyramid",
+              6: "goal", 7: "key", 8: "locked door", 9: "closed door", 10: "open door",
+              11: "hex", 12: "star"}
+COLOR_NAMES = {0: "empty", 1: "red", 2: "green", 3: "blue", 4: "purple", 5: "yellow",
+               6: "grey", 7: "black", 8: "orange", 9: "white", 10: "brown", 11: "pink"}
+DIRECTIONS = ("up", "right", "down", "left")
+#: (row, column) offset of each direction.
+OFFSETS = {"up": (-1, 0), "right": (0, 1), "down": (1, 0), "left": (0, -1)}
+
+GOAL_LEN, RULE_LEN = 5, 7
+# xminigrid ids -> (kind, direction)
+GOAL_IDS = {0: ("empty", None), 1: ("hold", None), 2: ("on_tile", None), 3: ("near", None),
+            4: ("tile_near", None), 5: ("tile_on_position", None),
+            6: ("agent_on_position", None),
+            **{7 + i: ("tile_near", d) for i, d in enumerate(DIRECTIONS)},
+            **{11 + i: ("near", d) for i, d in enumerate(DIRECTIONS)}}
+RULE_IDS = {0: ("empty", None), 1: ("hold", None), 2: ("near", None), 3: ("tile_near", None),
+            **{4 + i: ("tile_near", d) for i, d in enumerate(DIRECTIONS)},
+            **{8 + i: ("near", d) for i, d in enumerate(DIRECTIONS)}}
+_GOAL_CODES = {v: k for k, v in GOAL_IDS.items()}
+_RULE_CODES = {v: k for k, v in RULE_IDS.items()}
+
+
+class RulesetError(ValueError):
+    """A ruleset or benchmark file that cannot be read; the message names where."""
+
+
+@dataclass(frozen=True, order=True)
+class Tile:
+    kind: int
+    color: int
+
+    @property
+    def name(self) -> str:
+        return f"{COLOR_NAMES.get(self.color, f'color{self.color}')} " \
+               f"{TILE_NAMES.get(self.kind, f'tile{self.kind}')}"
+
+    @property
+    def ident(self) -> str:
+        """A Python identifier: ``red_ball``."""
+        return self.name.replace(" ", "_")
+
+    def encode(self) -> tuple[int, int]:
+        return (self.kind, self.color)
+
+
+@dataclass(frozen=True)
+class Goal:
+    """``kind`` in hold, near, tile_near, on_tile, tile_on_position, agent_on_position.
+    ``direction`` (tile_near, near only): tile_near(a, b, "up") means b is one tile above a;
+    near(a, "up") means a is one tile above the agent."""
+
+    kind: str
+    tiles: tuple[Tile, ...] = ()
+    direction: str | None = None
+    position: tuple[int, int] | None = None  # (row, column)
+
+    def encode(self) -> np.ndarray:
+        body: list[int] = [v for t in self.tiles for v in t.encode()]
+        if self.position is not None:
+            body += list(self.position)
+        return _pad([_GOAL_CODES[(self.kind, self.direction)], *body], GOAL_LEN)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``inputs`` -> ``product``. hold(a): picking up a turns it into the product in the
+    pocket; near(a[, dir]): after a move, a next to the agent turns into the product;
+    tile_near(a, b[, dir]): a and b put next to each other merge into the product."""
+
+    kind: str
+    inputs: tuple[Tile, ...]
+    product: Tile
+    direction: str | None = None
+
+    def encode(self) -> np.ndarray:
+        body = [v for t in (*self.inputs, self.product) for v in t.encode()]
+        return _pad([_RULE_CODES[(self.kind, self.direction)], *body], RULE_LEN)
+
+
+@dataclass(frozen=True)
+class Ruleset:
+    goal: Goal
+    rules: tuple[Rule, ...]
+    init_tiles: tuple[Tile, ...]
+
+    def encode(self, n_rules: int | None = None, n_tiles: int | None = None
+               ) -> dict[str, np.ndarray]:
+        """xminigrid's arrays, rules and tiles padded with empties to the given counts."""
+        n_rules = max(1, len(self.rules) if n_rules is None else n_rules)
+        n_tiles = max(1, len(self.init_tiles) if n_tiles is None else n_tiles)
+        rules = np.zeros((n_rules, RULE_LEN), np.uint8)
+        for i, r in enumerate(self.rules):
+            rules[i] = r.encode()
+        tiles = np.zeros((n_tiles, 2), np.uint8)
+        for i, t in enumerate(self.init_tiles):
+            tiles[i] = t.encode()
+        return {"goal": self.goal.encode(), "rules": rules, "init_tiles": tiles,
+                "num_rules": np.int64(len(self.rules))}
+
+    @classmethod
+    def decode(cls, goal: Sequence[int], rules: Sequence[Sequence[int]],
+               init_tiles: Sequence[Sequence[int]], where: str = "ruleset") -> "Ruleset":
+        return cls(decode_goal(goal, where), tuple(
+            r for i, enc in enumerate(rules)
+            if (r := decode_rule(enc, f"{where}, rule {i}")) is not None),
+            tuple(Tile(int(k), int(c)) for k, c in np.asarray(init_tiles).reshape(-1, 2)
+                  if int(k) != 0))
+
+    @property
+    def objects(self) -> tuple[Tile, ...]:
+        return self.init_tiles
+
+
+def _pad(values: list[int], n: int) -> np.ndarray:
+    return np.array(values + [0] * (n - len(values)), np.uint8)
+
+
+def _tile(enc, i: int) -> Tile:
+    return Tile(int(enc[i]), int(enc[i + 1]))
+
+
+def decode_goal(enc: Sequence[int], where: str = "goal") -> Goal:
+    enc = [int(v) for v in np.asarray(enc).reshape(-1)]
+    if len(enc) != GOAL_LEN or enc[0] not in GOAL_IDS:
+        raise RulesetError(f"{where}: not an xminigrid goal encoding: {enc}")
+    kind, direction = GOAL_IDS[enc[0]]
+    if kind == "empty":
+        raise RulesetError(f"{where}: the goal is empty (EmptyGoal never succeeds)")
+    if kind in ("hold", "near", "on_tile"):
+        return Goal(kind, (_tile(enc, 1),), direction)
+    if kind == "tile_near":
+        return Goal(kind, (_tile(enc, 1), _tile(enc, 3)), direction)
+    if kind == "tile_on_position":
+        return Goal(kind, (_tile(enc, 1),), position=(enc[3], enc[4]))
+    return Goal(kind, (), position=(enc[1], enc[2]))
+
+
+def decode_rule(enc: Sequence[int], where: str = "rule") -> Rule | None:
+    enc = [int(v) for v in np.asarray(enc).reshape(-1)]
+    if len(enc) != RULE_LEN or enc[0] not in RULE_IDS:
+        raise RulesetError(f"{where}: not an xminigrid rule encoding: {enc}")
+    kind, direction = RULE_IDS[enc[0]]
+    if kind == "empty":
+        return None
+    if kind == "tile_near":
+        return Rule(kind, (_tile(enc, 1), _tile(enc, 3)), _tile(enc, 5), direction)
+    return Rule(kind, (_tile(enc, 1),), _tile(enc, 3), direction)
+
+
+# ---------------------------------------------------------------- plain English
+
+def _relation(a: str, b: str, direction: str | None) -> str:
+    """'b is directly above a' style, for tile_near(a, b, direction)."""
+    if direction is None:
+        return f"the {a} and the {b} are on neighbouring tiles"
+    where = {"up": "directly above (one row up from)", "down": "directly below (one row down "
+             "from)", "left": "directly left of (one column left of)",
+             "right": "directly right of (one column right of)"}[direction]
+    return f"the {b} is {where} the {a}"
+
+
+def _agent_relation(a: str, direction: str | None) -> str:
+    if direction is None:
+        return f"you stand on a tile next to the {a} (up, down, left or right of it)"
+    where = {"up": "directly above you (one row up)", "down": "directly below you (one row "
+             "down)", "left": "directly left of you (one column left)",
+             "right": "directly right of you (one column right)"}[direction]
+    return f"the {a} is {where}"
+
+
+def describe_goal(goal: Goal) -> str:
+    names = [t.name for t in goal.tiles]
+    if goal.kind == "hold":
+        return f"pick up the {names[0]} and hold it"
+    if goal.kind == "near":
+        return f"move so that {_agent_relation(names[0], goal.direction)}"
+    if goal.kind == "tile_near":
+        return f"put objects down so that {_relation(names[0], names[1], goal.direction)}"
+    if goal.kind == "on_tile":
+        return f"step onto the {names[0]}"
+    if goal.kind == "tile_on_position":
+        return f"put the {names[0]} at row {goal.position[0]}, column {goal.position[1]}"
+    return f"go to row {goal.position[0]}, column {goal.position[1]}"
+
+
+def describe_rule(rule: Rule) -> str:
+    a, p = rule.inputs[0].name, rule.product.name
+    if rule.kind == "hold":
+        return f"if you pick up the {a}, it turns into {_a(p)} in your hands"
+    if rule.kind == "near":
+        return f"if you move so that {_agent_relation(a, rule.direction)}, the {a} turns " \
+               f"into {_a(p)}"
+    b = rule.inputs[1].name
+    return f"if you put an object down so that {_relation(a, b, rule.direction)}, the two " \
+           f"merge into {_a(p)} (one of them disappears, the {p} takes the other's place)"
+
+
+def describe_ruleset(ruleset: Ruleset) -> str:
+    """Goal, rules (all of them: the agent cannot know which help) and objects."""
+    lines = [f"Goal: {describe_goal(ruleset.goal)}."]
+    if ruleset.rules:
+        lines.append("Rules (some may not help with the goal):")
+        lines += [f"{i + 1}. {describe_rule(r).capitalize()}." for i, r in
+                  enumerate(ruleset.rules)]
+    else:
+        lines.append("Rules: none.")
+    lines.append("Objects in the room: " + ", ".join(t.name for t in ruleset.init_tiles) + ".")
+    lines.append("Directions are absolute: up is towards the top row of the grid, right is "
+                 "towards the last column. Rules and the goal are checked after each action "
+                 "(pick up, put down, move forward).")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- benchmark files
+
+def write_benchmark(rulesets: Sequence[Ruleset], path: str) -> None:
+    """A bz2 pickle that ``xminigrid.load_benchmark_from_path`` reads."""
+    if not rulesets:
+        raise RulesetError(f"{path}: no rulesets to write")
+    n_rules = max(1, max(len(r.rules) for r in rulesets))
+    n_tiles = max(len(r.init_tiles) for r in rulesets)
+    enc = [r.encode(n_rules, n_tiles) for r in rulesets]
+    data = {"goals": np.stack([e["goal"] for e in enc]),
+            "rules": np.stack([e["rules"] for e in enc]),
+            "init_tiles": np.stack([e["init_tiles"] for e in enc]),
+            "num_rules": np.array([e["num_rules"] for e in enc], np.int64)}
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with bz2.open(path, "wb") as f:
+        pickle.dump(data, f, protocol=4)
+
+
+def read_benchmark(path: str, indices: Iterable[int] | None = None) -> list[Ruleset]:
+    """Rulesets of a benchmark file (ours or upstream's), through xminigrid's own loader."""
+    from xminigrid.benchmarks import load_benchmark_from_path
+
+    if not os.path.exists(path):
+        raise RulesetError(f"{path}: no such benchmark file")
+    try:
+        bench = load_benchmark_from_path(path)
+        goals, rules, tiles = (np.asarray(bench.goals), np.asarray(bench.rules),
+                               np.asarray(bench.init_tiles))
+    except Exception as e:  # noqa: BLE001 - any corruption: bz2, pickle, missing keys
+        raise RulesetError(f"{path}: not an xminigrid benchmark file ({type(e).__name__}: "
+                           f"{e})") from None
+    if goals.ndim != 2 or rules.ndim != 3 or tiles.ndim != 3 or \
+            not len(goals) == len(rules) == len(tiles):
+        raise RulesetError(f"{path}: benchmark arrays have shapes goals {goals.shape}, rules "
+                           f"{rules.shape}, init_tiles {tiles.shape}")
+    chosen = range(len(goals)) if indices is None else list(indices)
+    out = []
+    for i in chosen:
+        if not 0 <= i < len(goals):
+            raise RulesetError(f"{path}: ruleset {i} out of range (the file has {len(goals)})")
+        out.append(Ruleset.decode(goals[i], rules[i], tiles[i], f"{path}, ruleset {i}"))
+    return out
+
+
+def _a(name: str) -> str:
+    return ("an " if name[0] in "aeiou" else "a ") + name

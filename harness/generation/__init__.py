@@ -1,0 +1,1 @@
+"""FM generation of LARMs (generator-critic loop, prompts) and the reference compiler."""
