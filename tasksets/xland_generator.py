@@ -191,7 +191,7 @@ def shipped_path(name: str) -> str:
     return os.path.join(HERE, "xland", name)
 
 
-ZEROSHOT = ("zeroshot.bz2", 100)  # file name, seed
+ZEROSHOT = ("zeroshot.bz2", 103)  # file name, seed
 
 
 def main() -> None:

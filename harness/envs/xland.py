@@ -33,6 +33,24 @@ from harness.larm.runtime import batch_step, compile_larm, stack_tables
 DEFAULT_ENV = "XLand-MiniGrid-R1-9x9"
 ACTIONS = ("forward", "turn right", "turn left", "pick up", "put down", "toggle")
 
+XLAND_API = """\
+XLand-MiniGrid labeling functions have the signature `def event(state) -> bool` and must be
+traceable by JAX (`jax.jit(jax.vmap(event))`): use `jnp` (jax.numpy) only, no Python `if` on
+array values (use `&`, `|`, `jnp.where`), no loops over traced values. They are evaluated
+after every env step on the new state:
+- `state.grid`: uint8 array [H, W, 2]; `state.grid[row, col]` is (tile, colour).
+- `state.agent.position`: int array (row, col); `state.agent.direction`: 0 up, 1 right,
+  2 down, 3 left; `state.agent.pocket`: (tile, colour) held, (0, 0) when empty.
+- `state.step_num`: steps taken in the episode.
+Directions are absolute: up is row - 1 (towards row 0), right is col + 1.
+Tiles: 0 empty, 1 floor, 2 wall, 3 ball, 4 square, 5 pyramid, 6 goal, 7 key, 8 locked door,
+9 closed door, 10 open door, 11 hex, 12 star. Colours: 0 empty, 1 red, 2 green, 3 blue,
+4 purple, 5 yellow, 6 grey, 7 black, 8 orange, 9 white, 10 brown, 11 pink.
+A tile "exists" when it is on the grid or in the pocket. Write tile codes inside
+`jnp.array([...])` literals, e.g. `jnp.all(state.agent.pocket == jnp.array([7, 3]))` holds
+while the agent carries the blue key.
+"""
+
 
 class XLandTaskError(ValueError):
     """A task the XLand env cannot run; the message names the task."""
@@ -157,7 +175,10 @@ class BatchLabeling:
     Pure and traceable; sub-env ``b`` evaluates its own task's functions, column order as in
     its LARM."""
 
-    def __init__(self, lifted: Sequence[Sequence[_Lifted]], e_max: int):
+    def __init__(self, lifted: Sequence[Sequence[_Lifted]], e_max: int,
+                 names: Sequence[tuple[str, Sequence[str]]], state_shape: Any):
+        """``names[b]`` is (task id, event names) of sub-env ``b``; ``state_shape`` one state's
+        ``jax.eval_shape``, to check each traced function once, naming a task that uses it."""
         groups: dict[str, tuple[Callable, list[int], list[int], list[tuple[int, ...]]]] = {}
         for b, functions in enumerate(lifted):
             for j, f in enumerate(functions):
@@ -169,12 +190,25 @@ class BatchLabeling:
                         np.array(k, np.int32).reshape(len(r), -1))
                        for fn, r, c, k in groups.values()]
         self.n_envs, self.e_max = len(lifted), e_max
+        for fn, rows, cols, consts in self.groups:
+            task_id, events = names[rows[0]]
+            where = f"task {task_id}: labeling function {events[cols[0]]}"
+            try:
+                out = jax.eval_shape(fn, state_shape, jax.ShapeDtypeStruct(consts.shape[1:],
+                                                                          np.int32))
+            except Exception as e:  # noqa: BLE001 - model code: any tracing failure
+                raise XLandTaskError(f"{where} cannot be traced by JAX ({type(e).__name__}: "
+                                     f"{str(e).splitlines()[0] if str(e) else ''})") from None
+            shape = getattr(out, "shape", ())
+            if shape != () or not (out.dtype == bool if hasattr(out, "dtype") else True):
+                raise XLandTaskError(f"{where} returns {getattr(out, 'dtype', type(out))}"
+                                     f"{list(shape)}, not one boolean")
 
     def __call__(self, states) -> jax.Array:
         holds = jnp.zeros((self.n_envs, self.e_max), bool)
         for fn, rows, cols, consts in self.groups:
             sub = jax.tree.map(lambda x, rows=rows: x[rows], states)
-            values = jax.vmap(lambda s, k, fn=fn: jnp.asarray(fn(s, k), bool).reshape(()))(
+            values = jax.vmap(lambda s, k, fn=fn: jnp.asarray(fn(s, k), bool))(
                 sub, jnp.asarray(consts))
             holds = holds.at[rows, cols].set(values)
         return holds
@@ -230,13 +264,14 @@ class XLandVectorEnv(gym.vector.VectorEnv):
             rules=jnp.asarray(np.stack([e["rules"] for e in encoded])),
             init_tiles=jnp.asarray(np.stack([e["init_tiles"] for e in encoded]))))
 
-        tables, lifted, seen = [], [], {}
+        tables, lifted, names, seen = [], [], [], {}
         for t in tasks:
             if id(t) not in seen:  # sub-envs may share a task object
                 seen[id(t)] = (self._compile(t), lift_labeling(t.labeling_source,
                                                                t.larm.events, t.task_id))
             tables.append(seen[id(t)][0])
             lifted.append(seen[id(t)][1])
+            names.append((t.task_id, t.larm.events))
         batch = stack_tables(tables)
         self.tables = batch
         self.n_events = batch.n_events
@@ -251,7 +286,9 @@ class XLandVectorEnv(gym.vector.VectorEnv):
         if mode in ("no-embedding", "baseline"):
             emb[:] = 0
         self.use_rm_reward = mode in ("full", "no-embedding")
-        self.labels = BatchLabeling(lifted, batch.priority.shape[2])
+        one = jax.tree.map(lambda x: x[0], self.params)
+        state_shape = jax.eval_shape(self.env.reset, one, jax.random.key(0)).state
+        self.labels = BatchLabeling(lifted, batch.priority.shape[2], names, state_shape)
         self.reset_slots = min(reset_slots, self.num_envs)
         self._consts = tuple(jnp.asarray(a) for a in (batch.next_state, batch.reward,
                                                      batch.priority, batch.initial,
@@ -317,6 +354,10 @@ class XLandVectorEnv(gym.vector.VectorEnv):
                "success": terminated & (r_env > 0)}
         return (timestep, u_next, key), out
 
+    def timestep(self, b: int):
+        """Sub-env ``b``'s current xminigrid TimeStep (for :class:`XLandEnv` comparisons)."""
+        return jax.tree.map(lambda x: x[b], self._carry[0])
+
     # -- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         seed = int(np.random.SeedSequence(seed).generate_state(1)[0]) if seed is None else seed
@@ -354,9 +395,10 @@ class XLandEnv(gym.Env):
     """One XLand-MiniGrid episode stream for one ruleset, as a plain gymnasium Env.
 
     ``self.state`` is the xminigrid ``State`` after the last call (what labeling functions
-    take: use ``label_args=xland_state`` with :class:`LARMWrapper`). :meth:`reset_from`
-    continues from a given TimeStep, e.g. one sub-env of an :class:`XLandVectorEnv`, so the
-    two can be compared step by step.
+    take: use ``label_args=xland_state`` with :class:`LARMWrapper`). ``reset(options=
+    {"timestep": ts})`` continues from a given TimeStep, e.g. one sub-env of an
+    :class:`XLandVectorEnv` (:meth:`XLandVectorEnv.timestep`), so the two can be compared
+    step by step.
     """
 
     metadata = {"render_modes": []}
@@ -380,7 +422,10 @@ class XLandEnv(gym.Env):
         return np.asarray(timestep.observation), {}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """``options={"timestep": ts}`` continues from ``ts`` instead of a fresh episode."""
         super().reset(seed=seed)
+        if options and "timestep" in options:
+            return self.reset_from(options["timestep"])
         key = jax.random.key(int(self.np_random.integers(2**31)))
         return self.reset_from(self._reset(self.params, key))
 

@@ -1,0 +1,264 @@
+"""The task-set registry: YAML files in this folder, loaded by name.
+
+What varies between tasks is data (lm-evaluation-harness style): each task has an id, a family
+(``minigrid``, ``xland``, ``metaworld``), env arguments, a mission text, a formal specification,
+a reference LARM with labeling functions, and a split (``train`` / ``held-out``). MiniGrid and
+Meta-World reference machines are files under ``reference/``; XLand tasks point at a ruleset in
+a benchmark file and their mission, specification and reference LARM are derived from it.
+
+Paths in a YAML file are relative to this folder; ``$XLAND_MINIGRID_DATA`` (default
+``~/.xland_minigrid``) is where official XLand benchmark files are looked up.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import yaml
+
+from harness.envs.xland_rules import Ruleset, RulesetError, describe_ruleset, read_benchmark
+from harness.larm.model import LARM
+from harness.larm.text import LARMParseError, load_larm
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FAMILIES = ("minigrid", "xland", "metaworld")
+SPLITS = ("train", "held-out")
+#: Official upstream files: name -> file name in $XLAND_MINIGRID_DATA (as xminigrid stores it).
+OFFICIAL = {"trivial-21k": "trivial_21k", "small-1m": "small_1m_v3",
+            "medium-1m": "medium_1m_v3", "medium-3m": "medium_3m_v3", "high-1m": "high_1m_v3",
+            "high-3m": "high_3m_v3"}
+
+
+class TaskSetError(ValueError):
+    """A task set that cannot be loaded; the message names the file and the task."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    larm: LARM
+    labeling_source: str
+
+
+@dataclass(frozen=True)
+class Task:
+    id: str
+    family: str
+    env: str
+    split: str
+    mission: str
+    spec: dict[str, Any]
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    larm_path: str | None = None  # minigrid / metaworld
+    labels_path: str | None = None
+    ruleset: Ruleset | None = None  # xland
+    where: str = ""  # "file, task id" for messages
+
+    @property
+    def api(self) -> str:
+        """The env-API text a labeling-function prompt needs for this family."""
+        if self.family == "minigrid":
+            from harness.envs.minigrid import MINIGRID_API
+            return MINIGRID_API
+        if self.family == "metaworld":
+            from harness.envs.metaworld import METAWORLD_API
+            return METAWORLD_API
+        from harness.envs.xland import XLAND_API
+        return XLAND_API
+
+    def reference(self) -> Reference:
+        """The reference LARM and its labeling source (compiled for XLand)."""
+        if self.family == "xland":
+            from harness.generation.reference import compile_ruleset
+            ref = compile_ruleset(self.ruleset)
+            return Reference(ref.larm, ref.labeling_source)
+        try:
+            larm = load_larm(self.larm_path)
+            with open(self.labels_path) as f:
+                source = f.read()
+        except (OSError, LARMParseError) as e:
+            raise TaskSetError(f"{self.where}: reference LARM: {e}") from None
+        return Reference(larm, source)
+
+    def make_env(self, **overrides: Any):
+        """The bare environment (no LARM): gymnasium Env for MiniGrid, Meta-World and one
+        XLand task (use :class:`harness.envs.xland.XLandVectorEnv` for many)."""
+        kwargs = {**self.env_kwargs, **overrides}
+        if self.family == "minigrid":
+            from harness.envs.minigrid import make_minigrid
+            return make_minigrid(self.env, **kwargs)
+        if self.family == "metaworld":
+            from harness.envs.metaworld import make_metaworld
+            return make_metaworld(kwargs.pop("env_name"), **kwargs)
+        from harness.envs.xland import XLandEnv
+        return XLandEnv(self.ruleset, self.env)
+
+
+@dataclass(frozen=True)
+class TaskSet:
+    name: str
+    description: str
+    tasks: tuple[Task, ...]
+    path: str
+
+    def split(self, split: str) -> tuple[Task, ...]:
+        if split not in SPLITS:
+            raise TaskSetError(f"{self.name}: unknown split {split!r}; use {', '.join(SPLITS)}")
+        return tuple(t for t in self.tasks if t.split == split)
+
+    def task(self, task_id: str) -> Task:
+        for t in self.tasks:
+            if t.id == task_id:
+                return t
+        raise TaskSetError(f"{self.name}: no task {task_id!r}; it has "
+                           f"{', '.join(t.id for t in self.tasks[:8])}"
+                           f"{' ...' if len(self.tasks) > 8 else ''}")
+
+
+def list_tasksets() -> list[str]:
+    return sorted(f[:-5] for f in os.listdir(HERE) if f.endswith(".yaml"))
+
+
+def load_taskset(name_or_path: str) -> TaskSet:
+    """A registered set by name (``xland-10``) or a YAML file by path."""
+    path = name_or_path if name_or_path.endswith((".yaml", ".yml")) else \
+        os.path.join(HERE, f"{name_or_path}.yaml")
+    if not os.path.exists(path):
+        raise TaskSetError(f"unknown task set {name_or_path!r}; registered: "
+                           f"{', '.join(list_tasksets())}")
+    return _load(os.path.abspath(path))
+
+
+@functools.lru_cache(maxsize=32)
+def _load(path: str) -> TaskSet:
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except yaml.YAMLError as e:
+        raise TaskSetError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("tasks"), list):
+        raise TaskSetError(f"{path}: expected a mapping with name, description and a list of "
+                           "tasks")
+    name = str(data.get("name") or os.path.basename(path)[:-5])
+    base = os.path.dirname(path)
+    entries = _expand(data, path)
+    tasks, seen = [], set()
+    benchmarks: dict[str, Any] = {}
+    for i, entry in enumerate(entries):
+        where = f"{path}, task {entry.get('id', i) if isinstance(entry, dict) else i}"
+        task = _task(entry, data, base, where, benchmarks)
+        if task.id in seen:
+            raise TaskSetError(f"{where}: duplicate task id {task.id!r}")
+        seen.add(task.id)
+        tasks.append(task)
+    return TaskSet(name, str(data.get("description", "")).strip(), tuple(tasks), path)
+
+
+def _expand(data: dict, path: str) -> list:
+    """Tasks, plus ``ruleset_range: [start, stop]`` shorthand for large XLand sets."""
+    entries = list(data["tasks"])
+    if "ruleset_range" in data:
+        start, stop = data["ruleset_range"]
+        prefix = data.get("id_prefix", "xland")
+        entries += [{"id": f"{prefix}-{i}", "ruleset": i, "split": data.get("split", "train")}
+                    for i in range(int(start), int(stop))]
+    if not entries:
+        raise TaskSetError(f"{path}: the task set has no tasks")
+    return entries
+
+
+def _required(entry: dict, key: str, where: str) -> Any:
+    if key not in entry or entry[key] in (None, ""):
+        raise TaskSetError(f"{where}: missing '{key}'")
+    return entry[key]
+
+
+def _file(base: str, rel: str, where: str, what: str) -> str:
+    path = os.path.join(base, rel)
+    if not os.path.exists(path):
+        raise TaskSetError(f"{where}: {what} file {rel!r} does not exist ({path})")
+    return path
+
+
+def _task(entry: Any, data: dict, base: str, where: str, benchmarks: dict) -> Task:
+    if not isinstance(entry, dict):
+        raise TaskSetError(f"{where}: a task must be a mapping, got {type(entry).__name__}")
+    family = entry.get("family", data.get("family"))
+    if family not in FAMILIES:
+        raise TaskSetError(f"{where}: family {family!r} is not one of {', '.join(FAMILIES)}")
+    task_id = str(_required(entry, "id", where))
+    split = entry.get("split", "train")
+    if split not in SPLITS:
+        raise TaskSetError(f"{where}: split {split!r} is not one of {', '.join(SPLITS)}")
+    env = entry.get("env", data.get("env"))
+    env_kwargs = dict(entry.get("env_kwargs") or {})
+    if family == "xland":
+        ruleset = _ruleset(entry, data, base, where, benchmarks)
+        return Task(task_id, family, env or "XLand-MiniGrid-R1-9x9", split,
+                    describe_ruleset(ruleset), _ruleset_spec(ruleset), env_kwargs,
+                    ruleset=ruleset, where=where)
+    return Task(task_id, family, str(_required({"env": env}, "env", where)), split,
+                str(_required(entry, "mission", where)), dict(entry.get("spec") or {}),
+                env_kwargs, _file(base, _required(entry, "larm", where), where, "reference LARM"),
+                _file(base, _required(entry, "labels", where), where, "labeling"),
+                where=where)
+
+
+def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -> Ruleset:
+    index = _required(entry, "ruleset", where)
+    if not isinstance(index, int) or isinstance(index, bool):
+        raise TaskSetError(f"{where}: 'ruleset' must be an index into the benchmark file")
+    bench = entry.get("benchmark", data.get("benchmark"))
+    if bench is None:
+        raise TaskSetError(f"{where}: missing 'benchmark' (a file here, or official:NAME)")
+    path = _benchmark_path(str(bench), base, where)
+    if path not in benchmarks:
+        try:
+            from xminigrid.benchmarks import load_benchmark_from_path
+            benchmarks[path] = load_benchmark_from_path(path)
+        except Exception as e:  # noqa: BLE001 - bz2, pickle or key errors in a foreign file
+            raise TaskSetError(f"{where}: {path} is not an xminigrid benchmark file "
+                               f"({type(e).__name__}: {e})") from None
+    b = benchmarks[path]
+    n = len(b.goals)
+    if not 0 <= index < n:
+        raise TaskSetError(f"{where}: ruleset {index} out of range ({path} has {n})")
+    try:
+        return Ruleset.decode(np.asarray(b.goals[index]), np.asarray(b.rules[index]),
+                              np.asarray(b.init_tiles[index]), f"{where} ({path}[{index}])")
+    except RulesetError as e:
+        raise TaskSetError(str(e)) from None
+
+
+def _benchmark_path(bench: str, base: str, where: str) -> str:
+    if not bench.startswith("official:"):
+        return _file(base, bench, where, "benchmark")
+    name = bench[len("official:"):]
+    if name not in OFFICIAL:
+        raise TaskSetError(f"{where}: unknown official benchmark {name!r}; choose from "
+                           f"{', '.join(OFFICIAL)}")
+    data_dir = os.environ.get("XLAND_MINIGRID_DATA", os.path.expanduser("~/.xland_minigrid"))
+    path = os.path.join(data_dir, OFFICIAL[name])
+    if not os.path.exists(path):
+        raise TaskSetError(
+            f"{where}: needs the official XLand-MiniGrid benchmark {name!r}, which is not on "
+            f"this machine (looked for {path}). On a machine with internet run "
+            f"`python -c \"import xminigrid; xminigrid.load_benchmark('{name}')\"` (it saves "
+            f"~/.xland_minigrid/{OFFICIAL[name]}), or download https://huggingface.co/datasets/"
+            f"Howuhh/xland_minigrid/resolve/main/{OFFICIAL[name]}, then copy the file to "
+            f"{data_dir} or set XLAND_MINIGRID_DATA to its folder. The generated sets "
+            "(xland-1 ... xland-10) need no download.")
+    return path
+
+
+def _ruleset_spec(ruleset: Ruleset) -> dict[str, Any]:
+    enc = ruleset.encode()
+    return {"goal": enc["goal"].tolist(), "rules": enc["rules"][:len(ruleset.rules)].tolist(),
+            "init_tiles": enc["init_tiles"][:len(ruleset.init_tiles)].tolist()}
+
+
+__all__ = ["Task", "TaskSet", "TaskSetError", "Reference", "load_taskset", "list_tasksets",
+           "read_benchmark"]

@@ -1,0 +1,10 @@
+name: xland-3-paper
+description: >-
+  The paper's 3-task XLand setting: its rulesets of the official medium-1m benchmark (appendix). Needs that file locally (see the error message for how).
+family: xland
+env: XLand-MiniGrid-R1-9x9
+benchmark: official:medium-1m
+tasks:
+  - {id: medium-1m-212, ruleset: 212, split: train}
+  - {id: medium-1m-197, ruleset: 197, split: train}
+  - {id: medium-1m-260, ruleset: 260, split: train}
