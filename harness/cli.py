@@ -62,10 +62,10 @@ def _parse(path: Path):
 
 @larm_app.command("check")
 def larm_check(
-    files: List[Path] = typer.Argument(..., help="LARM files (.rm/.txt plaintext or .json)."),
-    labels: Optional[Path] = typer.Option(None, "--labels", help="Python file with the "
+    files: list[Path] = typer.Argument(..., help="LARM files (.rm/.txt plaintext or .json)."),
+    labels: Path | None = typer.Option(None, "--labels", help="Python file with the "
                                           "labeling functions (checked against every FILE)."),
-    env: Optional[str] = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
+    env: str | None = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
                                       "functions are also probed on states of it."),
     samples: int = typer.Option(16, min=1, max=1000, help="How many env states to probe with "
                                 "--env."),
@@ -81,8 +81,8 @@ def larm_check(
 
 
 def _check(files, labels, env, n_samples, as_json) -> int:
-    from harness.larm.labeling import MINIGRID, load_labeling
     from harness.larm.diagnostics import has_errors
+    from harness.larm.labeling import MINIGRID, load_labeling
     from harness.larm.verifier import verify
 
     if env and not labels:
@@ -127,8 +127,8 @@ def _check(files, labels, env, n_samples, as_json) -> int:
 @larm_app.command("show")
 def larm_show(
     file: Path = typer.Argument(..., help="A LARM file."),
-    png: Optional[Path] = typer.Option(None, "--png", help="Write the drawing as PNG here."),
-    dot: Optional[Path] = typer.Option(None, "--dot", help="Write the drawing as DOT here."),
+    png: Path | None = typer.Option(None, "--png", help="Write the drawing as PNG here."),
+    dot: Path | None = typer.Option(None, "--dot", help="Write the drawing as DOT here."),
 ) -> None:
     """A readable summary of a LARM, and its drawing."""
     from harness.larm.render import RenderError, render_png, to_dot

@@ -20,7 +20,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from harness.envs.xland_rules import Ruleset, RulesetError, describe_ruleset, read_benchmark
+from harness.envs.xland_rules import (
+    Ruleset,
+    RulesetError,
+    describe_ruleset,
+    read_benchmark,
+)
 from harness.larm.model import LARM
 from harness.larm.text import LARMParseError, load_larm
 
@@ -219,7 +224,7 @@ def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -
         try:
             from xminigrid.benchmarks import load_benchmark_from_path
             benchmarks[path] = load_benchmark_from_path(path)
-        except Exception as e:  # noqa: BLE001 - bz2, pickle or key errors in a foreign file
+        except Exception as e:
             raise TaskSetError(f"{where}: {path} is not an xminigrid benchmark file "
                                f"({type(e).__name__}: {e})") from None
     b = benchmarks[path]

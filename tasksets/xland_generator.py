@@ -23,7 +23,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.envs.xland_rules import DIRECTIONS, Goal, Rule, Ruleset, Tile, write_benchmark
+from harness.envs.xland_rules import (
+    DIRECTIONS,
+    Goal,
+    Rule,
+    Ruleset,
+    Tile,
+    write_benchmark,
+)
 
 #: Pickable object kinds (ball, square, pyramid, key, hex, star) and the door-free colours.
 OBJECTS = (3, 4, 5, 7, 11, 12)

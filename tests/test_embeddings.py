@@ -3,8 +3,12 @@
 import numpy as np
 import pytest
 
-from harness.larm.embeddings import (EmbedderError, SentenceTransformerEmbedder,
-                                     instruction_embeddings, resolve_model_path)
+from harness.larm.embeddings import (
+    EmbedderError,
+    SentenceTransformerEmbedder,
+    instruction_embeddings,
+    resolve_model_path,
+)
 from harness.larm.synthetic import chain_larm
 
 

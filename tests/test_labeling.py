@@ -10,12 +10,18 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
 from conftest import PAPER
+
 from harness.envs.samples import label_samples
 from harness.larm import load_larm
-from harness.larm.labeling import (METAWORLD, MINIGRID, LabelingRuntimeError, ProbeLimits,
-                                   check_source, load_labeling)
+from harness.larm.labeling import (
+    METAWORLD,
+    MINIGRID,
+    LabelingRuntimeError,
+    ProbeLimits,
+    check_source,
+    load_labeling,
+)
 
 CANARY = Path("/tmp/armfm_sandbox_canary")
 

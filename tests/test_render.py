@@ -1,6 +1,7 @@
 """Drawings: DOT content and a real PNG from the dot program (graphviz-pure when no Graphviz)."""
 
 from conftest import PAPER
+
 from harness.larm import load_larm
 from harness.larm.render import dot_program, render_png, to_dot
 

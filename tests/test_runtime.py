@@ -2,12 +2,17 @@
 
 import numpy as np
 import pytest
+from conftest import PAPER
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import PAPER
 from harness.larm import load_larm, parse_larm
-from harness.larm.runtime import LARMCompileError, batch_step, compile_larm, stack_tables
+from harness.larm.runtime import (
+    LARMCompileError,
+    batch_step,
+    compile_larm,
+    stack_tables,
+)
 from harness.larm.synthetic import random_larm
 
 

@@ -4,12 +4,19 @@ from decimal import Decimal
 
 import numpy as np
 import pytest
+from conftest import PAPER, PAPER_MACHINES
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import PAPER, PAPER_MACHINES
-from harness.larm import (LARM, LARMParseError, load_larm, parse_larm, parse_larm_json,
-                          write_larm, write_larm_json)
+from harness.larm import (
+    LARM,
+    LARMParseError,
+    load_larm,
+    parse_larm,
+    parse_larm_json,
+    write_larm,
+    write_larm_json,
+)
 from harness.larm.synthetic import chain_larm, random_larm
 
 

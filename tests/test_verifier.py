@@ -6,15 +6,20 @@ from decimal import Decimal
 
 import numpy as np
 import pytest
+from conftest import PAPER
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from conftest import PAPER
 from harness.larm import load_larm, parse_larm
-from harness.larm.synthetic import chain_larm, random_larm
 from harness.larm.diagnostics import CODES, has_errors
-from harness.larm.verifier import (best_non_terminal_return, labeling_coverage, positive_cycles,
-                                   transition_graph, verify)
+from harness.larm.synthetic import chain_larm, random_larm
+from harness.larm.verifier import (
+    best_non_terminal_return,
+    labeling_coverage,
+    positive_cycles,
+    transition_graph,
+    verify,
+)
 
 GOOD = """STATES: u0, u1, u2
 INITIAL_STATE: u0

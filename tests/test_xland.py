@@ -11,18 +11,37 @@ import numpy as np
 import pytest
 
 from harness.envs.product import LARMWrapper
-from harness.envs.xland import (XLandEnv, XLandTask, XLandTaskError, XLandVectorEnv,
-                                xland_state)
-from harness.envs.xland_rules import (Goal, Rule, Ruleset, RulesetError, Tile, describe_ruleset,
-                                      read_benchmark, write_benchmark)
+from harness.envs.xland import (
+    XLandEnv,
+    XLandTask,
+    XLandTaskError,
+    XLandVectorEnv,
+    xland_state,
+)
+from harness.envs.xland_rules import (
+    Goal,
+    Rule,
+    Ruleset,
+    RulesetError,
+    Tile,
+    describe_ruleset,
+    read_benchmark,
+    write_benchmark,
+)
 from harness.envs.xland_solver import SolverError, solve
 from harness.generation.reference import compile_ruleset, production_chain
 from harness.larm.labeling import XLAND, load_labeling
 from harness.larm.runtime import compile_larm
 from harness.larm.verifier import verify
 from tasksets.registry import load_taskset
-from tasksets.xland_generator import (SETTINGS, SHIPPED, ZEROSHOT, generate_benchmark,
-                                      generate_zeroshot, shipped_path)
+from tasksets.xland_generator import (
+    SETTINGS,
+    SHIPPED,
+    ZEROSHOT,
+    generate_benchmark,
+    generate_zeroshot,
+    shipped_path,
+)
 
 DIM = 8
 

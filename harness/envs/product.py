@@ -50,7 +50,7 @@ class LARMLabelingError(RuntimeError):
     """A labeling function failed while stepping a task; names the task and the function."""
 
 
-class LARMWrapper(gym.Wrapper):
+class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Run ``larm`` beside ``env``; observation ``Dict(obs=..., larm=Box(dim))``.
 
     ``embeddings`` has one row per compiled state (:func:`instruction_embeddings` gives it).
@@ -94,7 +94,11 @@ class LARMWrapper(gym.Wrapper):
                  label_args: LabelArgs = unwrapped_env,
                  success: SuccessFn = positive_reward_on_termination,
                  terminate_on_final: bool = False):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, larm=larm, labeling=labeling, embeddings=embeddings, task_id=task_id,
+            mode=mode, label_args=label_args, success=success,
+            terminate_on_final=terminate_on_final)
+        gym.Wrapper.__init__(self, env)
         if mode not in MODES:
             raise ValueError(f"task {task_id!r}: mode {mode!r} is not one of {', '.join(MODES)}")
         self.tables = compile_larm(larm)

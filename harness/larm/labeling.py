@@ -45,7 +45,6 @@ import numpy as np
 from .diagnostics import Diagnostic, diagnostic
 from .verifier import coverage_diagnostics
 
-
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MAX_SOURCE_CHARS = 100_000
 MAX_AST_NODES = 20_000
@@ -324,7 +323,7 @@ def _build_namespace(functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
             functions.get(n.name) is n]
     module = ast.Module(body=[n for n in kept if not isinstance(n, ast.Expr)], type_ignores=[])
     ns = policy.namespace()
-    exec(compile(module, "<labeling>", "exec"), ns)  # noqa: S102 - checked above
+    exec(compile(module, "<labeling>", "exec"), ns)
     return ns
 
 
@@ -358,7 +357,7 @@ class LabelingFunctions:
     def __call__(self, name: str, *args: Any) -> bool:
         try:
             value = self.functions[name](*args)
-        except Exception as e:  # noqa: BLE001 - model code; the caller decides what to do
+        except Exception as e:
             raise LabelingRuntimeError(name, e) from e
         if not is_boolean(value, self.policy):
             raise LabelingRuntimeError(name, TypeError(f"returned {type(value).__name__}"))
@@ -396,7 +395,7 @@ def load_labeling(source: str, events: Iterable[str] | None = None,
             checked = {n: f for n, f in checked.items() if n not in failed}
         try:
             ns = _build_namespace(checked, tree, policy)
-        except Exception as e:  # noqa: BLE001 - e.g. a constant too large to build
+        except Exception as e:
             out.append(diagnostic("labeling-forbidden", f"defining the functions failed: {e!r}"))
             ns = {}
         functions = {n: ns[n] for n in checked if n in ns}

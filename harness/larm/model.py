@@ -16,8 +16,8 @@ evaluated in the order they are listed and the first that holds fires; if none h
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 from decimal import Decimal
+from functools import cached_property
 from typing import Callable, Iterable, Mapping
 
 ELSE = "else"
@@ -180,11 +180,11 @@ class LARM:
         target = default.target if default else state
         return target, self.reward(state, ELSE, target), ELSE
 
-    def with_instructions(self, instructions: Mapping[str, str]) -> "LARM":
+    def with_instructions(self, instructions: Mapping[str, str]) -> LARM:
         return LARM(self.states, self.initial_state, self.transitions, self.rewards,
                     self.final_states, dict(instructions), self.lines)
 
-    def with_final_states(self, final_states: Iterable[str]) -> "LARM":
+    def with_final_states(self, final_states: Iterable[str]) -> LARM:
         return LARM(self.states, self.initial_state, self.transitions, self.rewards,
                     tuple(final_states), self.instructions, self.lines)
 

@@ -21,6 +21,7 @@ from .diagnostics import Diagnostic, diagnostic
 from .model import ELSE, LARM, is_absorbing
 from .text import SECTIONS
 
+
 @dataclass(frozen=True)
 class Coverage:
     """Labeling functions against the machine's events."""

@@ -1,4 +1,4 @@
-# ruff: noqa: F821 - the labeling sandbox provides `np` (numpy); labeling sources may not import
+
 # Labeling functions for stick_push.rm (Meta-World stick-push-v3): def event(obs, info) -> bool.
 # obs[0:3] hand (end effector; the fingertips are 0.045 m lower), obs[4:7] stick,
 # obs[11:14] box, obs[36:39] goal; info["obj_to_target"] is the box's distance to the goal
