@@ -129,6 +129,10 @@ class _Episode:
     # -- sub-goals
     def near(self, tile: Tile, direction: str | None) -> None:
         offsets = [OFFSETS[direction]] if direction else list(OFFSETS.values())
+        if self.pocket == tile:  # it must be on the grid to be next to the agent
+            self.drop_safely()
+            if self.find(tile) is None:
+                return  # putting it down next to the agent fired the rule already
         at = self.find(tile)
         if at is None:
             raise SolverError(f"the {tile.name} is nowhere")
