@@ -196,10 +196,24 @@ def test_reference_larm_is_final_exactly_when_a_solved_episode_succeeds(task):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", list(load_taskset("xland-zeroshot").tasks[3:]) +
-                         list(load_taskset("xland-1000").tasks[:60:3]), ids=lambda t: t.id)
-def test_more_tasks_solved_episodes_reach_final_exactly_at_success(task):
+@pytest.mark.parametrize("task", list(load_taskset("xland-zeroshot").tasks[3:]),
+                         ids=lambda t: t.id)
+def test_every_held_out_zeroshot_task_has_a_solved_episode_that_ends_final(task):
     test_reference_larm_is_final_exactly_when_a_solved_episode_succeeds(task)
+
+
+@pytest.mark.slow
+def test_xland_1000_sample_solved_episodes_end_final_exactly_at_success():
+    tasks = load_taskset("xland-1000").tasks[:100:4]
+    solved = 0
+    for task in tasks:
+        found = _solved(task)
+        if found is None:  # the script gives up on some layouts: counted below, not hidden
+            continue
+        solved += 1
+        info, finals, terminated = _replay(task, *found)
+        assert terminated and info["success"] and finals[-1] and not any(finals[:-1]), task.id
+    assert solved >= 0.9 * len(tasks)
 
 
 def test_vector_env_matches_one_env_at_a_time_reference_on_the_same_actions():

@@ -113,17 +113,19 @@ class _Episode:
         self.act(PUT_DOWN)
 
     def drop_safely(self) -> None:
-        """Put the pocket's tile on a floor cell with nothing but floor and walls around."""
+        """Put the pocket's tile on a floor cell with only floor around (walls allowed when
+        no such cell is left), so that it fires no rule and every side of it stays free."""
         if self.pocket is None:
             return
         grid, h, w = self.grid, *self.grid.shape[:2]
-        for r in range(1, h - 1):
-            for c in range(1, w - 1):
-                around = [grid[r + dr, c + dc][0] for dr, dc in _STEP]
-                if grid[r, c][0] == _FLOOR and all(k in (_FLOOR, 2) for k in around) and \
-                        (r, c) != self.pos:
-                    self.put_down((r, c))
-                    return
+        for allowed in ((_FLOOR,), (_FLOOR, 2)):
+            for r in range(1, h - 1):
+                for c in range(1, w - 1):
+                    around = [grid[r + dr, c + dc][0] for dr, dc in _STEP]
+                    if grid[r, c][0] == _FLOOR and all(k in allowed for k in around) and \
+                            (r, c) != self.pos:
+                        self.put_down((r, c))
+                        return
         raise SolverError("no free cell to drop the carried object")
 
     # -- sub-goals
