@@ -15,7 +15,7 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import yaml
@@ -100,6 +100,47 @@ class Task:
             return make_metaworld(kwargs.pop("env_name"), **kwargs)
         from harness.envs.xland import XLandEnv
         return XLandEnv(self.ruleset, self.env)
+
+
+    def labeling(self, source: str | None = None, events: Sequence[str] | None = None):
+        """Admitted labeling functions (the reference ones by default) under this family's
+        sandbox policy; any error is a :class:`TaskSetError` naming the task and function."""
+        from harness.larm.diagnostics import has_errors
+        from harness.larm.labeling import METAWORLD, MINIGRID, XLAND, load_labeling
+
+        if source is None or events is None:
+            ref = self.reference()
+            source = ref.labeling_source if source is None else source
+            events = ref.larm.events if events is None else events
+        policy = {"minigrid": MINIGRID, "metaworld": METAWORLD, "xland": XLAND}[self.family]
+        lab = load_labeling(source, events, policy)
+        if has_errors(lab.diagnostics):
+            raise TaskSetError(f"{self.where}: labeling functions: " + "; ".join(
+                f"{d.code}: {d.message}" for d in lab.diagnostics if d.severity == "error"))
+        return lab
+
+    def make_product_env(self, embedder, mode: str = "full", larm: LARM | None = None,
+                         labeling_source: str | None = None, **env_overrides: Any):
+        """The product MDP for this task: its env wrapped with a LARM (the reference one by
+        default, or a generated ``larm`` with its ``labeling_source``), z_u from ``embedder``."""
+        from harness.envs import product
+        from harness.larm.embeddings import instruction_embeddings
+
+        if larm is None:
+            larm = self.reference().larm
+        lab = self.labeling(labeling_source, larm.events)
+        if set(larm.events) - set(lab.names):
+            raise TaskSetError(f"{self.where}: no labeling function for "
+                               f"{', '.join(sorted(set(larm.events) - set(lab.names)))}")
+        from harness.envs.xland import xland_state
+
+        args, success = {
+            "minigrid": (product.unwrapped_env, product.positive_reward_on_termination),
+            "metaworld": (product.obs_and_info, product.info_success),
+            "xland": (xland_state, product.positive_reward_on_termination)}[self.family]
+        return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
+                                   instruction_embeddings(larm, embedder), task_id=self.id,
+                                   mode=mode, label_args=args, success=success)
 
 
 @dataclass(frozen=True)

@@ -221,3 +221,25 @@ def test_corrupt_reference_larm_is_an_error_naming_the_task(tmp_path, content):
         task.reference()
     assert str(path) in str(e.value) and "task t1" in str(e.value)
     assert "reference LARM" in str(e.value)
+
+
+@pytest.mark.parametrize("set_name, task_id", [("minigrid-doorkey", "doorkey-5x5"),
+                                               ("metaworld-5", "pick-place"),
+                                               ("xland-1", None)])
+def test_make_product_env_wraps_each_family_with_its_reference_larm(set_name, task_id, embedder):
+    ts = load_taskset(set_name)
+    task = ts.task(task_id) if task_id else ts.tasks[0]
+    env = task.make_product_env(embedder)
+    obs, info = env.reset(seed=0)
+    assert obs["larm"].shape == (384,) and info["task_id"] == task.id
+    obs, reward, *_, info = env.step(env.action_space.sample())
+    assert info["larm_state"] in task.reference().larm.referenced_states
+    assert reward == pytest.approx(info["reward_env"] + info["reward_rm"])
+
+
+def test_broken_labeling_functions_are_named_by_task(embedder):
+    task = load_taskset("minigrid-doorkey").task("doorkey-5x5")
+    source = task.reference().labeling_source.replace("def has_key(env):",
+                                                      "import os\ndef has_key(env):")
+    with pytest.raises(TaskSetError, match="task doorkey-5x5: labeling functions: .*import"):
+        task.make_product_env(embedder, labeling_source=source)

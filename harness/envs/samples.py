@@ -58,7 +58,6 @@ def _random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
 
 
 def _minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
-    import minigrid
 
     try:
         env = gym.make(env_id, disable_env_checker=True)
@@ -90,7 +89,6 @@ def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:
 
 
 def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
-    import metaworld
 
     try:
         env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
