@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import List, Optional
 
 import typer
 from rich.console import Console

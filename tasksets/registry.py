@@ -265,7 +265,7 @@ def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -
         try:
             from xminigrid.benchmarks import load_benchmark_from_path
             benchmarks[path] = load_benchmark_from_path(path)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - bz2, pickle or key errors in a foreign file
             raise TaskSetError(f"{where}: {path} is not an xminigrid benchmark file "
                                f"({type(e).__name__}: {e})") from None
     b = benchmarks[path]

@@ -59,6 +59,7 @@ class FixedLayout(gym.Wrapper):
 def make_minigrid(env_id: str, layout_seed: int | None = None, **kwargs: Any) -> gym.Env:
     """``gym.make(env_id)`` for a ``MiniGrid-*`` or ``BabyAI-*`` id (no env checker), wrapped in
     :class:`FixedLayout` when ``layout_seed`` is given; ``kwargs`` go to ``gym.make``."""
+    import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
 
     if not env_id.startswith(PREFIXES) or env_id not in gym.registry:
         raise ValueError(f"unknown MiniGrid/BabyAI environment id {env_id!r}: expected a "

@@ -58,6 +58,7 @@ def _random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
 
 
 def _minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
+    import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
 
     try:
         env = gym.make(env_id, disable_env_checker=True)
@@ -89,6 +90,7 @@ def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:
 
 
 def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
+    import metaworld  # noqa: F401 - registers the Meta-World ids
 
     try:
         env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)

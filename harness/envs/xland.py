@@ -72,7 +72,7 @@ def _make(env_id: str, ruleset: Ruleset | None = None):
 
     try:
         env, params = xminigrid.make(env_id)
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - xminigrid raises bare errors for unknown ids
         raise XLandTaskError(f"unknown XLand env id {env_id!r} ({e})") from None
     if ruleset is not None:
         params = params.replace(ruleset=_ruleset_arrays(ruleset))
@@ -142,7 +142,7 @@ def _lift(fn: ast.FunctionDef, tree: ast.Module, module_ns: Callable[[], dict]) 
     key = ast.dump(body) + (ast.dump(tree) if helpers else "")
     if key not in _LIFTED_CODE:
         ns = module_ns()
-        exec(compile(ast.fix_missing_locations(ast.Module(body=[body], type_ignores=[])),
+        exec(compile(ast.fix_missing_locations(ast.Module(body=[body], type_ignores=[])),  # noqa: S102 - checked source
                      "<labeling>", "exec"), ns)
         _LIFTED_CODE[key] = ns.pop("_lifted")
     return _Lifted(key, tuple(lifter.constants), _LIFTED_CODE[key])
@@ -164,7 +164,7 @@ def lift_labeling(source: str, events: Sequence[str], task_id: str) -> list[_Lif
             ns.update(XLAND.namespace())
             kept = [n for n in tree.body if isinstance(n, ast.FunctionDef) and
                     checked.get(n.name) is n or isinstance(n, ast.Assign)]
-            exec(compile(ast.Module(body=kept, type_ignores=[]), "<labeling>", "exec"), ns)
+            exec(compile(ast.Module(body=kept, type_ignores=[]), "<labeling>", "exec"), ns)  # noqa: S102
         return ns
 
     return [_lift(checked[e], tree, module_ns) for e in events]
@@ -196,7 +196,7 @@ class BatchLabeling:
             try:
                 out = jax.eval_shape(fn, state_shape, jax.ShapeDtypeStruct(consts.shape[1:],
                                                                           np.int32))
-            except Exception as e:
+            except Exception as e:  # noqa: BLE001 - model code: any tracing failure
                 raise XLandTaskError(f"{where} cannot be traced by JAX ({type(e).__name__}: "
                                      f"{str(e).splitlines()[0] if str(e) else ''})") from None
             shape = getattr(out, "shape", ())

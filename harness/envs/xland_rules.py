@@ -261,7 +261,7 @@ def read_benchmark(path: str, indices: Iterable[int] | None = None) -> list[Rule
         bench = load_benchmark_from_path(path)
         goals, rules, tiles = (np.asarray(bench.goals), np.asarray(bench.rules),
                                np.asarray(bench.init_tiles))
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - any corruption: bz2, pickle, missing keys
         raise RulesetError(f"{path}: not an xminigrid benchmark file ({type(e).__name__}: "
                            f"{e})") from None
     if goals.ndim != 2 or rules.ndim != 3 or tiles.ndim != 3 or \

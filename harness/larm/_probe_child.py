@@ -85,7 +85,7 @@ def main() -> None:
                 signal.setitimer(signal.ITIMER_REAL, 0)
                 failure = dict(kind="exception", detail=f"RecursionError: {e}",
                                line=_model_line(e.__traceback__))
-            except BaseException as e:
+            except BaseException as e:  # noqa: BLE001 - everything model code can raise
                 signal.setitimer(signal.ITIMER_REAL, 0)
                 failure = dict(kind="exception", detail=f"{type(e).__name__}: {str(e)[:300]}",
                                line=_model_line(e.__traceback__))

@@ -44,7 +44,7 @@ def resolve_model_path(model: str) -> str:
 
     try:
         return snapshot_download(model, local_files_only=True)
-    except Exception:
+    except Exception:  # noqa: BLE001 - not cached, malformed name, ...: one answer for all
         raise EmbedderError(
             f"embedding model {model!r} is neither a local folder nor in the local Hugging Face "
             "cache, and nothing is downloaded at run time: fetch it once on a machine with "

@@ -323,7 +323,7 @@ def _build_namespace(functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
             functions.get(n.name) is n]
     module = ast.Module(body=[n for n in kept if not isinstance(n, ast.Expr)], type_ignores=[])
     ns = policy.namespace()
-    exec(compile(module, "<labeling>", "exec"), ns)
+    exec(compile(module, "<labeling>", "exec"), ns)  # noqa: S102 - checked above
     return ns
 
 
@@ -357,7 +357,7 @@ class LabelingFunctions:
     def __call__(self, name: str, *args: Any) -> bool:
         try:
             value = self.functions[name](*args)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - model code; the caller decides what to do
             raise LabelingRuntimeError(name, e) from e
         if not is_boolean(value, self.policy):
             raise LabelingRuntimeError(name, TypeError(f"returned {type(value).__name__}"))
@@ -395,7 +395,7 @@ def load_labeling(source: str, events: Iterable[str] | None = None,
             checked = {n: f for n, f in checked.items() if n not in failed}
         try:
             ns = _build_namespace(checked, tree, policy)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - e.g. a constant too large to build
             out.append(diagnostic("labeling-forbidden", f"defining the functions failed: {e!r}"))
             ns = {}
         functions = {n: ns[n] for n in checked if n in ns}

@@ -1,3 +1,4 @@
+# ruff: noqa: F821 - the labeling sandbox provides `np` (numpy); labeling sources may not import
 
 # Labeling functions for shelf_place.rm (Meta-World shelf-place-v3): def event(obs, info) -> bool.
 # obs[0:3] hand (end effector; the fingertips are 0.045 m lower), obs[4:7] puck,
