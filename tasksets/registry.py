@@ -132,12 +132,13 @@ class Task:
         if set(larm.events) - set(lab.names):
             raise TaskSetError(f"{self.where}: no labeling function for "
                                f"{', '.join(sorted(set(larm.events) - set(lab.names)))}")
-        from harness.envs.xland import xland_state
-
-        args, success = {
-            "minigrid": (product.unwrapped_env, product.positive_reward_on_termination),
-            "metaworld": (product.obs_and_info, product.info_success),
-            "xland": (xland_state, product.positive_reward_on_termination)}[self.family]
+        if self.family == "xland":  # imported only here: MiniGrid users need no JAX import
+            from harness.envs.xland import xland_state
+            args, success = xland_state, product.positive_reward_on_termination
+        else:
+            args, success = {
+                "minigrid": (product.unwrapped_env, product.positive_reward_on_termination),
+                "metaworld": (product.obs_and_info, product.info_success)}[self.family]
         return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
                                    instruction_embeddings(larm, embedder), task_id=self.id,
                                    mode=mode, label_args=args, success=success)
