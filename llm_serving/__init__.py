@@ -1,2 +1,16 @@
-"""Foundation-model backends behind one interface (vLLM in Ray actors, OpenAI-compatible servers,
-an embedded CPU model). Filled by the FM-serving issue."""
+"""Foundation-model backends behind one interface: vLLM engines in Ray actors, any
+OpenAI-compatible server, an embedded CPU model (llama.cpp), and a replay of recorded answers.
+
+Example:
+    >>> from llm_serving import ReplayBackend, chat
+    >>> backend = ReplayBackend(["NO CHANGES NEEDED"])
+    >>> backend.generate([chat(("user", "Review this."), max_tokens=8)])[0].text
+    'NO CHANGES NEEDED'
+"""
+
+from .base import Backend, Completion, Constraint, FMError, Request, chat
+from .registry import ModelSpec, get_model, load_registry, make_backend
+from .replay import ReplayBackend
+
+__all__ = ["Backend", "Completion", "Constraint", "FMError", "ModelSpec", "ReplayBackend",
+           "Request", "chat", "get_model", "load_registry", "make_backend"]

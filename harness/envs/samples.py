@@ -99,3 +99,21 @@ def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
     # Step infos carry success, near_object, grasp_success, obj_to_target, ...; reset's is empty.
     return _random_walk(env, n, seed, lambda env, obs, info: (obs, dict(info)), max_gap=20,
                         include_reset=False)
+
+
+def task_samples(task, n: int = 16, seed: int = 0) -> list[tuple]:
+    """Labeling inputs for ``task`` (a :class:`tasksets.registry.Task`) from its own env, as
+    the product MDP passes them: ``(env,)`` for MiniGrid, ``(obs, info)`` for Meta-World,
+    ``(state,)`` for XLand (its arrays as numpy, so that the probe child needs no device)."""
+    if task.family == "minigrid":
+        walk = _random_walk(task.make_env(), n - n // 4, seed,
+                            lambda env, obs, info: (env.unwrapped,))
+        return walk + _minigrid_variants(walk, n // 4)
+    if task.family == "metaworld":
+        return _random_walk(task.make_env(seed=seed), n, seed,
+                            lambda env, obs, info: (obs, dict(info)), max_gap=20,
+                            include_reset=False)
+    import jax
+
+    return _random_walk(task.make_env(), n, seed,
+                        lambda env, obs, info: (jax.device_get(env.unwrapped.state),))

@@ -41,6 +41,13 @@ CODES: dict[str, tuple[str, str]] = {
     "labeling-function-without-event": (WARNING, "a labeling function matches no event"),
     "labeling-function-misnamed": (ERROR, "a labeling function's name is close to, but not, "
                                           "the name of an event that has none"),
+    # FM answers (harness.generation.checks)
+    "answer-empty": (ERROR, "the model's answer is empty"),
+    "answer-too-long": (ERROR, "the model's answer is too long to be read"),
+    "answer-no-block": (ERROR, "the answer has no block of the kind asked for"),
+    "answer-truncated": (ERROR, "the answer was cut at the token limit before it was usable"),
+    "labeling-trace-error": (ERROR, "an XLand labeling function cannot be traced by JAX or "
+                                    "does not return one boolean"),
     # the labeling sandbox (harness.larm.labeling)
     "labeling-syntax-error": (ERROR, "the labeling source is not valid Python"),
     "labeling-forbidden": (ERROR, "the labeling source uses something the sandbox forbids"),

@@ -1,0 +1,143 @@
+"""Generation artifacts: one folder per (FM, task) under the run's output folder.
+
+``OUT/<fm>/<task>/`` holds
+
+- ``larm.rm``           the machine in the paper's plaintext format, INSTRUCTIONS block included
+                        (absent when no answer ever parsed)
+- ``labeling.py``       the labeling functions (absent when none were written)
+- ``instructions.json`` state -> instruction
+- ``transcript.jsonl``  every prompt, answer (with token counts and latency), diagnostic,
+                        critic verdict and human comment, in order
+- ``verification.json`` status (verified | invalid | no-larm), the critics' approvals and the
+                        final diagnostics
+- ``manifest.json``     task, task set, FM record (backend, family, size), prompts version,
+                        loop settings and seed, harness version and git commit, timings, tokens
+
+A folder is written under a temporary name and renamed into place with its manifest already
+inside, so a folder with a manifest is complete: an interrupted run leaves no half artifact,
+and a re-run skips exactly the finished tasks. Artifacts are read back as untrusted input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from harness.larm.model import LARM
+from harness.larm.text import LARMParseError, parse_larm, write_larm
+from harness.provenance import provenance
+
+from .loop import TaskResult
+from .prompts import PROMPTS_VERSION
+
+MANIFEST = "manifest.json"
+_SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class ArtifactError(ValueError):
+    """An artifact folder that cannot be read; the message names the file."""
+
+
+def _name(part: str, what: str) -> str:
+    if not _SAFE.match(part) or len(part) > 200:
+        raise ArtifactError(f"{what} {part!r} cannot name a folder (letters, digits, '.', '_', "
+                            "'-' only)")
+    return part
+
+
+def task_dir(out: str, fm: str, task_id: str) -> str:
+    return os.path.join(out, _name(fm, "FM name"), _name(task_id, "task id"))
+
+
+def is_done(out: str, fm: str, task_id: str) -> bool:
+    return os.path.isfile(os.path.join(task_dir(out, fm, task_id), MANIFEST))
+
+
+def _dump(path: str, data: Any) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=1, sort_keys=False, default=str)
+        f.write("\n")
+
+
+def write_result(out: str, fm: str, result: TaskResult, manifest: dict[str, Any]) -> str:
+    """Write one task's artifacts atomically; returns the folder. An unfinished folder of the
+    same task (no manifest) is replaced; a finished one is kept beside as ``.prev-<time>``."""
+    final = task_dir(out, fm, result.task_id)
+    parent = os.path.dirname(final)
+    os.makedirs(parent, exist_ok=True)
+    tmp = os.path.join(parent, f".{result.task_id}.tmp-{os.getpid()}-{time.time_ns()}")
+    os.makedirs(tmp)
+    try:
+        if result.larm is not None:
+            with open(os.path.join(tmp, "larm.rm"), "w", encoding="utf-8") as f:
+                f.write(write_larm(result.larm))
+            _dump(os.path.join(tmp, "instructions.json"), dict(result.larm.instructions))
+        if result.labeling_source is not None:
+            with open(os.path.join(tmp, "labeling.py"), "w", encoding="utf-8") as f:
+                f.write(result.labeling_source)
+        with open(os.path.join(tmp, "transcript.jsonl"), "w", encoding="utf-8") as f:
+            for record in result.transcript:
+                f.write(json.dumps(record, default=str) + "\n")
+        _dump(os.path.join(tmp, "verification.json"), {
+            "status": result.status, "approved": result.approved,
+            "diagnostics": [d.to_dict() for d in result.diagnostics]})
+        prompt_tokens, completion_tokens = result.tokens
+        _dump(os.path.join(tmp, MANIFEST), {
+            "task_id": result.task_id, "status": result.status,
+            "prompts_version": PROMPTS_VERSION, **manifest, **provenance(),
+            "fm_seconds": round(result.fm_seconds, 3),
+            "harness_seconds": round(result.harness_seconds, 3),
+            "prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
+            "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        if os.path.isdir(final):
+            if os.path.isfile(os.path.join(final, MANIFEST)):
+                os.replace(final, f"{final}.prev-{time.strftime('%Y%m%dT%H%M%S')}")
+            else:
+                shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+@dataclass(frozen=True)
+class Artifact:
+    task_id: str
+    status: str
+    larm: LARM | None
+    labeling_source: str | None
+    manifest: dict[str, Any]
+    path: str
+
+
+def read_artifact(out: str, fm: str, task_id: str) -> Artifact:
+    """A finished artifact, checked: its manifest names this task and its LARM parses."""
+    path = task_dir(out, fm, task_id)
+    mpath = os.path.join(path, MANIFEST)
+    try:
+        with open(mpath, encoding="utf-8") as f:
+            manifest = json.load(f)
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: no finished artifact (no {MANIFEST})") from None
+    except (OSError, ValueError) as e:
+        raise ArtifactError(f"{mpath}: unreadable manifest: {e}") from None
+    if not isinstance(manifest, dict) or manifest.get("task_id") != task_id:
+        raise ArtifactError(f"{mpath}: the manifest is not task {task_id}'s")
+    larm = source = None
+    rm_path, lf_path = os.path.join(path, "larm.rm"), os.path.join(path, "labeling.py")
+    if os.path.isfile(rm_path):
+        try:
+            with open(rm_path, encoding="utf-8") as f:
+                larm = parse_larm(f.read(), rm_path)
+        except (OSError, UnicodeDecodeError, LARMParseError) as e:
+            raise ArtifactError(f"{rm_path}: {e}") from None
+    if os.path.isfile(lf_path):
+        with open(lf_path, encoding="utf-8", errors="replace") as f:
+            source = f.read()
+    return Artifact(task_id, str(manifest.get("status")), larm, source, manifest, path)

@@ -1,0 +1,165 @@
+"""The FM backends with real models: the embedded llama.cpp model (SmolLM2-135M-Instruct from
+PyPI), an OpenAI-compatible server that the test starts on 127.0.0.1 and stops, and the loop
+end to end on a MiniGrid and an XLand task."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from harness.generation import prompts
+from harness.generation.artifacts import read_artifact
+from harness.generation.checks import extract_rm
+from harness.generation.loop import GenerationConfig
+from harness.generation.runner import generate
+from harness.larm.verifier import verify
+from llm_serving import Constraint, FMError, chat, get_model, make_backend
+from llm_serving.openai_compat import OpenAIBackend
+from llm_serving.registry import resolve_model_file
+from tasksets.registry import load_taskset
+
+SMOLLM = "smollm2-135m"
+#: Small budgets: the point is the real path, not the tiny model's (poor) machines.
+SMALL = (6, 8, 4, 12)  # RM grammar bounds: a rambling model still closes its machine
+QUICK = GenerationConfig(rounds=1, repairs=0, max_tokens_rm=400, max_tokens_critic=48,
+                         max_tokens_labeling=256, max_tokens_instructions=160, samples=6,
+                         rm_grammar_limits=SMALL)
+
+
+@pytest.fixture(scope="module")
+def embedded():
+    backend = make_backend(get_model(SMOLLM))
+    yield backend
+    backend.close()
+
+
+def test_embedded_model_under_the_rm_grammar_writes_a_parsable_machine(embedded):
+    request = chat(("system", prompts.SYSTEM), ("user", "Write a reward machine: pick up the "
+                                                "key, open the door, reach the goal."),
+                   max_tokens=400, seed=1, n=2, constraint=Constraint("grammar",
+                                                                      prompts.rm_grammar(*SMALL)))
+    [c] = embedded.generate([request])
+    assert len(c.texts) == 2 and c.constrained == "grammar"
+    assert c.prompt_tokens > 20 and 0 < c.completion_tokens <= 2 * 400 and c.latency_s > 0
+    for text in c.texts:
+        larm, _, diags = extract_rm(text)
+        assert larm is not None, (text, diags)  # the grammar ends within the token budget
+
+
+def test_embedded_model_json_schema_and_plain_chat(embedded):
+    schema = json.dumps({"type": "object", "properties": {"verdict": {"enum": ["ok", "fix"]}},
+                         "required": ["verdict"]})
+    plain, constrained = embedded.generate([
+        chat(("user", "Say hello."), max_tokens=16, seed=0),
+        chat(("user", "Is this fine? Answer in JSON."), max_tokens=32, seed=0,
+             constraint=Constraint("json_schema", schema))])
+    assert plain.text.strip() and plain.constrained is None
+    assert json.loads(constrained.text)["verdict"] in ("ok", "fix")
+    # A regex cannot be enforced by llama.cpp: dropped, and the completion says so.
+    [dropped] = embedded.generate([chat(("user", "x"), max_tokens=4,
+                                        constraint=Constraint("regex", "[a-z]+"))])
+    assert dropped.constrained is None
+
+
+def test_embedded_backend_errors_name_the_problem(embedded, tmp_path):
+    with pytest.raises(FMError, match="not a valid GBNF grammar"):
+        embedded.generate([chat(("user", "x"), max_tokens=4,
+                                constraint=Constraint("grammar", "root ::= ("))])
+    with pytest.raises(FMError, match="no GGUF file"):
+        from llm_serving.llamacpp import LlamaCppBackend
+        LlamaCppBackend(str(tmp_path / "missing.gguf"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server():
+    """``python -m llama_cpp.server`` with SmolLM2 on 127.0.0.1, stopped after the module."""
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "llama_cpp.server", "--model",
+         resolve_model_file(get_model(SMOLLM).model), "--host", "127.0.0.1", "--port",
+         str(port), "--n_ctx", "4096", "--use_mmap", "False", "--verbose", "False",
+         "--model_alias", "smollm2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    url = f"http://127.0.0.1:{port}/v1"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1):
+                break
+        except OSError:
+            if proc.poll() is not None:
+                pytest.fail(f"llama_cpp.server exited: {proc.stderr.read().decode()[-2000:]}")
+            time.sleep(0.3)
+    else:
+        proc.kill()
+        pytest.fail("llama_cpp.server did not listen within 60 s")
+    yield url
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+def test_openai_backend_against_a_real_server(server):
+    backend = OpenAIBackend(server, "smollm2", flavour="llama.cpp", concurrency=2)
+    grammar = chat(("user", "A reward machine for: pick up the ball."), max_tokens=400, seed=3,
+                   constraint=Constraint("grammar", prompts.rm_grammar(*SMALL)))
+    plain = chat(("user", "Name one colour."), max_tokens=12, seed=0, n=2)
+    rm, colours = backend.generate([grammar, plain])
+    assert rm.constrained == "grammar" and extract_rm(rm.text)[0] is not None, rm.text
+    assert len(colours.texts) == 2 and all(t.strip() for t in colours.texts)
+    assert rm.prompt_tokens > 0 and rm.completion_tokens > 0 and rm.latency_s > 0
+    backend.close()
+
+
+def test_openai_backend_reports_a_dead_server():
+    port = _free_port()  # nothing listens there
+    backend = OpenAIBackend(f"http://127.0.0.1:{port}/v1", "m", max_retries=0, timeout_s=5)
+    with pytest.raises(FMError, match=rf"127.0.0.1:{port}.*Connection"):
+        backend.generate([chat(("user", "hi"), max_tokens=4)])
+
+
+@pytest.mark.parametrize("taskset", ["minigrid-doorkey", "xland-1"])
+def test_embedded_model_generates_a_larm_end_to_end(taskset, tmp_path):
+    ts = load_taskset(taskset)
+    task = ts.tasks[0]
+    [summary] = generate(ts, [SMOLLM], str(tmp_path), QUICK, workers=0, tasks=[task],
+                         progress=False)
+    assert summary.written == [task.id] and summary.fm_seconds > 0
+    art = read_artifact(str(tmp_path), SMOLLM, task.id)
+    records = [json.loads(line) for line in open(os.path.join(art.path, "transcript.jsonl"))]
+    phases = {r["phase"] for r in records if r["kind"] == "answer"}
+    # Under the grammar the machine parses, so every phase ran; the instructions grammar lists
+    # exactly the machine's states, so every state has one. The critic reads only machines that
+    # passed the automatic critic.
+    assert art.larm is not None and {"rm", "instructions"} <= phases
+    clean = any(r["kind"] == "diagnostics" and r["phase"] == "rm" and
+                not any(i["severity"] == "error" for i in r["items"]) for r in records)
+    assert ("rm-critic" in phases) == clean
+    verification = json.load(open(os.path.join(art.path, "verification.json")))
+    # A state without an instruction (the answer ran out of tokens) is an error, never filled in.
+    missing = {d["data"]["state"] for d in verification["diagnostics"]
+               if d["code"] == "missing-instruction"}
+    assert set(art.larm.instructions) | missing == set(art.larm.referenced_states)
+    assert not set(art.larm.instructions) & missing
+    if art.larm.events:
+        assert "labeling" in phases
+    assert verification["status"] == art.status in ("verified", "invalid")
+    # The recorded verdict agrees with the verifier run on the written files.
+    names = [] if art.labeling_source is None else [
+        line.split("(")[0][4:] for line in art.labeling_source.splitlines()
+        if line.startswith("def ")]
+    errors = [d for d in verify(art.larm, names) if d.severity == "error"]
+    assert (art.status == "verified") <= (errors == [])
+    m = art.manifest
+    assert m["fm"]["family"] == "smollm" and m["prompt_tokens"] > 0 and m["seed"] == 0
