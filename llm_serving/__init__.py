@@ -8,9 +8,9 @@ Example:
     'NO CHANGES NEEDED'
 """
 
-from .base import Backend, Completion, Constraint, FMError, Request, chat
+from .base import Backend, Completion, Constraint, FMError, Request, chat, complete
 from .registry import ModelSpec, get_model, load_registry, make_backend
 from .replay import ReplayBackend
 
 __all__ = ["Backend", "Completion", "Constraint", "FMError", "ModelSpec", "ReplayBackend",
-           "Request", "chat", "get_model", "load_registry", "make_backend"]
+           "Request", "chat", "complete", "get_model", "load_registry", "make_backend"]

@@ -36,15 +36,21 @@ class Constraint:
 
 @dataclass(frozen=True)
 class Request:
-    messages: tuple[dict[str, str], ...]
+    """A chat (``messages``) or, with ``prompt`` set and no messages, a plain completion of
+    that text (for base models, which have no chat template)."""
+
+    messages: tuple[dict[str, str], ...] = ()
     max_tokens: int = 512
     temperature: float = 0.7
     seed: int | None = None
     n: int = 1
     constraint: Constraint | None = None
     stop: tuple[str, ...] = ()
+    prompt: str | None = None
 
     def __post_init__(self) -> None:
+        if (self.prompt is None) == (not self.messages):
+            raise ValueError("a request is either a chat (messages) or a completion (prompt)")
         for i, m in enumerate(self.messages):
             if set(m) != {"role", "content"} or m["role"] not in ("system", "user", "assistant"):
                 raise ValueError(f"message {i}: expected {{'role': system|user|assistant, "
@@ -56,6 +62,11 @@ class Request:
 def chat(*turns: tuple[str, str], **settings) -> Request:
     """``chat(("system", s), ("user", u), max_tokens=256)``: a request from (role, text) pairs."""
     return Request(tuple({"role": r, "content": c} for r, c in turns), **settings)
+
+
+def complete(prompt: str, **settings) -> Request:
+    """``complete("REWARD_MACHINE:\\n", max_tokens=64)``: continue ``prompt`` as plain text."""
+    return Request(prompt=prompt, **settings)
 
 
 @dataclass

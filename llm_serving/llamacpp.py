@@ -71,12 +71,18 @@ class LlamaCppBackend:
                                     if grammar is not None else None)
             with Timer() as t:
                 for i in range(r.n):
-                    answer = self.model.create_chat_completion(
-                        messages=list(r.messages), max_tokens=r.max_tokens,
-                        temperature=r.temperature, grammar=grammar, stop=list(r.stop) or None,
-                        seed=None if r.seed is None else r.seed + i)
+                    settings = dict(max_tokens=r.max_tokens, temperature=r.temperature,
+                                    grammar=grammar, stop=list(r.stop) or None,
+                                    seed=None if r.seed is None else r.seed + i)
+                    if r.prompt is not None:
+                        answer = self.model.create_completion(r.prompt, **settings)
+                        text = answer["choices"][0]["text"]
+                    else:
+                        answer = self.model.create_chat_completion(messages=list(r.messages),
+                                                                   **settings)
+                        text = answer["choices"][0]["message"]["content"]
                     choice = answer["choices"][0]
-                    completion.texts.append(choice["message"]["content"] or "")
+                    completion.texts.append(text or "")
                     completion.finish_reasons.append(choice.get("finish_reason") or "")
                     completion.prompt_tokens += answer["usage"]["prompt_tokens"]
                     completion.completion_tokens += answer["usage"]["completion_tokens"]

@@ -49,17 +49,23 @@ class OpenAIBackend:
         return {"response_format": {"type": "json_object", "schema": json.loads(c.value)}}
 
     def _one(self, request: Request, i: int) -> tuple[str, str, int, int]:
+        settings = dict(model=self.model, max_tokens=request.max_tokens,
+                        temperature=request.temperature,
+                        seed=None if request.seed is None else request.seed + i,
+                        stop=list(request.stop) or None, **self._body(request))
         try:
-            answer = self.client.chat.completions.create(
-                model=self.model, messages=list(request.messages),
-                max_tokens=request.max_tokens, temperature=request.temperature,
-                seed=None if request.seed is None else request.seed + i,
-                stop=list(request.stop) or None, **self._body(request))
+            if request.prompt is not None:
+                answer = self.client.completions.create(prompt=request.prompt, **settings)
+                text = answer.choices[0].text
+            else:
+                answer = self.client.chat.completions.create(messages=list(request.messages),
+                                                             **settings)
+                text = answer.choices[0].message.content
         except self._errors as e:
             raise FMError(f"{self.base_url} ({self.model}): {type(e).__name__}: {e}") from None
         choice = answer.choices[0]
         usage = answer.usage
-        return (choice.message.content or "", choice.finish_reason or "",
+        return (text or "", choice.finish_reason or "",
                 getattr(usage, "prompt_tokens", 0) or 0,
                 getattr(usage, "completion_tokens", 0) or 0)
 

@@ -41,9 +41,9 @@ class VLLMBackend:
         c = r.constraint
         if c is not None:
             from vllm.sampling_params import StructuredOutputsParams
-            structured = StructuredOutputsParams(**{
-                "grammar": {"grammar": c.value}, "regex": {"regex": c.value},
-                "json_schema": {"json": json.loads(c.value)}}[c.kind])
+            value = json.loads(c.value) if c.kind == "json_schema" else c.value
+            key = {"grammar": "grammar", "regex": "regex", "json_schema": "json"}[c.kind]
+            structured = StructuredOutputsParams(**{key: value})
         return self._vllm.SamplingParams(n=r.n, temperature=r.temperature, seed=r.seed,
                                          max_tokens=r.max_tokens, stop=list(r.stop) or None,
                                          structured_outputs=structured)
@@ -51,10 +51,22 @@ class VLLMBackend:
     def generate(self, requests: Sequence[Request]) -> list[Completion]:
         if not requests:
             return []
+        chats = [i for i, r in enumerate(requests) if r.prompt is None]
+        plain = [i for i, r in enumerate(requests) if r.prompt is not None]
+        outputs: list = [None] * len(requests)
         with Timer() as t:
-            outputs = self.engine.chat([list(r.messages) for r in requests],
-                                       [self._params(r) for r in requests], use_tqdm=False,
-                                       chat_template=self.chat_template)
+            if chats:
+                done = self.engine.chat([list(requests[i].messages) for i in chats],
+                                        [self._params(requests[i]) for i in chats],
+                                        use_tqdm=False, chat_template=self.chat_template)
+                for i, out in zip(chats, done):
+                    outputs[i] = out
+            if plain:
+                done = self.engine.generate([requests[i].prompt for i in plain],
+                                            [self._params(requests[i]) for i in plain],
+                                            use_tqdm=False)
+                for i, out in zip(plain, done):
+                    outputs[i] = out
         # One batched call: the wall time is shared out by completion tokens.
         tokens = [sum(len(o.token_ids) for o in out.outputs) for out in outputs]
         total = max(1, sum(tokens))

@@ -34,3 +34,13 @@ def test_env_step_benchmark_prints_json_last():
     assert result["xland_envs"] == 8
     assert result["minigrid_time_ratio_wrapped_over_bare"] > 0
     assert result["xland_throughput_ratio_wrapped_over_bare"] > 0
+
+
+def test_generation_benchmark_prints_json_last():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/generation.py"), "--tasks",
+                           "1", "--rounds", "1", "--repairs", "0", "--max-tokens", "48"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["tasks"] == 1 and result["fm_s"] > 0 and 0 <= result["harness_share"] < 1
+    assert result["larms_per_minute"] > 0

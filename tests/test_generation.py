@@ -31,6 +31,9 @@ from harness.larm.verifier import verify
 from llm_serving import FMError, ReplayBackend, get_model
 from tasksets.registry import load_taskset
 
+#: Diagnostic codes this file (and test_llm_serving's truncation test) triggers for real.
+CODES_EXERCISED = {"answer-empty", "answer-too-long", "answer-no-block", "answer-truncated",
+                   "labeling-trace-error"}
 DOORKEY = load_taskset("minigrid-doorkey")
 TASK = DOORKEY.tasks[0]
 REF = TASK.reference()
@@ -81,6 +84,23 @@ def test_extract_python_joins_blocks_and_rejects_prose():
     assert diags == [] and "def a" in source and "def b" in source
     assert extract_python("def a(env):\n    return True\n")[0] is not None
     assert [d.code for d in extract_python("no code here, sorry")[1]] == ["answer-no-block"]
+
+
+def test_xland_functions_that_run_eagerly_but_cannot_be_traced_are_reported():
+    from harness.envs.samples import task_samples
+    from harness.generation.checks import check_labeling
+
+    task = load_taskset("xland-1").tasks[0]
+    ref = task.reference()
+    event = ref.larm.events[0]
+    python_if = ref.labeling_source + f"\n\ndef {event}(state):\n    if state.step_num > 3:\n" \
+        "        return jnp.array(True)\n    return jnp.array(False)\n"
+    clean = check_labeling(task, ref.larm, ref.labeling_source, task_samples(task, 4))
+    assert [d for d in clean if d.severity == "error"] == []
+    diags = check_labeling(task, ref.larm, python_if.replace(
+        f"def {event}(state):", f"def old_{event}(state):", 1), task_samples(task, 4))
+    trace = [d for d in diags if d.code == "labeling-trace-error"]
+    assert trace and event in trace[0].message
 
 
 def test_extract_instructions_tolerates_bullets_and_names_the_missing():

@@ -19,7 +19,7 @@ from harness.generation.checks import extract_rm
 from harness.generation.loop import GenerationConfig
 from harness.generation.runner import generate
 from harness.larm.verifier import verify
-from llm_serving import Constraint, FMError, chat, get_model, make_backend
+from llm_serving import Constraint, FMError, chat, complete, get_model, make_backend
 from llm_serving.openai_compat import OpenAIBackend
 from llm_serving.registry import resolve_model_file
 from tasksets.registry import load_taskset
@@ -61,10 +61,30 @@ def test_embedded_model_json_schema_and_plain_chat(embedded):
              constraint=Constraint("json_schema", schema))])
     assert plain.text.strip() and plain.constrained is None
     assert json.loads(constrained.text)["verdict"] in ("ok", "fix")
+    # A plain completion (base models have no chat template), here under a grammar too.
+    [cont] = embedded.generate([complete("STATES: u0, u1\nINITIAL_STATE:", max_tokens=8,
+                                         seed=0, constraint=Constraint("grammar",
+                                                                       'root ::= " u" [0-9]'))])
+    assert cont.text in (" u0", " u1", " u2", " u3", " u4", " u5", " u6", " u7", " u8", " u9")
+    with pytest.raises(ValueError, match="either a chat"):
+        complete("x", messages=({"role": "user", "content": "y"},))
     # A regex cannot be enforced by llama.cpp: dropped, and the completion says so.
     [dropped] = embedded.generate([chat(("user", "x"), max_tokens=4,
                                         constraint=Constraint("regex", "[a-z]+"))])
     assert dropped.constrained is None
+
+
+def test_an_answer_cut_at_the_token_limit_is_fed_back_as_truncated(embedded):
+    from harness.generation.loop import generate_tasks
+
+    task = load_taskset("minigrid-doorkey").tasks[0]
+    cfg = GenerationConfig(rounds=1, repairs=1, max_tokens_rm=12, max_tokens_instructions=8)
+    result = generate_tasks([task], embedded, cfg)[task.id]
+    first = next(r for r in result.transcript if r["kind"] == "diagnostics")
+    assert "answer-truncated" in [i["code"] for i in first["items"]]
+    retry = [r for r in result.transcript if r["kind"] == "prompt" and r["phase"] == "rm"][1]
+    assert "12-token limit" in retry["messages"][-1]["content"]
+    assert result.status == "no-larm"
 
 
 def test_embedded_backend_errors_name_the_problem(embedded, tmp_path):
@@ -115,7 +135,9 @@ def test_openai_backend_against_a_real_server(server):
     grammar = chat(("user", "A reward machine for: pick up the ball."), max_tokens=400, seed=3,
                    constraint=Constraint("grammar", prompts.rm_grammar(*SMALL)))
     plain = chat(("user", "Name one colour."), max_tokens=12, seed=0, n=2)
-    rm, colours = backend.generate([grammar, plain])
+    rm, colours, cont = backend.generate([grammar, plain, complete("Roses are red, violets "
+                                                                   "are", max_tokens=6)])
+    assert cont.text.strip() and cont.completion_tokens > 0
     assert rm.constrained == "grammar" and extract_rm(rm.text)[0] is not None, rm.text
     assert len(colours.texts) == 2 and all(t.strip() for t in colours.texts)
     assert rm.prompt_tokens > 0 and rm.completion_tokens > 0 and rm.latency_s > 0
@@ -163,3 +185,19 @@ def test_embedded_model_generates_a_larm_end_to_end(taskset, tmp_path):
     assert (art.status == "verified") <= (errors == [])
     m = art.manifest
     assert m["fm"]["family"] == "smollm" and m["prompt_tokens"] > 0 and m["seed"] == 0
+
+
+def test_openai_backend_speaks_each_servers_constraint_dialect():
+    grammar, schema = Constraint("grammar", "root ::= \"a\""), Constraint("json_schema", "{}")
+    vllm = OpenAIBackend("http://127.0.0.1:9/v1", "m", flavour="vllm")
+    assert vllm._body(chat(("user", "x"), constraint=grammar)) == {
+        "extra_body": {"structured_outputs": {"grammar": 'root ::= "a"'}}}
+    assert vllm._body(chat(("user", "x"), constraint=Constraint("regex", "a+"))) == {
+        "extra_body": {"structured_outputs": {"regex": "a+"}}}
+    llama = OpenAIBackend("http://127.0.0.1:9/v1", "m", flavour="llama.cpp")
+    assert llama._body(chat(("user", "x"), constraint=schema)) == {
+        "response_format": {"type": "json_object", "schema": {}}}
+    plain = OpenAIBackend("http://127.0.0.1:9/v1", "m")
+    assert plain._body(chat(("user", "x"), constraint=grammar)) == {}
+    with pytest.raises(FMError, match="unknown server flavour"):
+        OpenAIBackend("http://127.0.0.1:9/v1", "m", flavour="tgi")

@@ -75,8 +75,15 @@ def _make(env_id: str, ruleset: Ruleset | None = None):
     except Exception as e:  # noqa: BLE001 - xminigrid raises bare errors for unknown ids
         raise XLandTaskError(f"unknown XLand env id {env_id!r} ({e})") from None
     if ruleset is not None:
-        params = params.replace(ruleset=_ruleset_arrays(ruleset))
+        # Pad to a bucket of 16 (padding rules and tiles are no-ops), so that rulesets of
+        # different sizes share one compiled reset/step instead of one compile each.
+        params = params.replace(ruleset=_ruleset_arrays(
+            ruleset, _bucket(len(ruleset.rules)), _bucket(len(ruleset.init_tiles))))
     return env, params
+
+
+def _bucket(n: int, size: int = 16) -> int:
+    return size * max(1, -(-n // size))
 
 
 def _ruleset_arrays(ruleset: Ruleset, n_rules: int | None = None, n_tiles: int | None = None):

@@ -35,6 +35,7 @@ class RunSummary:
     written: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)  # task -> why (nothing written)
+    retried: int = 0  # batches run again after their worker died or their backend failed
     statuses: collections.Counter = field(default_factory=collections.Counter)
     fm_seconds: float = 0.0
     harness_seconds: float = 0.0
@@ -85,9 +86,10 @@ def _init_ray(address: str | None) -> None:
 def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: int,
              on_done: Callable[[TaskResult], None], batch_size: int = 4, max_tries: int = 3,
              address: str | None = None, on_start: Callable[[list], None] | None = None
-             ) -> dict[str, str]:
-    """Run ``tasks`` on ``workers`` actors; returns {task id: why} for batches given up on.
-    ``on_start(actors)`` is called once the actors are up (tests kill one)."""
+             ) -> tuple[dict[str, str], int]:
+    """Run ``tasks`` on ``workers`` actors; returns ({task id: why} for the batches given up
+    on, how many batches were retried). ``on_start(actors)`` is called once the actors are up
+    (a test kills one)."""
     import ray
     from ray.exceptions import RayActorError, RayTaskError
 
@@ -105,14 +107,15 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
     # Fail early and clearly when the backend cannot start (missing model, no vLLM, ...).
     try:
         ray.get([a.pid.remote() for a in actors])
-    except RayTaskError as e:
+    except (RayTaskError, RayActorError) as e:
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
         raise FMError(f"{spec.name}: the generation workers did not start: "
-                      f"{e.cause if e.cause is not None else e}") from None
+                      f"{lines[-1] if lines else type(e).__name__}") from None
     if on_start:
         on_start(actors)
     queue = collections.deque((tuple(tasks[i:i + batch_size]), 1)
                               for i in range(0, len(tasks), batch_size))
-    idle, inflight, failed = list(actors), {}, {}
+    idle, inflight, failed, retried = list(actors), {}, {}, 0
     while queue or inflight:
         while queue and idle:
             batch, tries = queue.popleft()
@@ -130,6 +133,7 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
             idle.append(actor)
             if tries < max_tries:
                 queue.append((batch, tries + 1))
+                retried += 1
             else:
                 failed.update({t.id: f"gave up after {tries} tries: {why}" for t in batch})
             continue
@@ -138,7 +142,7 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
             on_done(result)
     for actor in actors + idle:
         ray.kill(actor, no_restart=True)
-    return failed
+    return failed, retried
 
 
 def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = GenerationConfig(),
@@ -191,8 +195,9 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
                 finally:
                     backend.close()
             elif todo_tasks:
-                summary.failed = run_pool(spec, todo_tasks, cfg, workers, on_done, batch_size,
-                                          address=address, on_start=on_start)
+                summary.failed, summary.retried = run_pool(
+                    spec, todo_tasks, cfg, workers, on_done, batch_size, address=address,
+                    on_start=on_start)
         summary.wall_seconds = time.perf_counter() - start
         summaries.append(summary)
     return summaries

@@ -1,0 +1,104 @@
+"""Where a generated LARM's time goes: the model vs the harness around it.
+
+    python benchmarks/generation.py [--taskset xland-10] [--fm smollm2-135m] [--tasks 10]
+                                    [--rounds 1] [--repairs 1] [--max-tokens 256]
+
+Runs the generation loop in this process (no Ray) with the embedded model and measures, per
+task, the seconds inside the backend's ``generate`` (prompt processing and decoding) and the
+seconds in the loop itself: building prompts, parsing and verifying answers, collecting probe
+states, probing labeling functions in their child processes, tracing XLand functions, and
+writing the artifacts. Both are timed in the same process on the same tasks, so the share is a
+ratio of two measurements of one run. Target: the harness's share below 5% of the total.
+Also LARMs per minute (wall clock, artifacts written). The last line is one JSON object.
+
+The first XLand task also pays for compiling the env's step (once per process); the share is
+reported with and without that first task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--taskset", default="xland-10")
+    p.add_argument("--fm", default="smollm2-135m")
+    p.add_argument("--tasks", type=int, default=10)
+    p.add_argument("--rounds", type=int, default=1)
+    p.add_argument("--repairs", type=int, default=1)
+    p.add_argument("--max-tokens", type=int, default=256)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+
+    from rich.progress import track
+
+    from harness.generation.artifacts import write_result
+    from harness.generation.loop import GenerationConfig, generate_tasks
+    from llm_serving import get_model, make_backend
+    from tasksets.registry import load_taskset
+
+    ts = load_taskset(args.taskset)
+    tasks = list(ts.tasks[:args.tasks])
+    cfg = GenerationConfig(rounds=args.rounds, repairs=args.repairs, seed=args.seed,
+                           **{k: args.max_tokens for k in (
+                               "max_tokens_rm", "max_tokens_critic", "max_tokens_labeling",
+                               "max_tokens_instructions")},
+                           rm_grammar_limits=(8, 12, 8, 24))
+    spec = get_model(args.fm)
+    backend = make_backend(spec, args.seed)
+    out = tempfile.mkdtemp(prefix="bench-generation-")
+    rows = []
+    start = time.perf_counter()
+    try:
+        for task in track(tasks, description=f"{args.fm} on {args.taskset}"):
+            t0 = time.perf_counter()
+            result = generate_tasks([task], backend, cfg)[task.id]
+            w0 = time.perf_counter()
+            write_result(out, args.fm, result, {"taskset": ts.name, "benchmark": True})
+            write_s = time.perf_counter() - w0
+            answers = [r for r in result.transcript if r["kind"] == "answer"]
+            rows.append({"task": task.id, "status": result.status,
+                         "fm_s": round(result.fm_seconds, 3),
+                         "harness_s": round(result.harness_seconds + write_s, 3),
+                         "wall_s": round(time.perf_counter() - t0, 3),
+                         "requests": len(answers),
+                         "completion_tokens": sum(r["completion_tokens"] for r in answers)})
+    finally:
+        backend.close()
+        shutil.rmtree(out, ignore_errors=True)
+    wall = time.perf_counter() - start
+
+    def share(rs):
+        fm, harness = sum(r["fm_s"] for r in rs), sum(r["harness_s"] for r in rs)
+        return round(harness / (fm + harness), 4) if fm + harness else None
+
+    for r in rows:
+        print(f"{r['task']:24s} {r['status']:9s} fm {r['fm_s']:7.2f} s  harness "
+              f"{r['harness_s']:6.2f} s  {r['requests']} requests  "
+              f"{r['completion_tokens']} tokens")
+    summary = {
+        "benchmark": "generation", "taskset": args.taskset, "fm": args.fm,
+        "tasks": len(rows), "config": cfg.record(), "wall_s": round(wall, 2),
+        "larms_per_minute": round(60 * len(rows) / wall, 3),
+        "harness_share": share(rows), "harness_share_after_first": share(rows[1:]),
+        "target_harness_share": 0.05,
+        "fm_s": round(sum(r["fm_s"] for r in rows), 2),
+        "harness_s": round(sum(r["harness_s"] for r in rows), 2),
+        "statuses": {s: sum(r["status"] == s for r in rows) for s in {r["status"] for r in rows}},
+        "rows": rows,
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
