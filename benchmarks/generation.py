@@ -12,7 +12,10 @@ ratio of two measurements of one run. Target: the harness's share below 5% of th
 Also LARMs per minute (wall clock, artifacts written). The last line is one JSON object.
 
 The first XLand task also pays for compiling the env's step (once per process); the share is
-reported with and without that first task.
+reported with and without that first task. A tiny model's labeling answers rarely get as far
+as the probe, so the probe's own cost is measured too: the reference labeling functions of the
+first task probed on a cold child (a fresh process importing JAX) and on the spare child that
+the previous probe started ahead.
 """
 
 from __future__ import annotations
@@ -77,6 +80,7 @@ def main() -> None:
         backend.close()
         shutil.rmtree(out, ignore_errors=True)
     wall = time.perf_counter() - start
+    probe_cold, probe_warm = _probe_costs(tasks[0])
 
     def share(rs):
         fm, harness = sum(r["fm_s"] for r in rs), sum(r["harness_s"] for r in rs)
@@ -94,10 +98,29 @@ def main() -> None:
         "target_harness_share": 0.05,
         "fm_s": round(sum(r["fm_s"] for r in rows), 2),
         "harness_s": round(sum(r["harness_s"] for r in rows), 2),
+        "probe_cold_s": probe_cold, "probe_warm_s": probe_warm,
         "statuses": {s: sum(r["status"] == s for r in rows) for s in {r["status"] for r in rows}},
         "rows": rows,
     }
     print(json.dumps(summary))
+
+
+def _probe_costs(task) -> tuple[float, float]:
+    from harness.envs.samples import task_samples
+    from harness.generation.checks import POLICIES
+    from harness.larm import labeling
+
+    ref = task.reference()
+    samples = task_samples(task, 16)
+    labeling._close_spares()  # the first probe starts from nothing
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        labeling.load_labeling(ref.labeling_source, ref.larm.events, POLICIES[task.family],
+                               samples=samples)
+        times.append(round(time.perf_counter() - t0, 3))
+        time.sleep(5)  # the model's turn: the spare child imports meanwhile
+    return times[0], times[1]
 
 
 if __name__ == "__main__":

@@ -253,3 +253,23 @@ def test_metaworld_functions_take_obs_and_info_from_real_steps():
     raw = load_labeling("def success(obs, info):\n    return info['success']\n", ["success"],
                         METAWORLD, samples)
     assert [d.code for d in raw.diagnostics] == ["labeling-probe-non-bool"]
+
+
+def test_each_probe_uses_a_child_started_ahead_and_leaves_a_fresh_spare(samples, tmp_path):
+    from harness.larm import labeling
+
+    load_labeling(fn("return env.width > 0"), ["event"], samples=samples, workdir=str(tmp_path))
+    key = ((), str(tmp_path))
+    spare = labeling._SPARES[key]
+    assert spare.proc.poll() is None  # waiting, imports done ahead of the next probe
+    lab = load_labeling(fn("return env.carrying is None"), ["event"], samples=samples,
+                        workdir=str(tmp_path))
+    assert lab.names == ("event",)
+    assert spare.proc.poll() is not None and not os.path.exists(spare.cwd)  # used, cleaned up
+    assert labeling._SPARES[key] is not spare and labeling._SPARES[key].proc.poll() is None
+    # A spare that died while waiting is replaced, not used.
+    labeling._SPARES[key].proc.kill()
+    labeling._SPARES[key].proc.wait()
+    lab = load_labeling(fn("return True"), ["event"], samples=samples, workdir=str(tmp_path))
+    assert lab.names == ("event",) and [d.code for d in lab.diagnostics] == [
+        "labeling-probe-constant"]

@@ -1,5 +1,6 @@
 """The probe's child process (see :func:`harness.larm.labeling.probe`); not for direct use.
 
+argv: modules to import before reading stdin (the policy's numeric modules).
 stdin: a pickled list of function names, a newline, then the pickled payload (from the parent,
 trusted). stdout: one JSON object per line, ``{"start": name}`` before each function, then
 ``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are set before any
@@ -46,6 +47,12 @@ def _model_line(tb) -> int | None:
 
 
 def main() -> None:
+    # Modules named on the command line are imported before the job arrives: a spare child
+    # waits with them loaded (harness.larm.labeling._WarmChild).
+    import importlib
+    for module in sys.argv[1:]:
+        importlib.import_module(module)
+    from harness.larm import labeling  # noqa: F401 - warm too
     names, payload = _split(sys.stdin.buffer.read())
     job = pickle.loads(payload)
     from harness.larm.labeling import _build_namespace, check_source, is_boolean

@@ -29,11 +29,13 @@ Warning:
 from __future__ import annotations
 
 import ast
+import atexit
 import builtins
 import importlib
 import json
 import os
 import pickle
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -113,6 +115,7 @@ class SandboxPolicy:
     arity: int = 1
     modules: tuple[tuple[str, str], ...] = ()
     allow_bool_arrays: bool = False  # 0-d boolean arrays count as booleans (JAX predicates)
+    preload: tuple[str, ...] = ()  # modules a spare probe child imports ahead (sample types)
 
     def namespace(self) -> dict[str, Any]:
         safe = {n: getattr(builtins, n) for n in SAFE_BUILTINS if hasattr(builtins, n)}
@@ -127,7 +130,8 @@ MINIGRID = SandboxPolicy(arity=1)
 #: Meta-World: ``def event(obs, info) -> bool``.
 METAWORLD = SandboxPolicy(arity=2, modules=(("np", "numpy"),))
 #: XLand-MiniGrid: ``def event(state) -> bool array``, traced by jax.
-XLAND = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True)
+XLAND = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True,
+                      preload=("xminigrid.types",))
 
 
 def check_source(source: str, policy: SandboxPolicy = MINIGRID
@@ -416,55 +420,99 @@ def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
     failed: set[str] = set()
     out: list[Diagnostic] = []
     pending = list(names)
-    with tempfile.TemporaryDirectory(prefix="larm-probe-", dir=workdir) as cwd:
-        while pending:
-            records, running, crash = _run_child(payload, pending, limits, cwd)
-            for rec in records:
-                if rec.get("done"):
-                    name = rec["done"]
-                    if rec.get("constant") is not None and len(samples) > 1:
-                        out.append(diagnostic("labeling-probe-constant", f"{name} returned "
-                                              f"{rec['constant']} on all {len(samples)} "
-                                              "samples", function=name))
-                    pending.remove(name)
-                elif rec.get("fail"):
-                    name = rec["fail"]
-                    failed.add(name)
-                    pending.remove(name)
-                    out.append(diagnostic(f"labeling-probe-{rec['kind']}", f"{name} on sample "
-                                          f"{rec['sample']}: {rec['detail']}", rec.get("line"),
-                                          function=name, sample=rec["sample"]))
-            if running is not None and running in pending:
-                failed.add(running)
-                pending.remove(running)
-                kind = "timeout" if crash == "timeout" else "crash"
-                why = "ran past its time limit" if kind == "timeout" else crash
-                out.append(diagnostic(f"labeling-probe-{kind}", f"{running}: the probe process "
-                                      f"{why}", function=running))
-            elif crash and pending:  # died before starting any function: inputs unusable
-                for name in pending:
-                    failed.add(name)
-                    out.append(diagnostic("labeling-probe-crash", f"{name}: the probe process "
-                                          f"could not run ({crash})", function=name))
-                pending = []
+    while pending:
+        records, running, crash = _run_child(payload, pending, limits, policy, workdir)
+        for rec in records:
+            if rec.get("done"):
+                name = rec["done"]
+                if rec.get("constant") is not None and len(samples) > 1:
+                    out.append(diagnostic("labeling-probe-constant", f"{name} returned "
+                                          f"{rec['constant']} on all {len(samples)} "
+                                          "samples", function=name))
+                pending.remove(name)
+            elif rec.get("fail"):
+                name = rec["fail"]
+                failed.add(name)
+                pending.remove(name)
+                out.append(diagnostic(f"labeling-probe-{rec['kind']}", f"{name} on sample "
+                                      f"{rec['sample']}: {rec['detail']}", rec.get("line"),
+                                      function=name, sample=rec["sample"]))
+        if running is not None and running in pending:
+            failed.add(running)
+            pending.remove(running)
+            kind = "timeout" if crash == "timeout" else "crash"
+            why = "ran past its time limit" if kind == "timeout" else crash
+            out.append(diagnostic(f"labeling-probe-{kind}", f"{running}: the probe process "
+                                  f"{why}", function=running))
+        elif crash and pending:  # died before starting any function: inputs unusable
+            for name in pending:
+                failed.add(name)
+                out.append(diagnostic("labeling-probe-crash", f"{name}: the probe process "
+                                      f"could not run ({crash})", function=name))
+            pending = []
     return failed, out
 
 
-def _run_child(payload: bytes, names: list[str], limits: ProbeLimits, cwd: str):
+class _WarmChild:
+    """A probe child started ahead of need: it has imported its policy's modules (JAX takes
+    about 2 s) and waits on stdin. Each probe takes the spare and starts the next one, so the
+    import overlaps with the work in between (the model's next answer)."""
+
+    def __init__(self, preload: tuple[str, ...], workdir: str | None):
+        self.cwd = tempfile.mkdtemp(prefix="larm-probe-", dir=workdir)
+        env = {"PATH": os.environ.get("PATH", ""), "HOME": self.cwd, "TMPDIR": self.cwd,
+               "PYTHONPATH": os.pathsep.join([_PACKAGE_ROOT, *(p for p in sys.path if p)]),
+               "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+               "JAX_PLATFORMS": "cpu", "PYTHONDONTWRITEBYTECODE": "1"}
+        self.proc = subprocess.Popen([sys.executable, "-m", "harness.larm._probe_child",
+                                      *preload], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, cwd=self.cwd, env=env)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        shutil.rmtree(self.cwd, ignore_errors=True)
+
+
+_SPARES: dict[tuple, _WarmChild] = {}
+
+
+@atexit.register
+def _close_spares() -> None:
+    for child in _SPARES.values():
+        child.close()
+    _SPARES.clear()
+
+
+def _take_child(policy: SandboxPolicy, workdir: str | None) -> _WarmChild:
+    """The waiting child for this policy (or a new one), and a new spare in its place."""
+    preload = tuple(module for _, module in policy.modules) + policy.preload
+    key = (preload, workdir)
+    child = _SPARES.pop(key, None)
+    if child is None or child.proc.poll() is not None:
+        if child is not None:
+            child.close()
+        child = _WarmChild(preload, workdir)
+    _SPARES[key] = _WarmChild(preload, workdir)
+    return child
+
+
+def _run_child(payload: bytes, names: list[str], limits: ProbeLimits, policy: SandboxPolicy,
+               workdir: str | None):
     """One child; returns (records, the function running when it died or None, why)."""
-    env = {"PATH": os.environ.get("PATH", ""), "HOME": cwd, "TMPDIR": cwd,
-           "PYTHONPATH": os.pathsep.join([_PACKAGE_ROOT, *(p for p in sys.path if p)]),
-           "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-           "JAX_PLATFORMS": "cpu", "PYTHONDONTWRITEBYTECODE": "1"}
     message = pickle.dumps(names) + b"\n" + payload
+    child = _take_child(policy, workdir)
     try:
-        proc = subprocess.run([sys.executable, "-m", "harness.larm._probe_child"], input=message,
-                              capture_output=True, cwd=cwd, env=env,
-                              timeout=limits.total_seconds)
-        stdout, crash = proc.stdout, (None if proc.returncode == 0 else
-                                      _describe_exit(proc.returncode, proc.stderr))
-    except subprocess.TimeoutExpired as e:
-        stdout, crash = e.stdout or b"", "timeout"
+        stdout, stderr = child.proc.communicate(message, timeout=limits.total_seconds)
+        code = child.proc.returncode
+        crash = None if code == 0 else _describe_exit(code, stderr)
+    except subprocess.TimeoutExpired:
+        child.proc.kill()
+        stdout, _ = child.proc.communicate()
+        crash = "timeout"
+    finally:
+        child.close()
     records, running = [], None
     for line in stdout.decode("utf-8", "replace").splitlines():
         try:
