@@ -1,0 +1,32 @@
+"""RLlib catalogs that give the default DQN / PPO modules the product encoder.
+
+``RLModuleSpec(module_class=DefaultDQNTorchRLModule, catalog_class=ProductDQNCatalog,
+model_config={"fusion": "film", ...})``: dueling and distributional heads (DQN) or the
+actor-critic heads (PPO) stay RLlib's; the encoder reads ``Dict(obs, larm)``. Other spaces fall
+through to RLlib's own choice.
+"""
+
+from __future__ import annotations
+
+from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
+from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
+
+from .encoders import ProductEncoderConfig, is_product_space
+
+
+class _ProductEncoder:
+    @classmethod
+    def _get_encoder_config(cls, observation_space, model_config_dict, action_space=None):
+        if is_product_space(observation_space):
+            return ProductEncoderConfig.for_space(
+                observation_space, fusion=model_config_dict.get("fusion", "concat"),
+                latent_dim=int(model_config_dict.get("latent_dim", 256)))
+        return super()._get_encoder_config(observation_space, model_config_dict, action_space)
+
+
+class ProductDQNCatalog(_ProductEncoder, DQNCatalog):
+    pass
+
+
+class ProductPPOCatalog(_ProductEncoder, PPOCatalog):
+    pass

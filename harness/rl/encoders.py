@@ -1,0 +1,141 @@
+"""Encoders for the product-MDP observation ``Dict(obs=..., larm=z_u)``, as RLlib encoders.
+
+RLlib's default modules (DQN with dueling and distributional heads, PPO's actor-critic) keep
+their heads; only the encoder is ours, plugged in through a catalog (:mod:`harness.rl.catalogs`)
+because RLlib has no default encoder for a Dict observation. One encoder per env family:
+
+- ``image``: MiniGrid's symbolic 7x7x3 view, the torch-ac CNN (the paper's DQN network);
+- ``tiles``: XLand's 5x5x2 (tile, colour) view, an embedding per channel then a small CNN;
+- ``vector``: Meta-World's 39 floats, an MLP.
+
+z_u is fused with the observation's features by concatenation (default) or FiLM (z_u scales
+and shifts the features). The ablation variants need nothing here: the product wrapper zeroes
+z_u (``no-embedding``, ``baseline``) and the module sees exactly that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import torch
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.models.base import ENCODER_OUT, Encoder
+from ray.rllib.core.models.configs import ModelConfig
+from ray.rllib.core.models.torch.base import TorchModel
+from torch import nn
+
+FUSIONS = ("concat", "film")
+N_TILES, N_COLOURS = 13, 12  # xminigrid's tile and colour vocabularies
+
+
+def obs_kind(space: gym.Space) -> str:
+    """The encoder an env observation space needs; a clear error for others."""
+    shape = getattr(space, "shape", None)
+    if isinstance(space, gym.spaces.Box) and shape is not None:
+        if len(shape) == 3 and shape[-1] == 3:
+            return "image"
+        if len(shape) == 3 and shape[-1] == 2:
+            return "tiles"
+        if len(shape) == 1:
+            return "vector"
+    raise ValueError(f"no encoder for the env observation space {space}: expected a MiniGrid "
+                     "image (H, W, 3), an XLand view (H, W, 2) or a vector (D,)")
+
+
+def is_product_space(space: gym.Space) -> bool:
+    return isinstance(space, gym.spaces.Dict) and set(space.spaces) == {"obs", "larm"}
+
+
+@dataclass
+class ProductEncoderConfig(ModelConfig):
+    obs_shape: tuple[int, ...] = ()
+    kind: str = "vector"
+    larm_dim: int = 384
+    fusion: str = "concat"
+    latent_dim: int = 256
+
+    @property
+    def output_dims(self) -> tuple[int, ...]:
+        return (self.latent_dim,)
+
+    def build(self, framework: str = "torch") -> "ProductEncoder":
+        if framework != "torch":
+            raise ValueError(f"the product encoder is torch only, not {framework}")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
+        return ProductEncoder(self)
+
+    @classmethod
+    def for_space(cls, space: gym.spaces.Dict, fusion: str = "concat",
+                  latent_dim: int = 256) -> "ProductEncoderConfig":
+        obs = space["obs"]
+        return cls(obs_shape=tuple(obs.shape), kind=obs_kind(obs),
+                   larm_dim=int(space["larm"].shape[0]), fusion=fusion, latent_dim=latent_dim)
+
+
+def _observation_net(cfg: ProductEncoderConfig) -> tuple[nn.Module, int]:
+    if cfg.kind == "image":
+        h, w, c = cfg.obs_shape
+        net = nn.Sequential(nn.Conv2d(c, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
+                            nn.Conv2d(16, 32, 2), nn.ReLU(), nn.Conv2d(32, 64, 2), nn.ReLU(),
+                            nn.Flatten())
+        with torch.no_grad():
+            width = net(torch.zeros(1, c, h, w)).shape[1]
+        return net, width
+    if cfg.kind == "tiles":
+        h, w, _ = cfg.obs_shape
+        net = nn.Sequential(nn.Conv2d(16, 32, 2), nn.ReLU(), nn.Conv2d(32, 64, 2), nn.ReLU(),
+                            nn.Flatten())
+        with torch.no_grad():
+            width = net(torch.zeros(1, 16, h, w)).shape[1]
+        return net, width
+    (d,) = cfg.obs_shape
+    return nn.Sequential(nn.Linear(d, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU()), 256
+
+
+class ProductEncoder(TorchModel, Encoder):
+    def __init__(self, config: ProductEncoderConfig) -> None:
+        TorchModel.__init__(self, config)
+        Encoder.__init__(self, config)
+        self.kind, self.fusion = config.kind, config.fusion
+        self.obs_net, width = _observation_net(config)
+        if self.kind == "tiles":
+            self.tile_embedding = nn.Embedding(N_TILES, 8)
+            self.colour_embedding = nn.Embedding(N_COLOURS, 8)
+        if self.fusion == "concat":
+            self.larm_net = nn.Sequential(nn.Linear(config.larm_dim, 64), nn.ReLU())
+            fused = width + 64
+        else:  # FiLM: z_u -> per-feature scale and shift
+            self.film = nn.Linear(config.larm_dim, 2 * width)
+            nn.init.zeros_(self.film.weight)
+            nn.init.zeros_(self.film.bias)
+            fused = width
+        self.head = nn.Sequential(nn.Linear(fused, config.latent_dim), nn.ReLU())
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.kind == "image":
+            return self.obs_net(obs.float().permute(0, 3, 1, 2))
+        if self.kind == "tiles":
+            obs = obs.long()
+            tiles = self.tile_embedding(obs[..., 0].clamp(0, N_TILES - 1))
+            colours = self.colour_embedding(obs[..., 1].clamp(0, N_COLOURS - 1))
+            return self.obs_net(torch.cat([tiles, colours], -1).permute(0, 3, 1, 2))
+        return self.obs_net(obs.float())
+
+    def _forward(self, inputs: dict, **kwargs) -> dict:
+        obs = inputs[Columns.OBS]
+        x, z = self.features(obs["obs"]), obs["larm"].float()
+        if self.fusion == "concat":
+            x = torch.cat([x, self.larm_net(z)], -1)
+        else:
+            scale, shift = self.film(z).chunk(2, -1)
+            x = x * (1 + scale) + shift
+        return {ENCODER_OUT: self.head(x)}
+
+    def get_num_parameters(self):
+        return TorchModel.get_num_parameters(self)
+
+    def _set_to_dummy_weights(self, value_sequence=(-0.02, -0.01, 0.01, 0.02)):
+        return TorchModel._set_to_dummy_weights(self, value_sequence)
+

@@ -1,0 +1,94 @@
+"""Training envs: the product MDP in the form RLlib's env runners take.
+
+- MiniGrid's observation is ``Dict(image, direction, mission)``; the policy sees the image
+  (the paper's DQN input), so :class:`ImageOnly` keeps ``Dict(obs=image, larm=z_u)``.
+- :class:`MultiTaskEnv` runs one task per episode, drawn from the train split with the env's
+  own RNG: every task keeps its own LARM and labeling functions, one policy sees them all.
+- Env runners must not load a sentence-transformers model each: the driver embeds every
+  instruction once and ships the table (:class:`TableEmbedder`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from harness.envs.product import MODES
+
+
+class TableEmbedder:
+    """An embedder that answers from a precomputed {text: vector} table."""
+
+    def __init__(self, table: Mapping[str, np.ndarray]):
+        self.table = {t: np.asarray(v, np.float32) for t, v in table.items()}
+        dims = {v.shape for v in self.table.values()}
+        if len(dims) != 1:
+            raise ValueError(f"embedding table with mixed shapes {sorted(dims)}")
+        (self.dim,) = dims.pop()
+
+    @classmethod
+    def of(cls, larms: Sequence, embedder) -> "TableEmbedder":
+        texts = sorted({t for larm in larms for t in larm.instructions.values()})
+        return cls(dict(zip(texts, embedder.embed(texts))))
+
+    def embed(self, texts: Sequence[str]) -> np.ndarray:
+        missing = [t for t in texts if t not in self.table]
+        if missing:
+            raise KeyError(f"instructions not in the embedding table: {missing[:3]}")
+        return np.stack([self.table[t] for t in texts])
+
+
+class ImageOnly(gym.ObservationWrapper):
+    """``Dict(obs=Dict(image, ...), larm)`` -> ``Dict(obs=image, larm)`` (MiniGrid)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Dict(obs=space["obs"]["image"], larm=space["larm"])
+
+    def observation(self, observation: dict) -> dict:
+        return {"obs": observation["obs"]["image"], "larm": observation["larm"]}
+
+
+def product_env(task, embedder, mode: str = "full", larm=None, labeling_source=None,
+                **env_overrides: Any) -> gym.Env:
+    """``task``'s product MDP with the observation the encoders read."""
+    if mode not in MODES:
+        raise ValueError(f"variant {mode!r}: use one of {', '.join(MODES)}")
+    env = task.make_product_env(embedder, mode=mode, larm=larm,
+                                labeling_source=labeling_source, **env_overrides)
+    return ImageOnly(env) if task.family == "minigrid" else env
+
+
+class MultiTaskEnv(gym.Env):
+    """One of ``envs`` per episode, drawn uniformly; ``info["task_id"]`` says which."""
+
+    def __init__(self, envs: Sequence[gym.Env], task_ids: Sequence[str]):
+        if not envs:
+            raise ValueError("a multi-task env needs at least one task")
+        spaces = {(repr(e.observation_space), repr(e.action_space)) for e in envs}
+        if len(spaces) != 1:
+            raise ValueError("the tasks' observation or action spaces differ: "
+                             f"{sorted(spaces)[:2]}")
+        self.envs, self.task_ids = list(envs), list(task_ids)
+        self.observation_space = envs[0].observation_space
+        self.action_space = envs[0].action_space
+        self.current = 0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.current = int(self.np_random.integers(len(self.envs)))
+        obs, info = self.envs[self.current].reset(seed=int(self.np_random.integers(2**31)),
+                                                  options=options)
+        return obs, {**info, "task_id": self.task_ids[self.current]}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.envs[self.current].step(action)
+        return obs, reward, terminated, truncated, {**info, "task_id":
+                                                    self.task_ids[self.current]}
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

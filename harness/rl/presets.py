@@ -1,0 +1,121 @@
+"""The paper's hyperparameter tables (appendix, Hyperparameters) as named presets, and their
+translation into RLlib 2.61 (new API stack) configs.
+
+- ``dqn`` (MiniGrid / BabyAI), ``rainbow`` (XLand-MiniGrid), ``ppo`` (the paper's Craftium
+  table), ``sac`` (Meta-World): the values exactly as printed.
+- The paper's "train frequency 4, batch 32" is one update of 32 transitions per 4 env steps: in
+  RLlib that is ``training_intensity = 32 / 4 = 8`` replayed transitions per sampled one.
+- Exploration fraction f with final epsilon e becomes the schedule [[0, 1.0], [f * T, e]].
+- Rainbow's noisy nets do not exist on RLlib's new stack (``noisy=True`` is silently ignored,
+  FACTS.md), so the ``rainbow`` preset keeps the table's epsilon-greedy exploration; its other
+  parts (n-step 3, prioritized replay alpha 0.5 / beta0 0.4, 51 atoms on [-10, 10], dueling,
+  double Q) are RLlib's.
+- PPO's learning-rate annealing becomes a linear ``lr`` schedule to 0 over the run, and its
+  value-loss clipping RLlib's ``vf_clip_param``.
+- SAC's delayed policy updates (policy every 2 critic updates) and its RND intrinsic reward
+  have no RLlib counterpart: listed in ``UNSUPPORTED``, not applied.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments
+        "total_timesteps": 10_000_000, "lr": 1e-4, "buffer_size": 1_000_000,
+        "learning_starts": 80_000, "batch_size": 32, "gamma": 0.99,
+        "target_update_freq": 2_500, "tau": 1.0, "train_freq": 4, "epsilon_start": 1.0,
+        "epsilon_end": 0.01, "exploration_fraction": 0.35, "double_q": False,
+    },
+    "rainbow": {  # Table: Rainbow DQN hyperparameters, XLand-MiniGrid
+        "total_timesteps": 5_000_000, "lr": 6.25e-5, "buffer_size": 1_000_000,
+        "learning_starts": 80_000, "batch_size": 32, "gamma": 0.99,
+        "target_update_freq": 5_000, "train_freq": 4, "epsilon_start": 1.0,
+        "epsilon_end": 0.05, "exploration_fraction": 0.1, "n_step": 3, "per_alpha": 0.5,
+        "per_beta0": 0.4, "atoms": 51, "v_min": -10.0, "v_max": 10.0,
+    },
+    "ppo": {  # Table: PPO hyperparameters (the paper's Craftium runs)
+        "total_timesteps": 10_000_000, "num_envs": 4, "rollout_steps": 128,
+        "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
+        "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
+        "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
+    },
+    "sac": {  # Table: SAC hyperparameters, Meta-World
+        "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
+        "learning_starts": 5_000, "batch_size": 512, "gamma": 0.99, "tau": 0.005,
+        "policy_frequency": 2, "critic_frequency": 1, "intrinsic_reward": "RND",
+        "intrinsic_coef": 0.01,
+    },
+}
+UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"],
+               "sac": ["policy_frequency (no delayed policy updates in RLlib's SAC)",
+                       "intrinsic_reward RND"]}
+
+
+class PresetError(ValueError):
+    pass
+
+
+def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The named preset with ``overrides`` (from the CLI or a YAML file) applied; an override
+    of a key the preset does not have is an error naming it."""
+    if name not in PRESETS:
+        raise PresetError(f"unknown preset {name!r}; use {', '.join(PRESETS)}")
+    out = dict(PRESETS[name])
+    for key, value in (overrides or {}).items():
+        if key not in out:
+            raise PresetError(f"preset {name}: no hyperparameter {key!r}; it has "
+                              f"{', '.join(sorted(out))}")
+        out[key] = type(out[key])(value) if isinstance(out[key], (int, float)) and \
+            not isinstance(out[key], bool) else value
+    return out
+
+
+def _epsilon(p: dict, total: int) -> list[list[float]]:
+    return [[0, p["epsilon_start"]], [int(p["exploration_fraction"] * total), p["epsilon_end"]]]
+
+
+def rllib_config(name: str, total_timesteps: int | None = None,
+                 overrides: Mapping[str, Any] | None = None):
+    """An RLlib AlgorithmConfig (no env, no module yet) carrying the preset's values."""
+    p = preset(name, overrides)
+    total = int(total_timesteps or p["total_timesteps"])
+    if name in ("dqn", "rainbow"):
+        from ray.rllib.algorithms.dqn import DQNConfig
+
+        rainbow = name == "rainbow"
+        buffer = ({"type": "PrioritizedEpisodeReplayBuffer", "capacity": p["buffer_size"],
+                   "alpha": p["per_alpha"], "beta": p["per_beta0"]} if rainbow else
+                  {"type": "EpisodeReplayBuffer", "capacity": p["buffer_size"]})
+        return DQNConfig().training(
+            lr=p["lr"], gamma=p["gamma"], train_batch_size_per_learner=p["batch_size"],
+            training_intensity=p["batch_size"] / p["train_freq"],
+            num_steps_sampled_before_learning_starts=p["learning_starts"],
+            target_network_update_freq=p["target_update_freq"], tau=p.get("tau", 1.0),
+            replay_buffer_config=buffer, epsilon=_epsilon(p, total),
+            double_q=p.get("double_q", True), dueling=rainbow, noisy=False,
+            n_step=p.get("n_step", 1), num_atoms=p.get("atoms", 1),
+            v_min=p.get("v_min", -10.0), v_max=p.get("v_max", 10.0))
+    if name == "ppo":
+        from ray.rllib.algorithms.ppo import PPOConfig
+
+        batch = p["num_envs"] * p["rollout_steps"]
+        lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
+        return (PPOConfig()
+                .env_runners(num_envs_per_env_runner=p["num_envs"],
+                             rollout_fragment_length=p["rollout_steps"])
+                .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],
+                          clip_param=p["clip_coef"], entropy_coeff=p["ent_coef"],
+                          vf_loss_coeff=p["vf_coef"], grad_clip=p["max_grad_norm"],
+                          grad_clip_by="global_norm", num_epochs=p["update_epochs"],
+                          train_batch_size_per_learner=batch,
+                          minibatch_size=batch // p["num_minibatches"],
+                          vf_clip_param=10.0 if p["clip_vloss"] else float("inf")))
+    from ray.rllib.algorithms.sac import SACConfig
+
+    return SACConfig().training(
+        actor_lr=p["lr"], critic_lr=p["lr"], alpha_lr=p["lr"], gamma=p["gamma"],
+        tau=p["tau"], train_batch_size_per_learner=p["batch_size"],
+        num_steps_sampled_before_learning_starts=p["learning_starts"],
+        replay_buffer_config={"type": "PrioritizedEpisodeReplayBuffer",
+                              "capacity": p["buffer_size"]})

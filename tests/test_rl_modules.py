@@ -1,0 +1,131 @@
+"""The product encoder inside RLlib's default DQN (dueling, distributional) and PPO modules,
+on the observation spaces of real product envs, and one real PPO update across two tasks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from ray.rllib.algorithms.dqn import DQNConfig
+from ray.rllib.algorithms.dqn.torch.default_dqn_torch_rl_module import DefaultDQNTorchRLModule
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.algorithms.ppo.torch.default_ppo_torch_rl_module import DefaultPPOTorchRLModule
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from harness.rl.catalogs import ProductDQNCatalog, ProductPPOCatalog
+from harness.rl.encoders import ProductEncoderConfig, obs_kind
+from harness.rl.envs import MultiTaskEnv, TableEmbedder, product_env
+from tasksets.registry import load_taskset
+
+FAMILIES = {"minigrid-doorkey": "image", "xland-1": "tiles", "metaworld-5": "vector"}
+
+
+@pytest.fixture(scope="module")
+def envs(embedder):
+    return {name: product_env(load_taskset(name).tasks[0], embedder) for name in FAMILIES}
+
+
+def _rainbow(space, action_space, fusion):
+    mc = {**DQNConfig().model_config, "fusion": fusion, "num_atoms": 51, "v_min": -10.0,
+          "v_max": 10.0, "dueling": True, "double_q": True,
+          "epsilon": [[0, 1.0], [1000, 0.05]]}
+    return RLModuleSpec(module_class=DefaultDQNTorchRLModule, catalog_class=ProductDQNCatalog,
+                        observation_space=space, action_space=action_space,
+                        model_config=mc).build()
+
+
+def _batch(env, n=4, seed=0):
+    obs = []
+    env.reset(seed=seed)
+    for i in range(n):
+        o, *_ = env.step(env.action_space.sample()) if i else env.reset(seed=seed + i)
+        obs.append(o)
+    return {Columns.OBS: {k: torch.as_tensor(np.stack([o[k] for o in obs])) for k in obs[0]}}
+
+
+@pytest.mark.parametrize("name", ["minigrid-doorkey", "xland-1"])
+@pytest.mark.parametrize("fusion", ["concat", "film"])
+def test_rainbow_heads_on_the_product_encoder(envs, name, fusion):
+    env = envs[name]
+    assert obs_kind(env.observation_space["obs"]) == FAMILIES[name]
+    module = _rainbow(env.observation_space, env.action_space, fusion)
+    q = module.compute_q_values(_batch(env))
+    assert q["qf_preds"].shape == (4, env.action_space.n)
+    assert q["qf_probs"].shape == (4, env.action_space.n, 51)
+    assert torch.allclose(q["qf_probs"].sum(-1), torch.ones(4, env.action_space.n), atol=1e-5)
+
+
+@pytest.mark.parametrize("name", list(FAMILIES))
+def test_ppo_actor_critic_on_the_product_encoder(envs, name):
+    env = envs[name]
+    spec = RLModuleSpec(module_class=DefaultPPOTorchRLModule, catalog_class=ProductPPOCatalog,
+                        observation_space=env.observation_space, action_space=env.action_space,
+                        model_config=PPOConfig().model_config)
+    module = spec.build()
+    batch = _batch(env)
+    out = module.forward_inference(batch)
+    n_out = env.action_space.n if hasattr(env.action_space, "n") else 2 * env.action_space.shape[0]
+    assert out[Columns.ACTION_DIST_INPUTS].shape == (4, n_out)
+    assert module.compute_values(batch).shape == (4,)
+
+
+@pytest.mark.parametrize("fusion", ["concat", "film"])
+def test_the_module_reads_z_u_and_the_no_embedding_variant_hides_it(envs, embedder, fusion):
+    env = envs["minigrid-doorkey"]
+    module = _rainbow(env.observation_space, env.action_space, fusion)
+    if fusion == "film":  # FiLM starts as the identity; give it something to say
+        torch.nn.init.normal_(module.encoder.film.weight, std=0.5)
+    batch = _batch(env, n=1)
+    other = {Columns.OBS: {"obs": batch[Columns.OBS]["obs"],
+                           "larm": torch.as_tensor(embedder.embed(["open the door"]))}}
+    q1, q2 = (module.compute_q_values(b)["qf_preds"] for b in (batch, other))
+    assert not torch.allclose(q1, q2)
+    hidden = product_env(load_taskset("minigrid-doorkey").tasks[0], embedder,
+                         mode="no-embedding")
+    obs, _ = hidden.reset(seed=0)
+    assert obs["larm"].shape == (embedder.dim,) and not obs["larm"].any()
+
+
+def test_encoder_config_rejects_what_it_cannot_encode():
+    import gymnasium as gym
+    with pytest.raises(ValueError, match="no encoder for the env observation space"):
+        obs_kind(gym.spaces.Discrete(3))
+    with pytest.raises(ValueError, match="fusion 'sum'"):
+        ProductEncoderConfig(obs_shape=(4,), kind="vector", fusion="sum").build()
+
+
+def test_one_real_ppo_update_across_two_doorkey_tasks(embedder):
+    import ray
+    from ray.tune.registry import register_env
+
+    tasks = load_taskset("minigrid-doorkey").tasks[:2]
+    table = TableEmbedder.of([t.reference().larm for t in tasks], embedder)
+
+    def make(_config):
+        return MultiTaskEnv([product_env(t, table) for t in tasks], [t.id for t in tasks])
+
+    register_env("armfm-test-doorkey", make)
+    probe = make({})
+    config = (PPOConfig()
+              .environment("armfm-test-doorkey")
+              .env_runners(num_env_runners=0, num_envs_per_env_runner=1,
+                           rollout_fragment_length=64)
+              .training(train_batch_size_per_learner=128, minibatch_size=64, num_epochs=1)
+              .rl_module(rl_module_spec=RLModuleSpec(catalog_class=ProductPPOCatalog))
+              .debugging(seed=0))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    try:
+        algo = config.build_algo()
+        module = algo.get_module()
+        assert module.encoder.__class__.__name__ == "TorchActorCriticEncoder"
+        before = {k: v.clone() for k, v in module.state_dict().items()}
+        result = algo.train()
+        after = algo.get_module().state_dict()
+        algo.stop()
+    finally:
+        ray.shutdown()
+    assert result["env_runners"]["num_env_steps_sampled_lifetime"] >= 128
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert any("larm_net" in k for k in changed)  # the z_u branch was trained too
+    assert probe.observation_space["obs"].shape == (7, 7, 3)

@@ -1,0 +1,53 @@
+"""The paper's hyperparameter tables as presets, and what RLlib receives from them."""
+
+from __future__ import annotations
+
+import pytest
+
+from harness.rl.presets import PRESETS, PresetError, preset, rllib_config
+
+
+def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
+    cfg = rllib_config("dqn", total_timesteps=1_000_000)
+    assert cfg.lr == 1e-4 and cfg.gamma == 0.99 and cfg.train_batch_size_per_learner == 32
+    assert cfg.training_intensity == 8  # 32 replayed per 4 sampled: one update per 4 steps
+    assert cfg.num_steps_sampled_before_learning_starts == 80_000
+    assert cfg.target_network_update_freq == 2_500 and cfg.tau == 1.0
+    assert cfg.epsilon == [[0, 1.0], [350_000, 0.01]]  # exploration fraction 0.35
+    assert cfg.double_q is False and cfg.dueling is False and cfg.num_atoms == 1
+    assert cfg.replay_buffer_config["capacity"] == 1_000_000
+
+
+def test_rainbow_preset_is_distributional_prioritized_n_step_and_epsilon_greedy():
+    cfg = rllib_config("rainbow")
+    assert cfg.n_step == 3 and cfg.num_atoms == 51 and (cfg.v_min, cfg.v_max) == (-10, 10)
+    assert cfg.dueling and cfg.double_q and cfg.noisy is False
+    buf = cfg.replay_buffer_config
+    assert buf["type"] == "PrioritizedEpisodeReplayBuffer"
+    assert (buf["alpha"], buf["beta"]) == (0.5, 0.4)
+    assert cfg.epsilon == [[0, 1.0], [500_000, 0.05]] and cfg.lr == 6.25e-5
+
+
+def test_ppo_preset_batches_and_anneals_as_the_table_says():
+    cfg = rllib_config("ppo", total_timesteps=2_000)
+    assert cfg.num_envs_per_env_runner == 4 and cfg.rollout_fragment_length == 128
+    assert cfg.train_batch_size_per_learner == 512 and cfg.minibatch_size == 128
+    assert cfg.num_epochs == 4 and cfg.clip_param == 0.1 and cfg.lambda_ == 0.95
+    assert cfg.lr == [[0, 5e-5], [2_000, 0.0]] and cfg.grad_clip == 0.5
+    assert cfg.entropy_coeff == 0.01 and cfg.vf_loss_coeff == 0.5
+
+
+def test_sac_preset():
+    cfg = rllib_config("sac")
+    assert cfg.train_batch_size_per_learner == 512 and cfg.tau == 0.005
+    assert cfg.num_steps_sampled_before_learning_starts == 5_000
+
+
+def test_overrides_are_typed_and_unknown_keys_are_errors():
+    assert preset("dqn", {"lr": "3e-4", "learning_starts": "1000"})["learning_starts"] == 1000
+    assert rllib_config("dqn", overrides={"lr": 3e-4}).lr == 3e-4
+    with pytest.raises(PresetError, match="preset dqn: no hyperparameter 'n_step'"):
+        preset("dqn", {"n_step": 3})
+    with pytest.raises(PresetError, match="unknown preset 'a2c'"):
+        preset("a2c")
+    assert set(PRESETS) == {"dqn", "rainbow", "ppo", "sac"}
