@@ -387,6 +387,65 @@ def generate_cmd(
     raise typer.Exit(1 if any(s.failed for s in summaries) else 0)
 
 
+@app.command("train")
+def train_cmd(
+    taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
+    larms: str = typer.Option("reference", "--larms", help="'reference', or an FM's artifact "
+                              "folder from `harness generate` (OUT/<fm>)."),
+    algo: str = typer.Option("dqn", "--algo", help="dqn | rainbow | ppo (the paper's presets)."),
+    variant: str = typer.Option("full", "--variant", help="full | no-rm-reward | no-embedding "
+                                "| baseline."),
+    steps: int = typer.Option(100_000, "--steps", min=1, help="Env steps to train for."),
+    seed: int = typer.Option(0, "--seed"),
+    task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
+    num_env_runners: int = typer.Option(0, "--num-env-runners", min=0),
+    num_envs: Optional[int] = typer.Option(None, "--num-envs", min=1, help="Envs per runner."),
+    num_gpus: float = typer.Option(0, "--num-gpus", min=0, help="GPUs per learner."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
+    out_dir: Path = typer.Option(Path("runs/train"), "--out"),
+    checkpoint_every: int = typer.Option(20, "--checkpoint-every", min=1,
+                                         help="Iterations between checkpoints."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint."),
+    fusion: str = typer.Option("concat", "--fusion", help="concat | film (z_u and the obs)."),
+    hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="MLflow store "
+                                               "(default: sqlite in --out)."),
+) -> None:
+    """Train one embedding-conditioned policy over a task set's train split with RLlib."""
+    import yaml
+
+    from harness.rl.train import TrainConfig, TrainError, train
+    from tasksets.registry import TaskSetError
+
+    overrides: dict = {}
+    try:
+        if config is not None:
+            loaded = yaml.safe_load(_read_text(config, "YAML")) or {}
+            if not isinstance(loaded, dict):
+                raise Unusable(f"{config}: expected a mapping of hyperparameters")
+            overrides.update(loaded)
+        for item in hp:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise Unusable(f"--hp {item}: expected NAME=VALUE")
+            overrides[key.strip()] = yaml.safe_load(value)
+        cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant, steps=steps,
+                          seed=seed, tasks=list(task), num_env_runners=num_env_runners,
+                          num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
+                          out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
+                          fusion=fusion, overrides=overrides, tracking_uri=tracking_uri)
+        result = train(cfg)
+    except (Unusable, TrainError, TaskSetError, yaml.YAMLError, ValueError) as e:
+        err.print(f"[bold red]error:[/] [red]{escape(str(e))}[/]", highlight=False)
+        raise typer.Exit(2)
+    last = result["curve"][-1] if result["curve"] else {}
+    out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "
+              f"success {last.get('success', float('nan')):.2f}", highlight=False)
+    out.print(f"checkpoint: {escape(str(result['checkpoint']))}", highlight=False)
+    out.print(f"MLflow run {result['run_id']}", highlight=False)
+
+
 def _indent(text: str, n: int = 2) -> str:
     return "\n".join(" " * n + line if line else line for line in text.splitlines())
 

@@ -63,7 +63,8 @@ def product_env(task, embedder, mode: str = "full", larm=None, labeling_source=N
 
 
 class MultiTaskEnv(gym.Env):
-    """One of ``envs`` per episode, drawn uniformly; ``info["task_id"]`` says which."""
+    """One of ``envs`` per episode, drawn uniformly; ``info["task_id"]`` says which, and the
+    last step's ``info["episode"]`` sums the episode up (env return, RM return, success)."""
 
     def __init__(self, envs: Sequence[gym.Env], task_ids: Sequence[str]):
         if not envs:
@@ -80,14 +81,23 @@ class MultiTaskEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.current = int(self.np_random.integers(len(self.envs)))
+        self._returns = [0.0, 0.0]  # env, RM
+        self._success = False
         obs, info = self.envs[self.current].reset(seed=int(self.np_random.integers(2**31)),
                                                   options=options)
         return obs, {**info, "task_id": self.task_ids[self.current]}
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.envs[self.current].step(action)
-        return obs, reward, terminated, truncated, {**info, "task_id":
-                                                    self.task_ids[self.current]}
+        self._returns[0] += float(info.get("reward_env", reward))
+        self._returns[1] += float(info.get("reward_rm", 0.0))
+        self._success = self._success or bool(info.get("success", False))
+        info = {**info, "task_id": self.task_ids[self.current]}
+        if terminated or truncated:  # what the training metrics read at an episode's end
+            info["episode"] = {"task_id": self.task_ids[self.current],
+                               "return_env": self._returns[0], "return_rm": self._returns[1],
+                               "success": float(self._success)}
+        return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
         for env in self.envs:

@@ -1,0 +1,233 @@
+"""``harness train``: one embedding-conditioned policy over a task set's train split, with RLlib.
+
+Every episode runs one train task with its own LARM (the reference ones or an FM's generated
+artifacts) and labeling functions; the variant (``full``, ``no-rm-reward``, ``no-embedding``,
+``baseline``) is the product wrapper's mode. Curves go to MLflow per iteration (x = env steps):
+env return, RM return, success rate, overall and per task. Checkpoints are written every
+``checkpoint_every`` iterations and at the end; ``resume`` continues from the last one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
+
+from ray.rllib.callbacks.callbacks import RLlibCallback
+
+from .presets import PresetError, preset, rllib_config
+
+ALGOS = {"dqn": "dqn", "rainbow": "rainbow", "ppo": "ppo", "sac": "sac"}
+
+
+class TrainError(ValueError):
+    """A training request that cannot run; the message names the task, file or setting."""
+
+
+class EpisodeMetrics(RLlibCallback):
+    """Reads :class:`MultiTaskEnv`'s episode summary into RLlib's metrics."""
+
+    def on_episode_end(self, *, episode, metrics_logger=None, **kwargs) -> None:
+        info = episode.get_infos(-1)
+        summary = info.get("episode") if isinstance(info, dict) else None
+        if not summary or metrics_logger is None:
+            return
+        task = summary["task_id"]
+        for key in ("return_env", "return_rm", "success"):
+            metrics_logger.log_value(key, summary[key], window=100)
+            metrics_logger.log_value(f"{key}/{task}", summary[key], window=100)
+
+
+@dataclass
+class TrainConfig:
+    taskset: str
+    larms: str = "reference"  # or an artifact folder OUT/<fm> from `harness generate`
+    algo: str = "dqn"
+    variant: str = "full"
+    steps: int = 100_000
+    seed: int = 0
+    num_env_runners: int = 0
+    num_envs_per_env_runner: int | None = None
+    num_gpus: float = 0
+    address: str | None = None
+    out: str = "runs/train"
+    checkpoint_every: int = 20
+    resume: bool = False
+    fusion: str = "concat"
+    tasks: list[str] = field(default_factory=list)  # a subset of the train split (default all)
+    overrides: dict[str, Any] = field(default_factory=dict)
+    tracking_uri: str | None = None
+
+    @property
+    def run_dir(self) -> str:
+        name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
+            else "reference"
+        return os.path.join(self.out, self.taskset, name, self.algo, self.variant,
+                            f"seed{self.seed}")
+
+
+def _larms(taskset, larms: str, only: list[str]):
+    """(task, LARM, labeling source) for each train task; generated artifacts must be
+    verified, and a missing or broken one is an error naming the task."""
+    from harness.generation.artifacts import ArtifactError, read_artifact
+
+    train = taskset.split("train")
+    unknown = set(only) - {t.id for t in train}
+    if unknown:
+        raise TrainError(f"--task {', '.join(sorted(unknown))}: not a train task of "
+                         f"{taskset.name} (train: {', '.join(t.id for t in train[:8])})")
+    out = []
+    for task in (t for t in train if not only or t.id in only):
+        if larms == "reference":
+            ref = task.reference()
+            out.append((task, ref.larm, ref.labeling_source))
+            continue
+        folder = os.path.normpath(larms)
+        try:
+            art = read_artifact(os.path.dirname(folder), os.path.basename(folder), task.id)
+        except ArtifactError as e:
+            raise TrainError(f"--larms {larms}: {e}") from None
+        if art.status != "verified" or art.larm is None or art.labeling_source is None:
+            raise TrainError(f"--larms {larms}: task {task.id}'s LARM is {art.status}; "
+                             "only verified LARMs can be trained on")
+        out.append((task, art.larm, art.labeling_source))
+    if not out:
+        raise TrainError(f"task set {taskset.name} has no train task")
+    return out
+
+
+def build_algorithm(cfg: TrainConfig, embedder=None):
+    """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name)."""
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.tune.registry import register_env
+
+    from harness.larm.embeddings import SentenceTransformerEmbedder
+    from tasksets.registry import load_taskset
+
+    from .catalogs import ProductDQNCatalog, ProductPPOCatalog
+    from .envs import MultiTaskEnv, TableEmbedder, product_env
+
+    if cfg.algo not in ALGOS:
+        raise TrainError(f"--algo {cfg.algo}: use one of {', '.join(ALGOS)}")
+    if cfg.algo == "sac":
+        raise TrainError("--algo sac: the product encoder for SAC (Meta-World) is not built "
+                         "yet; use dqn, rainbow or ppo")
+    taskset = load_taskset(cfg.taskset)
+    triples = _larms(taskset, cfg.larms, cfg.tasks)
+    table = TableEmbedder.of([larm for _, larm, _ in triples],
+                             embedder or SentenceTransformerEmbedder())
+    mode = cfg.variant
+
+    def make_env(_env_config=None):
+        return MultiTaskEnv([product_env(t, table, mode, larm, src) for t, larm, src in triples],
+                            [t.id for t, _, _ in triples])
+
+    make_env().close()  # fail here, with the task named, rather than inside an env runner
+    env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
+    register_env(env_name, make_env)
+    try:
+        config = rllib_config(ALGOS[cfg.algo], cfg.steps, cfg.overrides)
+    except PresetError as e:
+        raise TrainError(str(e)) from None
+    catalog = ProductPPOCatalog if cfg.algo == "ppo" else ProductDQNCatalog
+    runner_kwargs = {"num_env_runners": cfg.num_env_runners}
+    if cfg.num_envs_per_env_runner:
+        runner_kwargs["num_envs_per_env_runner"] = cfg.num_envs_per_env_runner
+    config = (config.environment(env_name)
+              .env_runners(**runner_kwargs)
+              .learners(num_gpus_per_learner=cfg.num_gpus)
+              .rl_module(rl_module_spec=RLModuleSpec(catalog_class=catalog),
+                         model_config={**config.model_config, "fusion": cfg.fusion})
+              .callbacks(EpisodeMetrics)
+              .debugging(seed=cfg.seed))
+    return config.build_algo(), taskset
+
+
+def _scalar_metrics(result: dict) -> dict[str, float]:
+    runners = result.get("env_runners", {})
+    # No episode ended in this iteration: RLlib reports NaN, which is no point on a curve.
+    out = {k.replace("/", "."): float(v) for k, v in runners.items()
+           if isinstance(v, (int, float)) and v == v and (
+               k.startswith(("return_", "success")) or k == "episode_return_mean")}
+    out["env_steps"] = float(runners.get("num_env_steps_sampled_lifetime", 0))
+    return out
+
+
+def train(cfg: TrainConfig, progress: bool = True,
+          on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
+    """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), seconds}."""
+    import mlflow
+    import ray
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from harness.provenance import provenance
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    run_dir = os.path.abspath(cfg.run_dir)
+    ckpt_root = os.path.join(run_dir, "checkpoints")
+    state_path = os.path.join(run_dir, "state.json")
+    state = {}
+    if cfg.resume:
+        if not os.path.isfile(state_path):
+            raise TrainError(f"--resume: no earlier run in {run_dir}")
+        with open(state_path) as f:
+            state = json.load(f)
+    os.makedirs(run_dir, exist_ok=True)
+    if not ray.is_initialized():
+        ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False,
+                 ignore_reinit_error=True, logging_level="ERROR")
+    algo, taskset = build_algorithm(cfg)
+    if state.get("checkpoint"):
+        algo.restore_from_path(state["checkpoint"])
+    mlflow.set_tracking_uri(cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/"
+                            "mlflow.db")
+    mlflow.set_experiment(f"train/{taskset.name}")
+    curve: list[dict] = list(state.get("curve", []))
+    start = time.perf_counter()
+    run = mlflow.start_run(run_id=state.get("run_id"))
+    try:
+        if not state:
+            mlflow.log_params({k: v for k, v in asdict(cfg).items()
+                               if k not in ("overrides", "resume")})
+            # The preset as applied (overrides typed and merged), not the raw override text.
+            mlflow.log_params({f"hp.{k}": v for k, v in
+                               preset(ALGOS[cfg.algo], cfg.overrides).items()})
+            mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
+                             "taskset": taskset.name, "algo": cfg.algo,
+                             "variant": cfg.variant})
+        steps = curve[-1]["env_steps"] if curve else 0.0
+        iteration = len(curve)
+        checkpoint = state.get("checkpoint")
+        with Progress(TextColumn(f"[bold]{cfg.algo}/{cfg.variant}[/]"), BarColumn(),
+                      TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps "
+                                 "{task.fields[rate]}"), TimeElapsedColumn(),
+                      disable=not progress) as bar:
+            job = bar.add_task("train", total=cfg.steps, completed=steps, rate="")
+            while steps < cfg.steps:
+                t0 = time.perf_counter()
+                metrics = _scalar_metrics(algo.train())
+                iteration += 1
+                rate = (metrics["env_steps"] - steps) / max(1e-9, time.perf_counter() - t0)
+                steps = metrics["env_steps"]
+                metrics["env_steps_per_s"] = rate
+                curve.append(metrics)
+                mlflow.log_metrics(metrics, step=int(steps))
+                bar.update(job, completed=steps, rate=f"{rate:,.0f}/s")
+                if on_iteration:
+                    on_iteration(metrics)
+                if iteration % cfg.checkpoint_every == 0 or steps >= cfg.steps:
+                    checkpoint = algo.save_to_path(os.path.join(ckpt_root, f"iter{iteration:06d}"))
+                    state = {"run_id": run.info.run_id, "checkpoint": checkpoint,
+                             "curve": curve, "config": asdict(cfg)}
+                    tmp = state_path + ".tmp"
+                    with open(tmp, "w") as f:
+                        json.dump(state, f)
+                    os.replace(tmp, state_path)
+        mlflow.log_artifact(state_path)
+    finally:
+        mlflow.end_run()
+        algo.stop()
+    return {"run_dir": run_dir, "checkpoint": checkpoint, "run_id": run.info.run_id,
+            "curve": curve, "seconds": time.perf_counter() - start}

@@ -1,0 +1,85 @@
+"""`harness train` for real: short RLlib runs on DoorKey, resume from a checkpoint, curves in
+MLflow, what each variant optimises, and the errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import pytest
+from typer.testing import CliRunner
+
+from harness.cli import app
+from harness.rl.train import TrainConfig, TrainError, train
+
+PPO_SMALL = {"lr": 3e-4, "num_envs": 2, "rollout_steps": 128}  # 256 env steps an iteration
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    import ray
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    yield
+    ray.shutdown()
+
+
+def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
+    runner = CliRunner()
+    args = ["train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "ppo",
+            "--out", str(tmp_path), "--checkpoint-every", "1", "--hp", "lr=3e-4", "--hp",
+            "num_envs=2", "--hp", "rollout_steps=128"]
+    first = runner.invoke(app, args + ["--steps", "512"])
+    assert first.exit_code == 0, first.output
+    run_dir = tmp_path / "minigrid-doorkey" / "reference" / "ppo" / "full" / "seed0"
+    state = json.loads((run_dir / "state.json").read_text())
+    assert [c["env_steps"] for c in state["curve"]] == [256, 512]
+    assert os.path.isdir(state["checkpoint"])
+    again = runner.invoke(app, args + ["--steps", "1024", "--resume"])
+    assert again.exit_code == 0, again.output
+    state2 = json.loads((run_dir / "state.json").read_text())
+    # The run went on from 512 steps (the restored counters), in the same MLflow run.
+    assert [c["env_steps"] for c in state2["curve"]] == [256, 512, 768, 1024]
+    assert state2["run_id"] == state["run_id"]
+    import mlflow
+    client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    history = client.get_metric_history(state["run_id"], "env_steps")
+    assert [m.value for m in history] == [256, 512, 768, 1024]
+    params = client.get_run(state["run_id"]).data.params
+    assert params["algo"] == "ppo" and params["variant"] == "full" and params["hp.lr"] == "0.0003"
+
+
+@pytest.mark.parametrize("variant, rm_in_reward", [("full", True), ("no-rm-reward", False),
+                                                    ("baseline", False)])
+def test_each_variant_optimises_its_own_reward(local_ray, tmp_path, variant, rm_in_reward):
+    seen = []
+    cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo="ppo",
+                      variant=variant, steps=2048, out=str(tmp_path), checkpoint_every=100,
+                      overrides=PPO_SMALL)
+    train(cfg, progress=False, on_iteration=seen.append)
+    ended = [m for m in seen if "return_rm" in m]
+    # The machine pays only in the variants that optimise its reward (info reports what was
+    # paid) ...
+    assert any(m["return_rm"] != 0 for m in ended) == rm_in_reward
+    # ... and what RLlib optimised is the env's reward plus, only there, the machine's.
+    for m in ended:
+        optimised = m["return_env"] + (m["return_rm"] if rm_in_reward else 0.0)
+        assert math.isclose(m["episode_return_mean"], optimised, rel_tol=1e-4, abs_tol=1e-6)
+
+
+def test_train_errors_name_the_problem(tmp_path):
+    with pytest.raises(TrainError, match="not a train task of minigrid-doorkey"):
+        train(TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-16x16"], steps=10,
+                          out=str(tmp_path)), progress=False)
+    with pytest.raises(TrainError, match="--resume: no earlier run"):
+        train(TrainConfig(taskset="minigrid-doorkey", resume=True, out=str(tmp_path)),
+              progress=False)
+    res = CliRunner().invoke(app, ["train", "--taskset", "minigrid-doorkey", "--algo", "a2c",
+                                   "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "--algo a2c" in res.output
+    res = CliRunner().invoke(app, ["train", "--taskset", "minigrid-doorkey", "--hp", "nstep",
+                                   "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "expected NAME=VALUE" in res.output
+    res = CliRunner().invoke(app, ["train", "--taskset", "minigrid-doorkey", "--larms",
+                                   str(tmp_path / "nofm"), "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "no finished artifact" in res.output
