@@ -44,3 +44,14 @@ def test_generation_benchmark_prints_json_last():
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["tasks"] == 1 and result["fm_s"] > 0 and 0 <= result["harness_share"] < 1
     assert result["larms_per_minute"] > 0
+
+
+def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
+                           "--task", "doorkey-5x5", "--steps", "512", "--seeds", "0",
+                           "--variants", "full", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(result["final_success"]) == {"full"} and len(result["final_success"]["full"]) == 1
+    assert Path(result["plot"]).stat().st_size > 1000

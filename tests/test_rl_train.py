@@ -83,3 +83,16 @@ def test_train_errors_name_the_problem(tmp_path):
     res = CliRunner().invoke(app, ["train", "--taskset", "minigrid-doorkey", "--larms",
                                    str(tmp_path / "nofm"), "--out", str(tmp_path)])
     assert res.exit_code == 2 and "no finished artifact" in res.output
+
+
+def test_ppo_with_the_reference_larm_learns_doorkey_5x5(local_ray, tmp_path):
+    """The short real learning run CI keeps: the full variant solves DoorKey-5x5 within 12k
+    steps (about 15 s here; benchmarks/learning_check.py runs the longer comparison)."""
+    cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo="ppo",
+                      variant="full", steps=12_000, seed=0, out=str(tmp_path),
+                      checkpoint_every=1000, overrides={"lr": 3e-4, "num_envs": 8,
+                                                        "rollout_steps": 64,
+                                                        "anneal_lr": False})
+    curve = train(cfg, progress=False)["curve"]
+    successes = [m["success"] for m in curve if "success" in m]
+    assert successes[0] < 0.5 and min(successes[-3:]) >= 0.8, successes

@@ -82,6 +82,14 @@ def extract_python(answer: str) -> tuple[str | None, list[Diagnostic]]:
                                  "block with one function per event")]
 
 
+def function_names(source: str) -> list[str]:
+    """The top-level functions a labeling source defines ([] when it is not Python)."""
+    try:
+        return [n.name for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)]
+    except SyntaxError:
+        return []
+
+
 def check_labeling(task, larm: LARM, source: str, samples: Sequence[tuple]) -> list[Diagnostic]:
     """Sandbox check, coverage against the machine's events, a probe on ``samples`` in a child
     process (limits on time and memory), and for XLand the JAX tracing the vector env does."""

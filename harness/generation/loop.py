@@ -34,6 +34,7 @@ from .checks import (
     extract_python,
     extract_rm,
     format_problems,
+    function_names,
     missing_instructions,
 )
 
@@ -284,19 +285,11 @@ def task_program(task, cfg: GenerationConfig = GenerationConfig(), human: bool =
     final = larm.with_instructions(found)
     # The machine's own findings (labeling coverage included when there are functions), the
     # sandbox's, and the missing instructions as errors (instead of the verifier's warnings).
-    diags = [d for d in verify(final, None if source is None else _function_names(source))
+    diags = [d for d in verify(final, None if source is None else function_names(source))
              if d.code != "missing-instruction"]
     diags += [d for d in lf_diags if d.code.startswith(("labeling-", "answer-"))] + instr_diags
     status = "invalid" if has_errors(diags) or source is None else "verified"
     return _result(ctx, status, final, source, diags, {"rm": rm_ok, "labeling": lf_ok})
-
-
-def _function_names(source: str) -> list[str]:
-    import ast
-    try:
-        return [n.name for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)]
-    except SyntaxError:
-        return []
 
 
 def _result(ctx: _Context, status: str, larm, source, diags, approved) -> TaskResult:

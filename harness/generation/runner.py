@@ -26,6 +26,7 @@ from llm_serving.base import FMError
 from llm_serving.registry import ModelSpec, get_model, make_backend
 
 from .artifacts import is_done, write_result
+from .checks import function_names
 from .loop import GenerationConfig, HumanReview, TaskResult, generate_tasks
 
 
@@ -45,16 +46,11 @@ class RunSummary:
 def reference_result(task) -> TaskResult:
     """The reference compiler's LARM for ``task`` as a generation result (a baseline row)."""
     ref = task.reference()
-    diags = verify(ref.larm, _names(ref.labeling_source))
+    diags = verify(ref.larm, function_names(ref.labeling_source))
     transcript = [{"kind": "reference", "phase": "rm", "round": 0, "t": round(time.time(), 3),
                    "text": "compiled from the task's formal specification"}]
     return TaskResult(task.id, "invalid" if has_errors(diags) else "verified", ref.larm,
                       ref.labeling_source, diags, transcript, {"rm": True, "labeling": True})
-
-
-def _names(source: str) -> list[str]:
-    import ast
-    return [n.name for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)]
 
 
 class GenerationWorker:

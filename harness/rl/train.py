@@ -10,6 +10,7 @@ env return, RM return, success rate, overall and per task. Checkpoints are writt
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -149,7 +150,7 @@ def _scalar_metrics(result: dict) -> dict[str, float]:
     runners = result.get("env_runners", {})
     # No episode ended in this iteration: RLlib reports NaN, which is no point on a curve.
     out = {k.replace("/", "."): float(v) for k, v in runners.items()
-           if isinstance(v, (int, float)) and v == v and (
+           if isinstance(v, (int, float)) and not math.isnan(v) and (
                k.startswith(("return_", "success")) or k == "episode_return_mean")}
     out["env_steps"] = float(runners.get("num_env_steps_sampled_lifetime", 0))
     return out
