@@ -4,7 +4,7 @@
         [--algo ppo] [--steps 60000] [--seeds 0 1 2] [--out runs/learning-check]
 
 Each (variant, seed) is a real `harness train` run (RLlib, the reference LARM); the plot shows
-the success rate (window of 100 episodes) against env steps, mean and std over seeds, and the
+the success rate of the episodes that ended in each training iteration against env steps, mean and std over seeds, and the
 last line is one JSON object with the final success per run and the wall time.
 """
 
@@ -64,7 +64,7 @@ def main() -> None:
         ax.plot(grid, mean, label=f"{variant} (n={len(runs)})")
         ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("success rate (last 100 episodes)")
+    ax.set_ylabel("success rate (episodes ended in each iteration)")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"{args.task}: {args.algo}, reference LARM")
     ax.legend()

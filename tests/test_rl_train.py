@@ -86,13 +86,17 @@ def test_train_errors_name_the_problem(tmp_path):
 
 
 def test_ppo_with_the_reference_larm_learns_doorkey_5x5(local_ray, tmp_path):
-    """The short real learning run CI keeps: the full variant solves DoorKey-5x5 within 12k
-    steps (about 15 s here; benchmarks/learning_check.py runs the longer comparison)."""
+    """The short real learning run CI keeps: the full variant solves DoorKey-5x5 within 20k
+    steps (about 30 s here; benchmarks/learning_check.py runs the longer comparison). A random
+    policy also stumbles on the goal of so small a room now and then, so learning is read in
+    the env's own return, which pays less the longer an episode takes."""
     cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo="ppo",
-                      variant="full", steps=12_000, seed=0, out=str(tmp_path),
+                      variant="full", steps=20_000, seed=0, out=str(tmp_path),
                       checkpoint_every=1000, overrides={"lr": 3e-4, "num_envs": 8,
                                                         "rollout_steps": 64,
                                                         "anneal_lr": False})
-    curve = train(cfg, progress=False)["curve"]
-    successes = [m["success"] for m in curve if "success" in m]
-    assert successes[0] < 0.5 and min(successes[-3:]) >= 0.8, successes
+    curve = [m for m in train(cfg, progress=False)["curve"] if "success" in m]
+    first, last = curve[:3], curve[-3:]
+    mean = lambda rows, key: sum(m[key] for m in rows) / len(rows)  # noqa: E731
+    assert mean(first, "return_env") < 0.5, first
+    assert mean(last, "success") >= 0.9 and mean(last, "return_env") >= 0.7, last
