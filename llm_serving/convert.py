@@ -23,6 +23,7 @@ def gguf_to_hf(gguf_path: str, out_dir: str, dtype: str = "bfloat16") -> str:
         from transformers import AutoModelForCausalLM, AutoTokenizer
     except ImportError as e:
         raise FMError(f"converting {gguf_path} needs transformers and torch") from e
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local GGUF: nothing to fetch
     folder, name = os.path.split(os.path.abspath(gguf_path))
     tmp = f"{out_dir}.tmp-{os.getpid()}"
     try:

@@ -26,7 +26,7 @@ from harness.generation.checks import (
 )
 from harness.generation.loop import GenerationConfig, generate_tasks, verdict
 from harness.generation.runner import generate, reference_result
-from harness.larm.text import parse_larm, write_larm
+from harness.larm.text import write_larm
 from harness.larm.verifier import verify
 from llm_serving import FMError, ReplayBackend, get_model
 from tasksets.registry import load_taskset

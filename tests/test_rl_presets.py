@@ -48,6 +48,8 @@ def test_overrides_are_typed_and_unknown_keys_are_errors():
     assert rllib_config("dqn", overrides={"lr": 3e-4}).lr == 3e-4
     with pytest.raises(PresetError, match="preset dqn: no hyperparameter 'n_step'"):
         preset("dqn", {"n_step": 3})
+    with pytest.raises(PresetError, match="preset ppo: lr must be a number \\(float\\), not 'abc'"):
+        preset("ppo", {"lr": "abc"})
     with pytest.raises(PresetError, match="unknown preset 'a2c'"):
         preset("a2c")
     assert set(PRESETS) == {"dqn", "rainbow", "ppo", "sac"}

@@ -64,6 +64,10 @@ def _minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
         env = gym.make(env_id, disable_env_checker=True)
     except gym.error.Error as e:
         raise UnsupportedEnvError(f"--env {env_id}: {e}") from None
+    return _minigrid_walk(env, n, seed)
+
+
+def _minigrid_walk(env, n: int, seed: int) -> list[tuple]:
     walk = _random_walk(env, n - n // 4, seed, lambda env, obs, info: (env.unwrapped,))
     return walk + _minigrid_variants(walk, n // 4)
 
@@ -96,6 +100,10 @@ def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
         env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
     except (gym.error.Error, ValueError, KeyError) as e:
         raise UnsupportedEnvError(f"--env {METAWORLD_PREFIX}{task}: {e}") from None
+    return _metaworld_walk(env, n, seed)
+
+
+def _metaworld_walk(env, n: int, seed: int) -> list[tuple]:
     # Step infos carry success, near_object, grasp_success, obj_to_target, ...; reset's is empty.
     return _random_walk(env, n, seed, lambda env, obs, info: (obs, dict(info)), max_gap=20,
                         include_reset=False)
@@ -106,13 +114,9 @@ def task_samples(task, n: int = 16, seed: int = 0) -> list[tuple]:
     the product MDP passes them: ``(env,)`` for MiniGrid, ``(obs, info)`` for Meta-World,
     ``(state,)`` for XLand (its arrays as numpy, so that the probe child needs no device)."""
     if task.family == "minigrid":
-        walk = _random_walk(task.make_env(), n - n // 4, seed,
-                            lambda env, obs, info: (env.unwrapped,))
-        return walk + _minigrid_variants(walk, n // 4)
+        return _minigrid_walk(task.make_env(), n, seed)
     if task.family == "metaworld":
-        return _random_walk(task.make_env(seed=seed), n, seed,
-                            lambda env, obs, info: (obs, dict(info)), max_gap=20,
-                            include_reset=False)
+        return _metaworld_walk(task.make_env(seed=seed), n, seed)
     import jax
 
     return _random_walk(task.make_env(), n, seed,

@@ -66,8 +66,14 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
         if key not in out:
             raise PresetError(f"preset {name}: no hyperparameter {key!r}; it has "
                               f"{', '.join(sorted(out))}")
-        out[key] = type(out[key])(value) if isinstance(out[key], (int, float)) and \
-            not isinstance(out[key], bool) else value
+        kind = type(out[key])
+        if kind in (int, float):
+            try:
+                value = kind(float(value)) if kind is int else kind(value)
+            except (TypeError, ValueError):
+                raise PresetError(f"preset {name}: {key} must be a number "
+                                  f"({kind.__name__}), not {value!r}") from None
+        out[key] = value
     return out
 
 
