@@ -1,11 +1,14 @@
-"""The learning check: ``full`` against ``baseline`` on one task, over seeds, as a PNG.
+"""The learning check: ``full`` against ``baseline`` on a task or a task set, over seeds, as a PNG.
 
     python benchmarks/learning_check.py [--taskset minigrid-doorkey] [--task doorkey-6x6]
-        [--algo ppo] [--steps 60000] [--seeds 0 1 2] [--out runs/learning-check]
+        [--algo ppo|dqn] [--steps 60000] [--seeds 0 1 2] [--out runs/learning-check]
+    python benchmarks/learning_check.py --taskset xland-1 --task '' --algo ppo --steps 300000
 
-Each (variant, seed) is a real `harness train` run (RLlib, the reference LARM); the plot shows
-the success rate of the episodes that ended in each training iteration against env steps, mean and std over seeds, and the
-last line is one JSON object with the final success per run and the wall time.
+Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs, the whole
+train split when ``--task`` is empty); the plot shows the success rate and the env return of
+the episodes that ended in each training iteration against env steps, mean and std over seeds.
+"Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
+The last line is one JSON object with the final figures per run and the wall time.
 """
 
 from __future__ import annotations
@@ -19,7 +22,16 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-PPO_FAST = {"lr": 3e-4, "num_envs": 8, "rollout_steps": 64, "anneal_lr": False}
+# Budgets for 2 cores (the paper's tables are for 5-10M steps): shorter warm-up and exploration.
+FAST = {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 64, "anneal_lr": False},
+        "dqn": {"learning_starts": 5000, "exploration_fraction": 0.2,
+                "target_update_freq": 1000, "buffer_size": 200_000}}
+FAST_XLAND_PPO = {**FAST["ppo"], "num_envs": 16}
+
+
+def final(values: list[float]) -> float:
+    tail = values[-max(1, len(values) // 10):]
+    return float(sum(tail) / len(tail)) if tail else 0.0
 
 
 def main() -> None:
@@ -40,42 +52,52 @@ def main() -> None:
 
     from harness.rl.train import TrainConfig, train
 
-    curves: dict[str, list] = {}
-    final: dict[str, list] = {}
+    metrics = ("success", "return_env")
+    curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
+    finals: dict[str, dict[str, list]] = {m: {} for m in metrics}
+    seconds: dict[str, list] = {}
+    xland = args.taskset.startswith("xland")
+    overrides = FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {})
+    name = args.task or args.taskset
     start = time.perf_counter()
     for variant in args.variants:
         for seed in args.seeds:
-            cfg = TrainConfig(taskset=args.taskset, tasks=[args.task], algo=args.algo,
-                              variant=variant, steps=args.steps, seed=seed, out=args.out,
-                              checkpoint_every=1000,
-                              overrides=PPO_FAST if args.algo == "ppo" else {})
+            cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
+                              algo=args.algo, variant=variant, steps=args.steps, seed=seed,
+                              out=args.out, checkpoint_every=10**6, overrides=overrides)
             result = train(cfg, progress=False)
             xs = [m["env_steps"] for m in result["curve"]]
-            ys = [m.get("success", 0.0) for m in result["curve"]]
-            curves.setdefault(variant, []).append((xs, ys))
-            final.setdefault(variant, []).append(ys[-1] if ys else 0.0)
-            print(f"{variant} seed {seed}: final success {final[variant][-1]:.2f} "
+            for metric in metrics:
+                ys = [m.get(metric, 0.0) for m in result["curve"]]
+                curves[metric].setdefault(variant, []).append((xs, ys))
+                finals[metric].setdefault(variant, []).append(final(ys))
+            seconds.setdefault(variant, []).append(round(result["seconds"], 1))
+            print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
+                  f"env return {finals['return_env'][variant][-1]:.2f} "
                   f"({result['seconds']:.0f} s)", flush=True)
     grid = np.linspace(0, args.steps, 60)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for variant, runs in curves.items():
-        ys = np.array([np.interp(grid, xs, ys) for xs, ys in runs])
-        mean, std = ys.mean(0), ys.std(0)
-        ax.plot(grid, mean, label=f"{variant} (n={len(runs)})")
-        ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("success rate (episodes ended in each iteration)")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{args.task}: {args.algo}, reference LARM")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, metric in zip(axes, metrics):
+        for variant, runs in curves[metric].items():
+            ys = np.array([np.interp(grid, xs, ys) for xs, ys in runs])
+            mean, std = ys.mean(0), ys.std(0)
+            ax.plot(grid, mean, label=f"{variant} (n={len(runs)})")
+            ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(f"{metric.replace('_', ' ')} (episodes ended in each iteration)")
+        ax.legend()
+    axes[0].set_ylim(-0.05, 1.05)
+    fig.suptitle(f"{name}: {args.algo}, reference LARMs, mean ± std over seeds "
+                 f"{', '.join(map(str, args.seeds))}")
     os.makedirs(args.out, exist_ok=True)
-    png = os.path.join(args.out, f"{args.task}-{args.algo}.png")
+    png = os.path.join(args.out, f"{name}-{args.algo}.png")
     fig.tight_layout()
     fig.savefig(png, dpi=120)
-    print(json.dumps({"benchmark": "learning_check", "task": args.task, "algo": args.algo,
-                      "steps": args.steps, "seeds": args.seeds, "final_success": final,
-                      "mean_final_success": {v: float(np.mean(s)) for v, s in final.items()},
-                      "std_final_success": {v: float(np.std(s)) for v, s in final.items()},
+    summary = {f"{stat}_final_{metric}": {v: float(fn(s)) for v, s in finals[metric].items()}
+               for metric in metrics for stat, fn in (("mean", np.mean), ("std", np.std))}
+    print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
+                      "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
+                      "overrides": overrides, "final": finals, **summary, "run_seconds": seconds,
                       "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
 
 

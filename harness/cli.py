@@ -398,7 +398,9 @@ def train_cmd(
     steps: int = typer.Option(100_000, "--steps", min=1, help="Env steps to train for."),
     seed: int = typer.Option(0, "--seed"),
     task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
-    num_env_runners: int = typer.Option(0, "--num-env-runners", min=0),
+    num_env_runners: Optional[int] = typer.Option(
+        None, "--num-env-runners", min=0,
+        help="remote env runners (default: 1 for dqn/rainbow on 2+ cores, 0 for ppo/sac)"),
     num_envs: Optional[int] = typer.Option(None, "--num-envs", min=1, help="Envs per runner."),
     num_gpus: float = typer.Option(0, "--num-gpus", min=0, help="GPUs per learner."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),

@@ -252,7 +252,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
     def __init__(self, tasks: Sequence[XLandTask], env_id: str = DEFAULT_ENV,
-                 mode: str = "full", reset_slots: int = 64):
+                 mode: str = "full", reset_slots: int = 64, with_larm: bool = True):
         from xminigrid.types import RuleSet
 
         from harness.envs.product import MODES
@@ -262,6 +262,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
         if mode not in MODES:
             raise XLandTaskError(f"mode {mode!r} is not one of {', '.join(MODES)}")
         self.tasks, self.mode, self.num_envs = list(tasks), mode, len(tasks)
+        self.with_larm = with_larm  # False: the bare env (no labeling, u fixed, z_u zero)
         self.env, params = _make(env_id)
         n_rules = max(1, max(len(t.ruleset.rules) for t in tasks))
         n_tiles = max(1, max(len(t.ruleset.init_tiles) for t in tasks))
@@ -290,7 +291,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
                 raise XLandTaskError(f"task {t.task_id}: embedding dim {t.embeddings.shape[1]}"
                                      f" differs from the first task's {dim}")
             emb[b, :len(t.embeddings)] = t.embeddings
-        if mode in ("no-embedding", "baseline"):
+        if mode in ("no-embedding", "baseline") or not with_larm:
             emb[:] = 0
         self.use_rm_reward = mode in ("full", "no-embedding")
         one = jax.tree.map(lambda x: x[0], self.params)
@@ -342,8 +343,11 @@ class XLandVectorEnv(gym.vector.VectorEnv):
         timestep = jax.tree.map(lambda s, f: s.at[reset_rows].set(f, mode="drop"),
                                 stepped, fresh)
         is_reset = jnp.zeros(self.num_envs, bool).at[reset_rows].set(True, mode="drop")
-        holds = self.labels(timestep.state)
-        u_next, r_rm, fired = batch_step(next_state, reward, priority, u, holds, xp=jnp)
+        if self.with_larm:
+            holds = self.labels(timestep.state)
+            u_next, r_rm, fired = batch_step(next_state, reward, priority, u, holds, xp=jnp)
+        else:
+            u_next, r_rm, fired = u, jnp.zeros(self.num_envs), jnp.full(self.num_envs, -1)
         u_next = jnp.where(is_reset, initial, u_next)
         r_rm = jnp.where(is_reset, 0.0, r_rm)
         fired = jnp.where(is_reset, -1, fired)

@@ -1,15 +1,17 @@
-"""RLlib catalogs that give the default DQN / PPO modules the product encoder.
+"""RLlib catalogs that give the default DQN / PPO / SAC modules the product encoder.
 
 ``RLModuleSpec(module_class=DefaultDQNTorchRLModule, catalog_class=ProductDQNCatalog,
 model_config={"fusion": "film", ...})``: dueling and distributional heads (DQN) or the
-actor-critic heads (PPO) stay RLlib's; the encoder reads ``Dict(obs, larm)``. Other spaces fall
-through to RLlib's own choice.
+actor-critic heads (PPO), or the squashed-Gaussian policy and twin Q-functions (SAC, whose Q
+encoder streams the product encoder and an action MLP) stay RLlib's; the encoder reads
+``Dict(obs, larm)``. Other spaces fall through to RLlib's own choice.
 """
 
 from __future__ import annotations
 
 from ray.rllib.algorithms.dqn.dqn_catalog import DQNCatalog
 from ray.rllib.algorithms.ppo.ppo_catalog import PPOCatalog
+from ray.rllib.algorithms.sac.sac_catalog import SACCatalog
 
 from .encoders import ProductEncoderConfig, is_product_space
 
@@ -29,4 +31,8 @@ class ProductDQNCatalog(_ProductEncoder, DQNCatalog):
 
 
 class ProductPPOCatalog(_ProductEncoder, PPOCatalog):
+    pass
+
+
+class ProductSACCatalog(_ProductEncoder, SACCatalog):
     pass

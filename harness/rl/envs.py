@@ -4,6 +4,9 @@
   (the paper's DQN input), so :class:`ImageOnly` keeps ``Dict(obs=image, larm=z_u)``.
 - :class:`MultiTaskEnv` runs one task per episode, drawn from the train split with the env's
   own RNG: every task keeps its own LARM and labeling functions, one policy sees them all.
+- XLand trains on :class:`harness.envs.xland.XLandVectorEnv` (one compiled call steps every
+  sub-env and its LARM); :class:`XLandTrainEnv` gives it the same episode summary. The train
+  tasks are dealt to the sub-envs in turn, so every task has ``num_envs / n_tasks`` of them.
 - Env runners must not load a sentence-transformers model each: the driver embeds every
   instruction once and ships the table (:class:`TableEmbedder`).
 """
@@ -102,3 +105,56 @@ class MultiTaskEnv(gym.Env):
     def close(self) -> None:
         for env in self.envs:
             env.close()
+
+
+class XLandTrainEnv(gym.vector.VectorWrapper):
+    """An :class:`XLandVectorEnv` with :class:`MultiTaskEnv`'s episode summary: at a sub-env's
+    last step ``infos["episode"]`` holds its task id, env return, RM return and success."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        n = env.num_envs
+        self.task_ids = np.array([t.task_id for t in env.tasks], dtype=object)
+        self._returns = np.zeros((2, n))
+        self._success = np.zeros(n, bool)
+        self._after_end = np.zeros(n, bool)
+
+    def reset(self, *, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self._returns[:], self._success[:], self._after_end[:] = 0, False, False
+        return obs, infos
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, infos = self.env.step(actions)
+        # NEXT_STEP autoreset: the step after an episode's end is that sub-env's reset.
+        self._returns[:, self._after_end] = 0
+        self._success[self._after_end] = False
+        self._returns[0] += infos["reward_env"]
+        self._returns[1] += infos["reward_rm"]
+        self._success |= infos["success"].astype(bool)
+        ended = terminated | truncated
+        if ended.any():
+            infos["episode"] = {"task_id": self.task_ids, "return_env": self._returns[0].copy(),
+                                "return_rm": self._returns[1].copy(),
+                                "success": self._success.astype(np.float64)}
+            infos["_episode"] = ended
+        self._after_end = ended
+        return obs, reward, terminated, truncated, infos
+
+
+def xland_train_env(triples, embedder, mode: str, num_envs: int,
+                    with_larm: bool = True) -> XLandTrainEnv:
+    """``num_envs`` XLand sub-envs over the (task, LARM, labeling source) ``triples``, dealt in
+    turn; one env id (grid) for all of them."""
+    from harness.envs.xland import XLandTask, XLandVectorEnv
+    from harness.larm.embeddings import instruction_embeddings
+
+    env_ids = {task.env for task, _, _ in triples}
+    if len(env_ids) != 1:
+        raise ValueError(f"XLand tasks on different grids cannot share a vector env: "
+                         f"{sorted(env_ids)}")
+    tasks = [XLandTask(task.id, task.ruleset, larm, source,
+                       instruction_embeddings(larm, embedder)) for task, larm, source in triples]
+    return XLandTrainEnv(XLandVectorEnv([tasks[b % len(tasks)] for b in range(num_envs)],
+                                        env_id=env_ids.pop(), mode=mode,
+                                        with_larm=with_larm))

@@ -87,17 +87,20 @@ def rllib_config(name: str, total_timesteps: int | None = None,
     p = preset(name, overrides)
     total = int(total_timesteps or p["total_timesteps"])
     if name in ("dqn", "rainbow"):
-        from ray.rllib.algorithms.dqn import DQNConfig
+        from .lean_dqn import LeanDQNConfig
 
         rainbow = name == "rainbow"
         buffer = ({"type": "PrioritizedEpisodeReplayBuffer", "capacity": p["buffer_size"],
                    "alpha": p["per_alpha"], "beta": p["per_beta0"]} if rainbow else
                   {"type": "EpisodeReplayBuffer", "capacity": p["buffer_size"]})
-        return DQNConfig().training(
+        config = LeanDQNConfig().lean(total_timesteps=total).env_runners(
+            rollout_fragment_length=p["train_freq"])  # sample train_freq steps per env, then learn
+        return config.training(
             lr=p["lr"], gamma=p["gamma"], train_batch_size_per_learner=p["batch_size"],
             training_intensity=p["batch_size"] / p["train_freq"],
             num_steps_sampled_before_learning_starts=p["learning_starts"],
             target_network_update_freq=p["target_update_freq"], tau=p.get("tau", 1.0),
+            grad_clip=None,  # the tables clip no gradients (RLlib's DQN default clips at 40)
             replay_buffer_config=buffer, epsilon=_epsilon(p, total),
             double_q=p.get("double_q", True), dueling=rainbow, noisy=False,
             n_step=p.get("n_step", 1), num_atoms=p.get("atoms", 1),
@@ -122,6 +125,7 @@ def rllib_config(name: str, total_timesteps: int | None = None,
     return SACConfig().training(
         actor_lr=p["lr"], critic_lr=p["lr"], alpha_lr=p["lr"], gamma=p["gamma"],
         tau=p["tau"], train_batch_size_per_learner=p["batch_size"],
+        # one critic update of batch_size transitions every critic_frequency env steps
+        training_intensity=p["batch_size"] / p["critic_frequency"],
         num_steps_sampled_before_learning_starts=p["learning_starts"],
-        replay_buffer_config={"type": "PrioritizedEpisodeReplayBuffer",
-                              "capacity": p["buffer_size"]})
+        replay_buffer_config={"type": "EpisodeReplayBuffer", "capacity": p["buffer_size"]})

@@ -49,7 +49,7 @@ class TrainConfig:
     variant: str = "full"
     steps: int = 100_000
     seed: int = 0
-    num_env_runners: int = 0
+    num_env_runners: int | None = None  # None: 1 for DQN/Rainbow on 2+ cores, else 0
     num_envs_per_env_runner: int | None = None
     num_gpus: float = 0
     address: str | None = None
@@ -60,6 +60,7 @@ class TrainConfig:
     tasks: list[str] = field(default_factory=list)  # a subset of the train split (default all)
     overrides: dict[str, Any] = field(default_factory=dict)
     tracking_uri: str | None = None
+    with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
 
     @property
     def run_dir(self) -> str:
@@ -99,6 +100,13 @@ def _larms(taskset, larms: str, only: list[str]):
     return out
 
 
+def default_env_runners(algo: str) -> int:
+    """One remote runner for DQN/Rainbow where a second core exists: the lean step then
+    samples while it learns (benchmarks/train_throughput.py). PPO samples synchronously, so a
+    remote runner only adds a round trip."""
+    return 1 if algo in ("dqn", "rainbow") and (os.cpu_count() or 1) >= 2 else 0
+
+
 def build_algorithm(cfg: TrainConfig, embedder=None):
     """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name)."""
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -107,35 +115,46 @@ def build_algorithm(cfg: TrainConfig, embedder=None):
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from tasksets.registry import load_taskset
 
-    from .catalogs import ProductDQNCatalog, ProductPPOCatalog
-    from .envs import MultiTaskEnv, TableEmbedder, product_env
+    from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
+    from .envs import MultiTaskEnv, TableEmbedder, product_env, xland_train_env
 
     if cfg.algo not in ALGOS:
         raise TrainError(f"--algo {cfg.algo}: use one of {', '.join(ALGOS)}")
-    if cfg.algo == "sac":
-        raise TrainError("--algo sac: the product encoder for SAC (Meta-World) is not built "
-                         "yet; use dqn, rainbow or ppo")
     taskset = load_taskset(cfg.taskset)
     triples = _larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
     mode = cfg.variant
+    xland = triples[0][0].family == "xland"
+    if not cfg.with_larm and not xland:
+        raise TrainError("with_larm=False (the bare env) exists for XLand task sets only")
+    try:
+        config = rllib_config(ALGOS[cfg.algo], cfg.steps, cfg.overrides)
+    except PresetError as e:
+        raise TrainError(str(e)) from None
+    runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo)
+                     if cfg.num_env_runners is None else cfg.num_env_runners}
+    num_envs = cfg.num_envs_per_env_runner or config.num_envs_per_env_runner
+    if xland:  # one compiled vector env; every task gets the same number of sub-envs
+        num_envs = -(-num_envs // len(triples)) * len(triples)
+        runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"
+    runner_kwargs["num_envs_per_env_runner"] = num_envs
 
-    def make_env(_env_config=None):
+    def make_env(env_config=None):
+        if xland:
+            n = int((env_config or {}).get("num_envs", num_envs))
+            return xland_train_env(triples, table, mode, n, with_larm=cfg.with_larm)
         return MultiTaskEnv([product_env(t, table, mode, larm, src) for t, larm, src in triples],
                             [t.id for t, _, _ in triples])
 
     make_env().close()  # fail here, with the task named, rather than inside an env runner
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
-    try:
-        config = rllib_config(ALGOS[cfg.algo], cfg.steps, cfg.overrides)
-    except PresetError as e:
-        raise TrainError(str(e)) from None
-    catalog = ProductPPOCatalog if cfg.algo == "ppo" else ProductDQNCatalog
-    runner_kwargs = {"num_env_runners": cfg.num_env_runners}
-    if cfg.num_envs_per_env_runner:
-        runner_kwargs["num_envs_per_env_runner"] = cfg.num_envs_per_env_runner
+    catalog = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(cfg.algo,
+                                                                        ProductDQNCatalog)
+    if (cfg.algo == "sac") != (triples[0][0].family == "metaworld"):
+        raise TrainError(f"--algo {cfg.algo} on {taskset.name}: SAC is for Meta-World's "
+                         "continuous actions, and Meta-World needs SAC")
     config = (config.environment(env_name)
               .env_runners(**runner_kwargs)
               .learners(num_gpus_per_learner=cfg.num_gpus)
@@ -153,6 +172,10 @@ def _scalar_metrics(result: dict) -> dict[str, float]:
            if isinstance(v, (int, float)) and not math.isnan(v) and (
                k.startswith(("return_", "success")) or k == "episode_return_mean")}
     out["env_steps"] = float(runners.get("num_env_steps_sampled_lifetime", 0))
+    module = result.get("learners", {}).get("default_policy", {})
+    out.update({f"learner.{k}": float(v) for k, v in module.items()  # losses, Q-values, entropy
+                if isinstance(v, (int, float)) and not math.isnan(v)
+                and k.endswith(("loss", "qf_mean", "entropy"))})
     return out
 
 

@@ -1,0 +1,198 @@
+"""Training throughput: env steps/s including learning, as ratios measured in one command.
+
+    python benchmarks/train_throughput.py [--steps 6000] [--repeats 2] [--part dqn|ppo|all]
+
+DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
+per 4 env steps, learning from step 1000, one torch thread): the harness's DQN and Rainbow
+(``harness train --algo dqn|rainbow``: RLlib with the lean training step) and RLlib's own DQN
+training step, each against the minimal single-file PyTorch DQN loop below (CleanRL style,
+one env, the same network: the product encoder plus RLlib's linear Q head, the same Huber loss
+and Adam). The runs alternate (loop, harness, loop, harness, ...) so host drift hits both; the
+ratio is harness / loop per pair, then the median. Target: DQN ratio >= 1.0.
+
+PPO part (xland-10's train split, the paper's PPO table): ``full`` (the LARM stepped in the
+compiled vector env, R_RM paid, z_u shown) against the same run without a LARM (the bare
+XLand env, z_u a constant zero, no labeling). Target: ratio >= 0.9.
+
+The last line is one JSON object with every rate and ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+TASKSET, TASK = "minigrid-doorkey", "doorkey-8x8"
+LEARNING_STARTS = 1000
+
+
+def cleanrl_dqn(steps: int, seed: int = 0) -> dict:
+    """CleanRL's dqn.py loop, shrunk to what the comparison needs: one env, a numpy replay,
+    epsilon-greedy, one update of 32 per 4 steps, a hard target update every 2500 steps."""
+    import numpy as np
+    import torch
+    from torch import nn
+
+    from harness.larm.embeddings import SentenceTransformerEmbedder
+    from harness.rl.encoders import ProductEncoderConfig
+    from harness.rl.envs import product_env
+    from ray.rllib.core.columns import Columns
+    from ray.rllib.core.models.base import ENCODER_OUT
+    from tasksets.registry import load_taskset
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    task = next(t for t in load_taskset(TASKSET).tasks if t.id == TASK)
+    env = product_env(task, SentenceTransformerEmbedder())
+    n_actions = env.action_space.n
+
+    class QNet(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.encoder = ProductEncoderConfig.for_space(env.observation_space).build()
+            self.q = nn.Linear(256, n_actions)
+
+        def forward(self, obs, larm):
+            out = self.encoder({Columns.OBS: {"obs": obs, "larm": larm}})[ENCODER_OUT]
+            return self.q(out)
+
+    q, target = QNet(), QNet()
+    target.load_state_dict(q.state_dict())
+    opt = torch.optim.Adam(q.parameters(), lr=1e-4)
+    cap = steps + 1
+    img_shape = env.observation_space["obs"].shape
+    b_obs, b_next = np.zeros((cap, *img_shape), np.uint8), np.zeros((cap, *img_shape), np.uint8)
+    b_larm = np.zeros((cap, 384), np.float32)
+    b_next_larm = np.zeros((cap, 384), np.float32)
+    b_act, b_rew, b_done = np.zeros(cap, np.int64), np.zeros(cap, np.float32), np.zeros(cap)
+    obs, _ = env.reset(seed=seed)
+    t_learn = None
+    for t in range(steps):
+        if t == LEARNING_STARTS:
+            t_learn = time.perf_counter()
+        eps = max(0.01, 1.0 - t / (0.35 * steps))
+        if rng.random() < eps:
+            action = int(rng.integers(n_actions))
+        else:
+            with torch.no_grad():
+                action = int(q(torch.from_numpy(obs["obs"][None]),
+                               torch.from_numpy(obs["larm"][None])).argmax())
+        nxt, reward, term, trunc, _ = env.step(action)
+        b_obs[t], b_larm[t], b_act[t], b_rew[t] = obs["obs"], obs["larm"], action, reward
+        b_next[t], b_next_larm[t], b_done[t] = nxt["obs"], nxt["larm"], float(term)
+        obs = env.reset()[0] if term or trunc else nxt
+        if t >= LEARNING_STARTS and t % 4 == 0:
+            i = rng.integers(t + 1, size=32)
+            with torch.no_grad():
+                nq = target(torch.from_numpy(b_next[i]), torch.from_numpy(b_next_larm[i]))
+                y = torch.from_numpy(b_rew[i]) + 0.99 * nq.max(1).values * torch.from_numpy(
+                    1 - b_done[i]).float()
+            pred = q(torch.from_numpy(b_obs[i]), torch.from_numpy(b_larm[i])).gather(
+                1, torch.from_numpy(b_act[i])[:, None]).squeeze(1)
+            loss = nn.functional.huber_loss(pred, y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        if t % 2500 == 0:
+            target.load_state_dict(q.state_dict())
+    env.close()
+    return {"steps_per_s": (steps - LEARNING_STARTS) / (time.perf_counter() - t_learn),
+            "params": sum(p.numel() for p in q.parameters())}
+
+
+def harness_dqn(algo: str, steps: int, lean: bool = True, num_envs: int = 8,
+                runners: int = 0) -> dict:
+    """``harness train --algo dqn|rainbow`` for ``steps`` env steps; the rate after learning
+    starts (RLlib's own step when ``lean`` is False)."""
+    from harness.rl.train import TrainConfig, build_algorithm
+
+    cfg = TrainConfig(taskset=TASKSET, tasks=[TASK], algo=algo, steps=steps,
+                      num_envs_per_env_runner=num_envs, num_env_runners=runners,
+                      overrides={"learning_starts": LEARNING_STARTS})
+    algo_obj, _ = build_algorithm(cfg)
+    if not lean:
+        algo_obj.config._is_frozen = False
+        algo_obj.config.lean_step = False
+    done, t_learn, at_learn = 0, None, 0
+    while done < steps:
+        done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
+        if t_learn is None and done >= LEARNING_STARTS:
+            t_learn, at_learn = time.perf_counter(), done
+    rate = (done - at_learn) / (time.perf_counter() - t_learn)
+    module = algo_obj.learner_group._learner.module["default_policy"]
+    params = sum(p.numel() for n, p in module.named_parameters() if "_target" not in n)
+    algo_obj.stop()
+    return {"steps_per_s": rate, "params": params}
+
+
+def ppo_xland(with_larm: bool, steps: int) -> dict:
+    from harness.rl.train import TrainConfig, train
+
+    cfg = TrainConfig(taskset="xland-10", algo="ppo", steps=steps,
+                      variant="full" if with_larm else "baseline", with_larm=with_larm,
+                      out=os.path.join(ROOT, "runs", "bench-throughput"), checkpoint_every=10**6)
+    result = train(cfg, progress=False)
+    curve = result["curve"][1:]  # the first iteration compiles the XLand step
+    seconds = sum(c["env_steps"] - p["env_steps"] for p, c in zip(result["curve"], curve))
+    rates = [c["env_steps_per_s"] for c in curve]
+    return {"steps_per_s": statistics.median(rates) if rates else 0.0, "steps": seconds}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--ppo-steps", type=int, default=20480)
+    p.add_argument("--part", choices=["dqn", "ppo", "all"], default="all")
+    p.add_argument("--against", nargs="+", default=["dqn", "rainbow", "rllib_dqn_step"],
+                   choices=["dqn", "rainbow", "rllib_dqn_step"],
+                   help="what the DQN part compares with the loop")
+    p.add_argument("--num-envs", type=int, default=8, help="envs per runner (harness runs)")
+    p.add_argument("--runners", type=int, default=0, help="remote env runners (harness runs)")
+    args = p.parse_args()
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    out: dict = {"benchmark": "train_throughput", "steps": args.steps}
+    if args.part in ("dqn", "all"):
+        runs = {"cleanrl": [], **{name: [] for name in args.against}}
+        for r in range(args.repeats):
+            for name in args.against:
+                base = cleanrl_dqn(args.steps, seed=r)
+                runs["cleanrl"].append(base["steps_per_s"])
+                res = harness_dqn("rainbow" if name == "rainbow" else "dqn", args.steps,
+                                  lean=name != "rllib_dqn_step", num_envs=args.num_envs,
+                                  runners=args.runners)
+                runs[name].append((res["steps_per_s"], base["steps_per_s"]))
+                out.setdefault("params", {"cleanrl": base["params"]})[name] = res["params"]
+                print(f"repeat {r} {name}: {res['steps_per_s']:.0f} steps/s against the loop's "
+                      f"{base['steps_per_s']:.0f}", flush=True)
+        out["cleanrl_steps_per_s"] = statistics.median(runs.pop("cleanrl"))
+        for name, pairs in runs.items():
+            out[f"{name}_steps_per_s"] = statistics.median(h for h, _ in pairs)
+            out[f"{name}_ratio"] = statistics.median(h / b for h, b in pairs)
+    if args.part in ("ppo", "all"):
+        ratios = []
+        for r in range(args.repeats):
+            bare = ppo_xland(False, args.ppo_steps)
+            full = ppo_xland(True, args.ppo_steps)
+            ratios.append(full["steps_per_s"] / bare["steps_per_s"])
+            print(f"repeat {r} PPO xland-10: with LARM {full['steps_per_s']:.0f} steps/s, "
+                  f"without {bare['steps_per_s']:.0f}", flush=True)
+            out.setdefault("ppo_with_larm_steps_per_s", []).append(full["steps_per_s"])
+            out.setdefault("ppo_without_larm_steps_per_s", []).append(bare["steps_per_s"])
+        out["ppo_larm_ratio"] = statistics.median(ratios)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

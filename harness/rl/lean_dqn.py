@@ -1,0 +1,327 @@
+"""A lean training step for RLlib's DQN and Rainbow (``harness train --algo dqn|rainbow``).
+
+RLlib 2.61's own DQN training step spends about 14 ms of fixed cost around each 5 ms gradient
+step (FACTS.md: episode-buffer sampling, the learner connector, a metrics reduce and a weight
+sync per update), so it ran at 0.14-0.28x a single-file PyTorch loop here. This step keeps
+RLlib's parts (the env runner with its exploration, the RLModule with its dueling and
+distributional heads, the Learner with its loss, optimizer and target-network updates,
+checkpoints and metrics) and replaces only the glue:
+
+- a transition ring buffer in numpy (:class:`TransitionReplay`) with n-step returns formed as
+  transitions arrive and proportional prioritized replay on a sum tree; each distinct z_u is
+  stored once and transitions keep its index, so a 1M-transition MiniGrid buffer takes about
+  300 MB instead of 3.4 GB;
+- the batch goes straight to ``Learner._update`` as tensors (no connector pipeline), and the
+  learner's metrics are reduced once per training step, not per update;
+- with a local env runner (``num_env_runners=0``, the default here) the runner acts with the
+  learner's own module, so there is no weight copy at all;
+- with remote runners, sampling overlaps learning: while this process learns on one sample the
+  runners already collect the next, acting with the weights of one training step before (the
+  same staleness as Ape-X style actors; the updates per sampled step are unchanged).
+
+The update ratio is the paper's: ``training_intensity`` replayed transitions per sampled one
+(train frequency 4, batch 32 -> 8). Prioritized replay's beta is annealed from beta0 to 1 over
+the run, as "beta0" in the paper's table implies (RLlib keeps it fixed). The replay buffer is
+not part of a checkpoint; a resumed run refills it before learning again.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict, deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from ray.rllib.algorithms.dqn import DQN, DQNConfig
+from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.columns import Columns
+from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
+                                     NUM_ENV_STEPS_SAMPLED_LIFETIME,
+                                     NUM_ENV_STEPS_TRAINED_LIFETIME)
+
+from .encoders import is_product_space
+
+TD_ERROR_KEY = "td_error"
+logger = logging.getLogger(__name__)
+
+
+class SumTree:
+    """Proportional sampling over ``capacity`` priorities, vectorised over a batch."""
+
+    def __init__(self, capacity: int):
+        self.size = 1 << max(1, int(capacity - 1).bit_length())
+        self.tree = np.zeros(2 * self.size, np.float64)
+
+    @property
+    def total(self) -> float:
+        return float(self.tree[1])
+
+    def update(self, index: np.ndarray, priority: np.ndarray) -> None:
+        node = np.asarray(index, np.int64) + self.size
+        self.tree[node] = priority
+        node = np.unique(node // 2)
+        while node[0] >= 1:
+            self.tree[node] = self.tree[2 * node] + self.tree[2 * node + 1]
+            node = np.unique(node // 2)
+            if node[0] == 0:
+                break
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` leaf indices, stratified: one from each of n equal slices of the mass."""
+        mass = (np.arange(n) + rng.random(n)) * (self.total / n)
+        node = np.ones(n, np.int64)
+        while node[0] < self.size:
+            left = self.tree[2 * node]
+            right = mass > left
+            mass = np.where(right, mass - left, mass)
+            node = 2 * node + right
+        return node - self.size
+
+
+class TransitionReplay:
+    """n-step transitions from RLlib episode chunks, in preallocated numpy arrays.
+
+    Chunks of the same episode (same ``id_``) continue each other: the last observation of a
+    chunk is the first of the next. A transition is emitted once n rewards are known, or at the
+    episode's end with the rewards left (``n_step`` then says how many); a truncated episode is
+    bootstrapped, a terminated one is not.
+    """
+
+    def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
+                 gamma: float = 0.99, alpha: float | None = None, seed: int = 0):
+        self.capacity, self.n_step, self.gamma, self.alpha = int(capacity), n_step, gamma, alpha
+        self.product = is_product_space(observation_space)
+        obs_space = observation_space["obs"] if self.product else observation_space
+        shape, dtype = (self.capacity, *obs_space.shape), obs_space.dtype
+        self.obs, self.next_obs = np.zeros(shape, dtype), np.zeros(shape, dtype)
+        if self.product:  # z_u: an index into self.larm_table
+            self.larm_table: list[np.ndarray] = []
+            self._larm_ids: dict[bytes, int] = {}
+            self.larm = np.zeros(self.capacity, np.int32)
+            self.next_larm = np.zeros(self.capacity, np.int32)
+        self.actions = np.zeros(self.capacity, np.int64)
+        self.rewards = np.zeros(self.capacity, np.float32)
+        self.terminated = np.zeros(self.capacity, np.float32)
+        self.steps = np.zeros(self.capacity, np.float32)
+        self.tree = SumTree(self.capacity) if alpha is not None else None
+        self.max_priority = 1.0
+        self.rng = np.random.default_rng(seed)
+        self.cursor = self.count = 0
+        self._pending: dict[str, deque] = defaultdict(deque)
+
+    def __len__(self) -> int:
+        return self.count
+
+    def _larm_id(self, z: np.ndarray) -> int:
+        key = z.tobytes()
+        if key not in self._larm_ids:
+            self._larm_ids[key] = len(self.larm_table)
+            self.larm_table.append(np.array(z, np.float32))
+        return self._larm_ids[key]
+
+    def _split(self, observations) -> tuple[np.ndarray, list[int] | None]:
+        if not self.product:
+            return np.asarray(observations), None
+        return np.asarray(observations["obs"]), [self._larm_id(z) for z in observations["larm"]]
+
+    def add_episodes(self, episodes) -> int:
+        """Adds every transition that became complete; returns how many env steps were read."""
+        steps = 0
+        for episode in episodes:
+            actions = np.asarray(episode.get_actions())
+            if len(actions) == 0:
+                continue
+            steps += len(actions)
+            obs, larm = self._split(episode.get_observations())
+            rewards = np.asarray(episode.get_rewards(), np.float32)
+            pending = self._pending[episode.id_]
+            last = len(actions) - 1
+            for t in range(len(actions)):
+                pending.append((t, obs[t], None if larm is None else larm[t], actions[t],
+                                rewards[t]))
+                if len(pending) == self.n_step:  # obs[t + 1] may be the terminal one
+                    self._emit(pending, obs[t + 1], larm and larm[t + 1],
+                               t == last and episode.is_terminated)
+            if episode.is_done:
+                while pending:
+                    self._emit(pending, obs[-1], larm and larm[-1], episode.is_terminated)
+                del self._pending[episode.id_]
+        return steps
+
+    def _emit(self, pending: deque, next_obs, next_larm, terminated: bool) -> None:
+        _, obs, larm, action, _ = pending[0]
+        ret = sum(self.gamma ** k * r for k, (*_, r) in enumerate(pending))
+        i = self.cursor
+        self.obs[i], self.next_obs[i] = obs, next_obs
+        if self.product:
+            self.larm[i], self.next_larm[i] = larm, next_larm
+        self.actions[i], self.rewards[i] = action, ret
+        self.terminated[i], self.steps[i] = float(terminated), len(pending)
+        if self.tree is not None:
+            self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
+        self.cursor = (i + 1) % self.capacity
+        self.count = min(self.count + 1, self.capacity)
+        pending.popleft()
+
+    def sample(self, batch_size: int, beta: float = 0.4) -> tuple[np.ndarray, dict[str, Any]]:
+        """(indices, a batch of numpy arrays in RLlib's column names)."""
+        if self.tree is None:
+            index = self.rng.integers(self.count, size=batch_size)
+            weights = np.ones(batch_size, np.float32)
+        else:
+            index = np.minimum(self.tree.sample(batch_size, self.rng), self.count - 1)
+            p = self.tree.tree[index + self.tree.size] / self.tree.total
+            weights = (self.count * p) ** -beta
+            weights = (weights / weights.max()).astype(np.float32)
+        obs, next_obs = self.obs[index], self.next_obs[index]
+        if self.product:
+            table = np.stack(self.larm_table)
+            obs = {"obs": obs, "larm": table[self.larm[index]]}
+            next_obs = {"obs": next_obs, "larm": table[self.next_larm[index]]}
+        return index, {Columns.OBS: obs, Columns.NEXT_OBS: next_obs,
+                       Columns.ACTIONS: self.actions[index],
+                       Columns.REWARDS: self.rewards[index],
+                       Columns.TERMINATEDS: self.terminated[index],
+                       "n_step": self.steps[index], "weights": weights}
+
+    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
+        if self.tree is None:
+            return
+        priority = np.abs(np.asarray(td_error, np.float64)) + 1e-6
+        self.max_priority = max(self.max_priority, float(priority.max()))
+        self.tree.update(index, priority ** self.alpha)
+
+
+def _to_torch(value, device):
+    if isinstance(value, dict):
+        return {k: _to_torch(v, device) for k, v in value.items()}
+    return torch.from_numpy(np.ascontiguousarray(value)).to(device)
+
+
+class LeanDQNTorchLearner(DQNTorchLearner):
+    """RLlib's DQN learner with two per-update costs made flat: one fused finiteness check of
+    all gradients (RLlib checks each parameter twice: 1.3 ms an update here), and Adam's
+    multi-tensor (foreach) step. An update whose gradients are not finite is skipped."""
+
+    def configure_optimizers_for_module(self, module_id, config=None) -> None:
+        params = self.get_parameters(self._module[module_id])
+        self.register_optimizer(module_id=module_id,
+                                optimizer=torch.optim.Adam(params, foreach=True),
+                                params=params, lr_or_lr_schedule=config.lr)
+
+    def apply_gradients(self, gradients_dict) -> None:
+        grads = [g for g in gradients_dict.values() if g is not None]
+        if grads and not bool(torch.isfinite(torch.stack(torch._foreach_norm(grads))).all()):
+            logger.warning("skipping an update whose gradients are not finite")
+            return
+        super().apply_gradients(gradients_dict)  # its own checks are off (see the config)
+
+
+class LeanDQNConfig(DQNConfig):
+    def __init__(self, algo_class=None):
+        super().__init__(algo_class=algo_class or LeanDQN)
+        # The lean learner checks gradients itself; this turns RLlib's per-parameter checks
+        # off (with it on they would run again).
+        self.torch_skip_nan_gradients = True
+        self.beta_final = 1.0  # prioritized replay's beta at the end of the run
+        self.total_timesteps = 0  # the run's length, for beta's schedule
+        self.lean_step = True  # False: RLlib's own training step (for comparisons)
+
+    def get_default_learner_class(self):
+        return LeanDQNTorchLearner if self.lean_step else super().get_default_learner_class()
+
+    def lean(self, *, lean_step: bool = True, total_timesteps: int = 0,
+             beta_final: float = 1.0) -> "LeanDQNConfig":
+        self.lean_step, self.total_timesteps, self.beta_final = (lean_step, total_timesteps,
+                                                                 beta_final)
+        return self
+
+
+class LeanDQN(DQN):
+    @classmethod
+    def get_default_config(cls) -> LeanDQNConfig:
+        return LeanDQNConfig()
+
+    def setup(self, config) -> None:
+        super().setup(config)
+        if not self.config.lean_step:
+            return
+        buffer = self.config.replay_buffer_config
+        prioritized = "Prioritized" in str(buffer.get("type", ""))
+        self._learner = self.learner_group._learner  # a local learner (num_learners=0)
+        if self._learner is None:
+            raise ValueError("the lean DQN step needs a local learner (num_learners=0)")
+        space = self._learner.module[DEFAULT_MODULE_ID].observation_space
+        self.replay = TransitionReplay(space, buffer["capacity"], self.config.n_step,
+                                       self.config.gamma,
+                                       buffer.get("alpha", 0.6) if prioritized else None,
+                                       seed=self.config.seed or 0)
+        self._owed_updates = 0.0
+        self._requested = 0  # remote sample requests in flight
+        self._shared = self.config.num_env_runners == 0
+        if self._shared:  # act with the learner's own module: no weight copies
+            self.env_runner.module = self._learner.module[DEFAULT_MODULE_ID]
+
+    def _beta(self, t: int) -> float:
+        beta0 = self.config.replay_buffer_config.get("beta", 0.4)
+        total = max(1, self.config.total_timesteps)
+        return beta0 + (self.config.beta_final - beta0) * min(1.0, t / total)
+
+    def training_step(self) -> None:
+        if not self.config.lean_step:
+            return super().training_step()
+        episodes = self._sample_local() if self._shared else self._sample_remote()
+        sampled = self.replay.add_episodes(episodes)
+        now = int(self.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME),
+                                    default=0))
+        if now < self.config.num_steps_sampled_before_learning_starts or not len(self.replay):
+            return
+        batch_size = self.config.train_batch_size_per_learner
+        self._owed_updates += sampled * self.config.training_intensity / batch_size
+        learner, device = self._learner, self._learner._device
+        beta = self._beta(now)
+        updates = int(self._owed_updates)
+        self._owed_updates -= updates
+        for _ in range(updates):
+            index, batch = self.replay.sample(batch_size, beta)
+            learner._update({DEFAULT_MODULE_ID: _to_torch(batch, device)})
+            if self.replay.tree is not None:
+                td = learner.metrics.peek((DEFAULT_MODULE_ID, TD_ERROR_KEY), compile=False)
+                self.replay.update_priorities(index, torch.as_tensor(td[-1]).cpu().numpy())
+        if updates:
+            learner.after_gradient_based_update(timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: now})
+            learner.metrics.delete(DEFAULT_MODULE_ID, TD_ERROR_KEY, key_error=False)
+            learner.metrics.log_value(NUM_ENV_STEPS_TRAINED_LIFETIME, updates * batch_size,
+                                      reduce="lifetime_sum")
+            self.metrics.aggregate([learner.metrics.reduce()], key=LEARNER_RESULTS)
+
+    def _sample_local(self):
+        episodes = self.env_runner.sample()
+        self.metrics.aggregate([self.env_runner.get_metrics()], key=ENV_RUNNER_RESULTS)
+        return episodes
+
+    def _sample_remote(self, timeout_s: float = 600.0):
+        """The remote runners' last sample; their next one starts at once (with the weights as
+        they are now) and runs while this process learns on the last one."""
+        group = self.env_runner_group
+        if not self._requested:
+            self._requested = group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
+        results, deadline = [], time.monotonic() + timeout_s
+        while len(results) < self._requested:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"env runners sent {len(results)} of {self._requested} "
+                                   f"samples in {timeout_s:.0f} s")
+            results += [r for _, r in group.fetch_ready_async_reqs(tags="sample",
+                                                                   timeout_seconds=1.0)]
+        group.sync_weights(from_worker_or_learner_group=self.learner_group, inference_only=True)
+        self._requested = group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
+        self.metrics.aggregate([m for _, m in results], key=ENV_RUNNER_RESULTS)
+        return [e for episodes, _ in results for e in episodes]
+
+
+def _sample_with_metrics(runner):
+    return runner.sample(), runner.get_metrics()

@@ -1,0 +1,175 @@
+"""The lean DQN / Rainbow training step: its replay (n-step returns across episode chunks,
+prioritized sampling), and real short runs through RLlib's env runner, module and learner."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.columns import Columns
+from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+from harness.rl.lean_dqn import LeanDQNTorchLearner, SumTree, TransitionReplay, _to_torch
+from harness.rl.train import TrainConfig, build_algorithm
+
+SPACE = gym.spaces.Dict(obs=gym.spaces.Box(0, 255, (2,), np.uint8),
+                        larm=gym.spaces.Box(-1, 1, (3,), np.float32))
+Z = [np.eye(3, dtype=np.float32)[i] for i in range(3)]
+
+
+def _obs(t: int, u: int = 0) -> dict:
+    return {"obs": np.array([t, t], np.uint8), "larm": Z[u]}
+
+
+def _episode(rewards, terminated=False, truncated=False, start=0):
+    obs = [_obs(start + t, min(t, 2)) for t in range(len(rewards) + 1)]
+    return SingleAgentEpisode(observations=obs, actions=list(range(len(rewards))),
+                              rewards=list(rewards), terminated=terminated,
+                              truncated=truncated, len_lookback_buffer=0)
+
+
+def _rows(replay: TransitionReplay):
+    n = len(replay)
+    return [(int(replay.obs[i][0]), int(replay.next_obs[i][0]), round(float(replay.rewards[i]), 6),
+             int(replay.steps[i]), bool(replay.terminated[i])) for i in range(n)]
+
+
+def test_n_step_returns_across_chunks_and_at_the_end():
+    replay = TransitionReplay(SPACE, 100, n_step=3, gamma=0.5)
+    episode = _episode([1.0, 0.0])  # an episode cut after 2 steps by the env runner ...
+    chunk = episode.cut()
+    episode.to_numpy()
+    assert replay.add_episodes([episode]) == 2 and len(replay) == 0  # 2 < n rewards known
+    chunk.add_env_step(_obs(3, 2), 2, 4.0, terminated=True)  # ... continued, then terminated
+    chunk.to_numpy()
+    assert replay.add_episodes([chunk]) == 1
+    # (obs t, next obs, n-step return, n, terminated): 1 + .5*0 + .25*4, then the tail.
+    assert _rows(replay) == [(0, 3, 2.0, 3, True), (1, 3, 2.0, 2, True), (2, 3, 4.0, 1, True)]
+    assert not replay._pending  # nothing left over once the episode ended
+
+
+def test_a_truncated_episode_is_bootstrapped_and_z_u_is_stored_once():
+    replay = TransitionReplay(SPACE, 100, n_step=1, gamma=0.9)
+    episode = _episode([0.0, 0.0, 1.0], truncated=True)
+    episode.to_numpy()
+    replay.add_episodes([episode])
+    assert [r[4] for r in _rows(replay)] == [False, False, False]
+    assert len(replay.larm_table) == 3 and replay.larm[:3].tolist() == [0, 1, 2]
+    _, batch = replay.sample(8)
+    assert batch[Columns.OBS]["larm"].shape == (8, 3)
+    # every sampled z_u is the one stored with its observation
+    for o, z in zip(batch[Columns.OBS]["obs"][:, 0], batch[Columns.OBS]["larm"]):
+        assert np.array_equal(z, Z[min(int(o), 2)])
+
+
+def test_the_ring_overwrites_the_oldest():
+    replay = TransitionReplay(SPACE, 4, n_step=1)
+    episode = _episode([0.0] * 6, terminated=True)
+    episode.to_numpy()
+    replay.add_episodes([episode])
+    assert len(replay) == 4 and sorted(int(o[0]) for o in replay.obs) == [2, 3, 4, 5]
+
+
+def test_sum_tree_samples_in_proportion_to_priority():
+    tree = SumTree(5)
+    tree.update(np.arange(5), np.array([1.0, 0.0, 3.0, 0.0, 4.0]))
+    assert math.isclose(tree.total, 8.0)
+    rng = np.random.default_rng(0)
+    counts = np.bincount(np.concatenate([tree.sample(64, rng) for _ in range(200)]),
+                         minlength=5) / (64 * 200)
+    assert counts[1] == counts[3] == 0
+    assert np.allclose(counts[[0, 2, 4]], [1 / 8, 3 / 8, 4 / 8], atol=0.02)
+    tree.update(np.array([4, 4]), np.array([0.0, 0.0]))  # a repeated index is fine
+    assert math.isclose(tree.total, 4.0)
+
+
+def test_prioritized_weights_and_priority_updates():
+    replay = TransitionReplay(SPACE, 16, n_step=1, alpha=1.0)
+    episode = _episode([0.0] * 4, terminated=True)
+    episode.to_numpy()
+    replay.add_episodes([episode])
+    index, batch = replay.sample(4, beta=1.0)
+    assert np.allclose(batch["weights"], 1.0)  # equal priorities: equal weights
+    replay.update_priorities(np.array([0]), np.array([9.0]))
+    assert replay.max_priority == pytest.approx(9.0 + 1e-6)
+    index, batch = replay.sample(400, beta=1.0)
+    assert (index == 0).mean() > 0.5  # 9 of 12 units of priority
+    assert batch["weights"][index == 0].max() < batch["weights"][index != 0].min()
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    import ray
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    yield
+    ray.shutdown()
+
+
+def _dqn(tmp_path, algo="dqn", runners=0, **overrides):
+    cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo=algo, steps=10**6,
+                      num_env_runners=runners, num_envs_per_env_runner=4, out=str(tmp_path),
+                      overrides={"learning_starts": 200, **overrides})
+    return build_algorithm(cfg)[0]
+
+
+def test_lean_dqn_learns_with_the_learners_own_module(local_ray, tmp_path):
+    algo = _dqn(tmp_path)
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[DEFAULT_MODULE_ID]
+        assert isinstance(learner, LeanDQNTorchLearner)
+        assert algo.env_runner.module is module  # acting needs no weight copy
+        before = {k: v.clone() for k, v in module.state_dict().items()}
+        for _ in range(3):
+            result = algo.train()
+        sampled = result["env_runners"]["num_env_steps_sampled_lifetime"]
+        trained = result["learners"]["num_env_steps_trained_lifetime"]
+        # The paper's ratio: 8 replayed transitions per sampled one once learning started.
+        assert trained == pytest.approx(8 * (sampled - 200), rel=0.05, abs=64)
+        changed = [k for k, v in module.state_dict().items() if not torch.equal(v, before[k])]
+        assert any(k.startswith("encoder.") for k in changed)
+        assert math.isfinite(result["learners"][DEFAULT_MODULE_ID]["qf_loss"])
+    finally:
+        algo.stop()
+
+
+def test_an_update_with_non_finite_gradients_is_skipped(local_ray, tmp_path):
+    algo = _dqn(tmp_path)
+    try:
+        algo.train()
+        learner = algo.learner_group._learner
+        module = learner.module[DEFAULT_MODULE_ID]
+        _, batch = algo.replay.sample(32)
+        batch[Columns.REWARDS][:] = np.nan  # a real NaN loss, hence NaN gradients
+        before = {k: v.clone() for k, v in module.state_dict().items()}
+        learner._update({DEFAULT_MODULE_ID: _to_torch(batch, "cpu")})
+        assert all(torch.equal(v, before[k]) for k, v in module.state_dict().items())
+        _, batch = algo.replay.sample(32)
+        learner._update({DEFAULT_MODULE_ID: _to_torch(batch, "cpu")})
+        assert any(not torch.equal(v, before[k]) for k, v in module.state_dict().items())
+    finally:
+        algo.stop()
+
+
+def test_rainbow_with_a_remote_runner_updates_priorities(local_ray, tmp_path):
+    algo = _dqn(tmp_path, algo="rainbow", runners=1)
+    try:
+        for _ in range(2):
+            result = algo.train()
+        assert result["env_runners"]["num_env_steps_sampled_lifetime"] >= 1000
+        replay = algo.replay
+        assert replay.n_step == 3 and replay.tree is not None
+        leaves = replay.tree.tree[replay.tree.size:replay.tree.size + len(replay)]
+        assert len(np.unique(leaves)) > 1  # TD errors reached the tree
+        # The remote runner acts with the learner's weights (synced each training step).
+        remote = algo.env_runner_group.foreach_env_runner(
+            lambda r: r.module.get_state(inference_only=True), local_env_runner=False)[0]
+        learner = algo.learner_group._learner.module[DEFAULT_MODULE_ID]
+        key = next(k for k in remote if k.startswith("encoder."))
+        assert remote[key].shape == tuple(learner.state_dict()[key].shape)
+    finally:
+        algo.stop()
