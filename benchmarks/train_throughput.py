@@ -3,11 +3,12 @@
     python benchmarks/train_throughput.py [--steps 6000] [--repeats 2] [--part dqn|ppo|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
-per 4 env steps, learning from step 1000, one torch thread): the harness's DQN and Rainbow
-(``harness train --algo dqn|rainbow``: RLlib with the lean training step) and RLlib's own DQN
-training step, each against the minimal single-file PyTorch DQN loop below (CleanRL style,
-one env, the same network: the product encoder plus RLlib's linear Q head, the same Huber loss
-and Adam). The runs alternate (loop, harness, loop, harness, ...) so host drift hits both; the
+per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
+Rainbow (``harness train --algo dqn|rainbow``: RLlib with the lean training step; by default
+one remote env runner samples while the driver learns), the harness's DQN in one process, and
+RLlib's own DQN training step, each against the minimal single-file PyTorch DQN loop below
+(CleanRL style, one env, one process, the same network: the product encoder plus RLlib's
+linear Q head, the same Huber loss and Adam). The runs alternate (loop, harness, loop, harness, ...) so host drift hits both; the
 ratio is harness / loop per pair, then the median. Target: DQN ratio >= 1.0.
 
 PPO part (xland-10's train split, the paper's PPO table): ``full`` (the LARM stepped in the
@@ -109,19 +110,26 @@ def cleanrl_dqn(steps: int, seed: int = 0) -> dict:
             "params": sum(p.numel() for p in q.parameters())}
 
 
-def harness_dqn(algo: str, steps: int, lean: bool = True, num_envs: int = 8,
-                runners: int = 0) -> dict:
+# What the loop is compared with: the harness defaults (one remote runner samples while the
+# driver learns), the same all in one process, Rainbow, and RLlib's own DQN training step.
+HARNESS_RUNS = {
+    "dqn": {"algo": "dqn"},
+    "dqn_one_process": {"algo": "dqn", "runners": 0},
+    "rainbow": {"algo": "rainbow"},
+    "rllib_dqn_step": {"algo": "dqn", "runners": 0, "lean": False},
+}
+
+
+def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = None) -> dict:
     """``harness train --algo dqn|rainbow`` for ``steps`` env steps; the rate after learning
     starts (RLlib's own step when ``lean`` is False)."""
     from harness.rl.train import TrainConfig, build_algorithm
 
     cfg = TrainConfig(taskset=TASKSET, tasks=[TASK], algo=algo, steps=steps,
-                      num_envs_per_env_runner=num_envs, num_env_runners=runners,
+                      num_env_runners=runners,
                       overrides={"learning_starts": LEARNING_STARTS})
-    algo_obj, _ = build_algorithm(cfg)
-    if not lean:
-        algo_obj.config._is_frozen = False
-        algo_obj.config.lean_step = False
+    algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
+        lean_step=lean, total_timesteps=c.total_timesteps))
     done, t_learn, at_learn = 0, None, 0
     while done < steps:
         done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
@@ -134,17 +142,16 @@ def harness_dqn(algo: str, steps: int, lean: bool = True, num_envs: int = 8,
     return {"steps_per_s": rate, "params": params}
 
 
-def ppo_xland(with_larm: bool, steps: int) -> dict:
+def ppo_xland(with_larm: bool, steps: int) -> float:
+    """Median env steps/s over PPO's iterations on xland-10 (the first, which compiles the
+    XLand step, left out)."""
     from harness.rl.train import TrainConfig, train
 
     cfg = TrainConfig(taskset="xland-10", algo="ppo", steps=steps,
                       variant="full" if with_larm else "baseline", with_larm=with_larm,
                       out=os.path.join(ROOT, "runs", "bench-throughput"), checkpoint_every=10**6)
-    result = train(cfg, progress=False)
-    curve = result["curve"][1:]  # the first iteration compiles the XLand step
-    seconds = sum(c["env_steps"] - p["env_steps"] for p, c in zip(result["curve"], curve))
-    rates = [c["env_steps_per_s"] for c in curve]
-    return {"steps_per_s": statistics.median(rates) if rates else 0.0, "steps": seconds}
+    rates = [c["env_steps_per_s"] for c in train(cfg, progress=False)["curve"][1:]]
+    return statistics.median(rates)
 
 
 def main() -> None:
@@ -153,11 +160,8 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--ppo-steps", type=int, default=20480)
     p.add_argument("--part", choices=["dqn", "ppo", "all"], default="all")
-    p.add_argument("--against", nargs="+", default=["dqn", "rainbow", "rllib_dqn_step"],
-                   choices=["dqn", "rainbow", "rllib_dqn_step"],
+    p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
-    p.add_argument("--num-envs", type=int, default=8, help="envs per runner (harness runs)")
-    p.add_argument("--runners", type=int, default=0, help="remote env runners (harness runs)")
     args = p.parse_args()
     import ray
 
@@ -169,9 +173,7 @@ def main() -> None:
             for name in args.against:
                 base = cleanrl_dqn(args.steps, seed=r)
                 runs["cleanrl"].append(base["steps_per_s"])
-                res = harness_dqn("rainbow" if name == "rainbow" else "dqn", args.steps,
-                                  lean=name != "rllib_dqn_step", num_envs=args.num_envs,
-                                  runners=args.runners)
+                res = harness_dqn(args.steps, **HARNESS_RUNS[name])
                 runs[name].append((res["steps_per_s"], base["steps_per_s"]))
                 out.setdefault("params", {"cleanrl": base["params"]})[name] = res["params"]
                 print(f"repeat {r} {name}: {res['steps_per_s']:.0f} steps/s against the loop's "
@@ -185,11 +187,11 @@ def main() -> None:
         for r in range(args.repeats):
             bare = ppo_xland(False, args.ppo_steps)
             full = ppo_xland(True, args.ppo_steps)
-            ratios.append(full["steps_per_s"] / bare["steps_per_s"])
-            print(f"repeat {r} PPO xland-10: with LARM {full['steps_per_s']:.0f} steps/s, "
-                  f"without {bare['steps_per_s']:.0f}", flush=True)
-            out.setdefault("ppo_with_larm_steps_per_s", []).append(full["steps_per_s"])
-            out.setdefault("ppo_without_larm_steps_per_s", []).append(bare["steps_per_s"])
+            ratios.append(full / bare)
+            print(f"repeat {r} PPO xland-10: with LARM {full:.0f} steps/s, without {bare:.0f}",
+                  flush=True)
+            out.setdefault("ppo_with_larm_steps_per_s", []).append(full)
+            out.setdefault("ppo_without_larm_steps_per_s", []).append(bare)
         out["ppo_larm_ratio"] = statistics.median(ratios)
     print(json.dumps(out))
 

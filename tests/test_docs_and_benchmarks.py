@@ -53,5 +53,17 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert set(result["final_success"]) == {"full"} and len(result["final_success"]["full"]) == 1
+    assert set(result["final"]["success"]) == {"full"}
+    assert len(result["final"]["return_env"]["full"]) == 1
     assert Path(result["plot"]).stat().st_size > 1000
+
+
+def test_train_throughput_benchmark_prints_ratios_last():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
+                           "--part", "dqn", "--against", "dqn_one_process", "--steps", "1400",
+                           "--repeats", "1"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["dqn_one_process_ratio"] > 0 and result["cleanrl_steps_per_s"] > 0
+    # "the same network": the loop's Q-network has exactly the harness module's parameters
+    assert result["params"]["cleanrl"] == result["params"]["dqn_one_process"]

@@ -173,3 +173,23 @@ def test_rainbow_with_a_remote_runner_updates_priorities(local_ray, tmp_path):
         assert remote[key].shape == tuple(learner.state_dict()[key].shape)
     finally:
         algo.stop()
+
+
+def test_lean_dqn_resumes_acting_with_the_restored_weights(local_ray, tmp_path):
+    algo = _dqn(tmp_path)
+    try:
+        algo.train()
+        path = algo.save_to_path(str(tmp_path / "ckpt"))
+        saved = {k: v.clone() for k, v in algo.env_runner.module.state_dict().items()}
+    finally:
+        algo.stop()
+    again = _dqn(tmp_path)
+    try:
+        again.restore_from_path(path)
+        module = again.learner_group._learner.module[DEFAULT_MODULE_ID]
+        assert again.env_runner.module is module
+        assert all(torch.equal(v, saved[k]) for k, v in module.state_dict().items())
+        before = again.metrics.peek(("env_runners", "num_env_steps_sampled_lifetime"))
+        assert again.train()["env_runners"]["num_env_steps_sampled_lifetime"] > before
+    finally:
+        again.stop()

@@ -129,3 +129,74 @@ def test_one_real_ppo_update_across_two_doorkey_tasks(embedder):
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert any("larm_net" in k for k in changed)  # the z_u branch was trained too
     assert probe.observation_space["obs"].shape == (7, 7, 3)
+
+
+def _xland_triples(name="xland-3"):
+    return [(t, t.reference().larm, t.reference().labeling_source)
+            for t in load_taskset(name).split("train")]
+
+
+def test_xland_train_env_deals_tasks_and_sums_each_episode_up(embedder):
+    from harness.rl.envs import xland_train_env
+
+    triples = _xland_triples()
+    env = xland_train_env(triples, embedder, "full", num_envs=6)
+    assert list(env.task_ids) == [t.id for t, _, _ in triples] * 2
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    sums = np.zeros((2, 6))
+    after_end = np.zeros(6, bool)
+    ended_seen = 0
+    for _ in range(300):  # R1-9x9 episodes end by 243 steps
+        obs, reward, term, trunc, info = env.step(rng.integers(env.single_action_space.n, size=6))
+        sums[:, after_end] = 0
+        sums += [info["reward_env"], info["reward_rm"]]
+        assert np.allclose(reward, info["reward_env"] + info["reward_rm"])  # full pays both
+        ended = term | trunc
+        if ended.any():
+            ep = info["episode"]
+            assert info["_episode"].tolist() == ended.tolist()
+            assert np.allclose(ep["return_env"][ended], sums[0][ended])
+            assert np.allclose(ep["return_rm"][ended], sums[1][ended])
+            ended_seen += int(ended.sum())
+        after_end = ended
+    assert ended_seen >= 6
+    env.close()
+
+
+def test_the_bare_xland_env_has_no_larm(embedder):
+    from harness.rl.envs import xland_train_env
+
+    env = xland_train_env(_xland_triples("xland-1"), embedder, "full", num_envs=2,
+                          with_larm=False)
+    obs, info = env.reset(seed=0)
+    states = set()
+    for _ in range(40):
+        obs, reward, *_, info = env.step(np.zeros(2, np.int64) + 2)
+        assert not obs["larm"].any() and not info["reward_rm"].any()
+        states |= set(info["larm_state"].tolist())
+    assert states == {0}
+
+
+def test_sac_twin_q_and_policy_on_the_product_encoder(envs):
+    from ray.rllib.algorithms.sac import SACConfig
+    from ray.rllib.algorithms.sac.torch.default_sac_torch_rl_module import (
+        DefaultSACTorchRLModule)
+
+    from harness.rl.catalogs import ProductSACCatalog
+
+    env = envs["metaworld-5"]
+    module = RLModuleSpec(module_class=DefaultSACTorchRLModule, catalog_class=ProductSACCatalog,
+                          observation_space=env.observation_space,
+                          action_space=env.action_space,
+                          model_config=SACConfig().model_config).build()
+    assert module.pi_encoder.__class__.__name__ == "ProductEncoder"
+    batch = _batch(env)
+    out = module.forward_inference(batch)
+    assert out[Columns.ACTION_DIST_INPUTS].shape == (4, 2 * env.action_space.shape[0])
+    batch[Columns.ACTIONS] = torch.zeros(4, env.action_space.shape[0])
+    q = module.compute_q_values(batch)
+    assert q.shape == (4,)
+    other = {**batch, Columns.OBS: {**batch[Columns.OBS],
+                                    "larm": torch.ones_like(batch[Columns.OBS]["larm"])}}
+    assert not torch.allclose(q, module.compute_q_values(other))  # the critic reads z_u

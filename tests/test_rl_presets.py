@@ -16,6 +16,10 @@ def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
     assert cfg.epsilon == [[0, 1.0], [350_000, 0.01]]  # exploration fraction 0.35
     assert cfg.double_q is False and cfg.dueling is False and cfg.num_atoms == 1
     assert cfg.replay_buffer_config["capacity"] == 1_000_000
+    assert cfg.grad_clip is None  # the table clips nothing (RLlib's default would clip at 40)
+    # The lean step samples 4 steps from each of 8 envs, then makes 8 updates: the same ratio.
+    assert cfg.rollout_fragment_length == 4 and cfg.num_envs_per_env_runner == 8
+    assert cfg.lean_step and cfg.total_timesteps == 1_000_000
 
 
 def test_rainbow_preset_is_distributional_prioritized_n_step_and_epsilon_greedy():
@@ -41,6 +45,8 @@ def test_sac_preset():
     cfg = rllib_config("sac")
     assert cfg.train_batch_size_per_learner == 512 and cfg.tau == 0.005
     assert cfg.num_steps_sampled_before_learning_starts == 5_000
+    assert cfg.training_intensity == 512  # one critic update of 512 per env step
+    assert cfg.replay_buffer_config["type"] == "EpisodeReplayBuffer"  # no PER in the table
 
 
 def test_overrides_are_typed_and_unknown_keys_are_errors():

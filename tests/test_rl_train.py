@@ -100,3 +100,34 @@ def test_ppo_with_the_reference_larm_learns_doorkey_5x5(local_ray, tmp_path):
     mean = lambda rows, key: sum(m[key] for m in rows) / len(rows)  # noqa: E731
     assert mean(first, "return_env") < 0.5, first
     assert mean(last, "success") >= 0.9 and mean(last, "return_env") >= 0.7, last
+
+
+def test_ppo_trains_on_the_xland_vector_env_with_per_task_curves(local_ray, tmp_path):
+    seen = []
+    cfg = TrainConfig(taskset="xland-3", algo="ppo", steps=3 * 1024, out=str(tmp_path),
+                      checkpoint_every=100, overrides={"num_envs": 4, "rollout_steps": 256})
+    train(cfg, progress=False, on_iteration=seen.append)
+    # 4 envs rounded up to 6: every one of the 3 tasks gets two sub-envs.
+    assert [m["env_steps"] for m in seen] == [1536, 3072]
+    ended = [m for m in seen if "return_env" in m]
+    assert ended, seen
+    tasks = {k.split(".", 1)[1] for m in ended for k in m if k.startswith("success.")}
+    assert tasks == {"xland-medium-1", "xland-medium-3", "xland-medium-6"}
+
+
+def test_sac_trains_on_meta_world_and_only_there(local_ray, tmp_path):
+    cfg = TrainConfig(taskset="metaworld-5", tasks=[_first_train_task("metaworld-5")],
+                      algo="sac", steps=150, out=str(tmp_path), checkpoint_every=100,
+                      overrides={"learning_starts": 100, "batch_size": 32})
+    seen = []
+    train(cfg, progress=False, on_iteration=seen.append)
+    assert seen[-1]["env_steps"] >= 150
+    assert any("learner.qf_loss" in m and math.isfinite(m["learner.qf_loss"]) for m in seen), seen
+    with pytest.raises(TrainError, match="SAC is for Meta-World"):
+        train(TrainConfig(taskset="minigrid-doorkey", algo="sac", steps=10, out=str(tmp_path)),
+              progress=False)
+
+
+def _first_train_task(name: str) -> str:
+    from tasksets.registry import load_taskset
+    return load_taskset(name).split("train")[0].id

@@ -263,8 +263,21 @@ class LeanDQN(DQN):
         self._owed_updates = 0.0
         self._requested = 0  # remote sample requests in flight
         self._shared = self.config.num_env_runners == 0
+        self._link_module()
+
+    def _link_module(self) -> None:
         if self._shared:  # act with the learner's own module: no weight copies
             self.env_runner.module = self._learner.module[DEFAULT_MODULE_ID]
+
+    def restore_from_path(self, *args, **kwargs):
+        super().restore_from_path(*args, **kwargs)
+        if self.config.lean_step:
+            self._link_module()  # in case restoring built new module objects
+
+    def set_state(self, state) -> None:
+        super().set_state(state)
+        if self.config.lean_step:
+            self._link_module()
 
     def _beta(self, t: int) -> float:
         beta0 = self.config.replay_buffer_config.get("beta", 0.4)

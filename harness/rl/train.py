@@ -107,8 +107,9 @@ def default_env_runners(algo: str) -> int:
     return 1 if algo in ("dqn", "rainbow") and (os.cpu_count() or 1) >= 2 else 0
 
 
-def build_algorithm(cfg: TrainConfig, embedder=None):
-    """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name)."""
+def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
+    """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name);
+    ``config_hook(config) -> config`` may change the RLlib config last, before the build."""
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
 
@@ -139,6 +140,11 @@ def build_algorithm(cfg: TrainConfig, embedder=None):
         num_envs = -(-num_envs // len(triples)) * len(triples)
         runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"
     runner_kwargs["num_envs_per_env_runner"] = num_envs
+    if cfg.algo == "ppo" and num_envs != config.num_envs_per_env_runner:
+        # PPO's batch is one rollout of every env: keep it so, and the minibatch count too.
+        minibatches = config.train_batch_size_per_learner // config.minibatch_size
+        batch = num_envs * config.rollout_fragment_length
+        config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
 
     def make_env(env_config=None):
         if xland:
@@ -162,6 +168,8 @@ def build_algorithm(cfg: TrainConfig, embedder=None):
                          model_config={**config.model_config, "fusion": cfg.fusion})
               .callbacks(EpisodeMetrics)
               .debugging(seed=cfg.seed))
+    if config_hook is not None:
+        config = config_hook(config)
     return config.build_algo(), taskset
 
 
