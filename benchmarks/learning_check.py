@@ -42,6 +42,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=60_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--variants", nargs="+", default=["full", "baseline"])
+    p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
+                   help="z_u fusions to compare (each variant runs with each)")
     p.add_argument("--out", default="runs/learning-check")
     args = p.parse_args()
 
@@ -60,11 +62,14 @@ def main() -> None:
     overrides = FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {})
     name = args.task or args.taskset
     start = time.perf_counter()
-    for variant in args.variants:
+    runs = [(v, f) for v in args.variants for f in args.fusions]
+    for base_variant, fusion in runs:
+        variant = base_variant if len(args.fusions) == 1 else f"{base_variant}/{fusion}"
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
-                              algo=args.algo, variant=variant, steps=args.steps, seed=seed,
-                              out=args.out, checkpoint_every=10**6, overrides=overrides)
+                              algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
+                              out=os.path.join(args.out, fusion), checkpoint_every=10**6,
+                              fusion=fusion, overrides=overrides)
             result = train(cfg, progress=False)
             xs = [m["env_steps"] for m in result["curve"]]
             for metric in metrics:
@@ -90,7 +95,8 @@ def main() -> None:
     fig.suptitle(f"{name}: {args.algo}, reference LARMs, mean ± std over seeds "
                  f"{', '.join(map(str, args.seeds))}")
     os.makedirs(args.out, exist_ok=True)
-    png = os.path.join(args.out, f"{name}-{args.algo}.png")
+    suffix = "-fusions" if len(args.fusions) > 1 else ""
+    png = os.path.join(args.out, f"{name}-{args.algo}{suffix}.png")
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     summary = {f"{stat}_final_{metric}": {v: float(fn(s)) for v, s in finals[metric].items()}

@@ -8,8 +8,9 @@ Rainbow (``harness train --algo dqn|rainbow``: RLlib with the lean training step
 one remote env runner samples while the driver learns), the harness's DQN in one process, and
 RLlib's own DQN training step, each against the minimal single-file PyTorch DQN loop below
 (CleanRL style, one env, one process, the same network: the product encoder plus RLlib's
-linear Q head, the same Huber loss and Adam). The runs alternate (loop, harness, loop, harness, ...) so host drift hits both; the
-ratio is harness / loop per pair, then the median. Target: DQN ratio >= 1.0.
+linear Q head, the same Huber loss and Adam). The runs alternate (loop, harness, loop,
+harness, ...) so host drift hits both; the ratio is harness / loop per pair, then the median.
+Target: DQN ratio >= 1.0.
 
 PPO part (xland-10's train split, the paper's PPO table): ``full`` (the LARM stepped in the
 compiled vector env, R_RM paid, z_u shown) against the same run without a LARM (the bare

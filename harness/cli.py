@@ -392,7 +392,8 @@ def train_cmd(
     taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
     larms: str = typer.Option("reference", "--larms", help="'reference', or an FM's artifact "
                               "folder from `harness generate` (OUT/<fm>)."),
-    algo: str = typer.Option("dqn", "--algo", help="dqn | rainbow | ppo | sac (the paper's presets; sac is for Meta-World)."),
+    algo: str = typer.Option("dqn", "--algo", help="dqn | rainbow | ppo | sac (the paper's "
+                             "presets; sac is for Meta-World)."),
     variant: str = typer.Option("full", "--variant", help="full | no-rm-reward | no-embedding "
                                 "| baseline."),
     steps: int = typer.Option(100_000, "--steps", min=1, help="Env steps to train for."),
