@@ -8,7 +8,9 @@ Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs, 
 train split when ``--task`` is empty); the plot shows the success rate and the env return of
 the episodes that ended in each training iteration against env steps, mean and std over seeds.
 "Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
-The last line is one JSON object with the final figures per run and the wall time.
+``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
+again (to add seeds or variants to a plot). The last line is one JSON object with the final
+figures per run and the wall time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ import os
 import sys
 import time
 
+# One thread per process: the env runner, the learner and JAX share 2 cores here.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                      "intra_op_parallelism_threads=1")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
@@ -34,6 +40,19 @@ def final(values: list[float]) -> float:
     return float(sum(tail) / len(tail)) if tail else 0.0
 
 
+def reused(cfg) -> dict | None:
+    """The finished run of ``cfg`` from its state.json, or None."""
+    path = os.path.join(cfg.run_dir, "state.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        state = json.load(f)
+    curve = state.get("curve", [])
+    if not curve or curve[-1]["env_steps"] < cfg.steps:
+        return None
+    return {"curve": curve, "seconds": state.get("seconds", float("nan"))}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--taskset", default="minigrid-doorkey")
@@ -45,12 +64,15 @@ def main() -> None:
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
                    help="z_u fusions to compare (each variant runs with each)")
     p.add_argument("--out", default="runs/learning-check")
+    p.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
     args = p.parse_args()
 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+
+    import torch
 
     from harness.rl.train import TrainConfig, train
 
@@ -70,7 +92,10 @@ def main() -> None:
                               algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
                               fusion=fusion, overrides=overrides)
-            result = train(cfg, progress=False)
+            result = reused(cfg) if args.reuse else None
+            if result is None:
+                torch.set_num_threads(1)
+                result = train(cfg, progress=False)
             xs = [m["env_steps"] for m in result["curve"]]
             for metric in metrics:
                 ys = [m.get(metric, 0.0) for m in result["curve"]]

@@ -217,6 +217,7 @@ def train(cfg: TrainConfig, progress: bool = True,
                             "mlflow.db")
     mlflow.set_experiment(f"train/{taskset.name}")
     curve: list[dict] = list(state.get("curve", []))
+    earlier_s = float(state.get("seconds", 0.0))  # training time before a resume
     start = time.perf_counter()
     run = mlflow.start_run(run_id=state.get("run_id"))
     try:
@@ -252,7 +253,8 @@ def train(cfg: TrainConfig, progress: bool = True,
                 if iteration % cfg.checkpoint_every == 0 or steps >= cfg.steps:
                     checkpoint = algo.save_to_path(os.path.join(ckpt_root, f"iter{iteration:06d}"))
                     state = {"run_id": run.info.run_id, "checkpoint": checkpoint,
-                             "curve": curve, "config": asdict(cfg)}
+                             "curve": curve, "config": asdict(cfg),
+                             "seconds": earlier_s + time.perf_counter() - start}
                     tmp = state_path + ".tmp"
                     with open(tmp, "w") as f:
                         json.dump(state, f)
