@@ -40,6 +40,12 @@ def final(values: list[float]) -> float:
     return float(sum(tail) / len(tail)) if tail else 0.0
 
 
+def smooth(values: list[float], window: int = 5) -> list[float]:
+    """Trailing mean over ``window`` points: one iteration's few episodes are a noisy read."""
+    return [sum(values[max(0, i - window + 1):i + 1]) / len(values[max(0, i - window + 1):i + 1])
+            for i in range(len(values))]
+
+
 def reused(cfg) -> dict | None:
     """The finished run of ``cfg`` from its state.json, or None."""
     path = os.path.join(cfg.run_dir, "state.json")
@@ -50,7 +56,7 @@ def reused(cfg) -> dict | None:
     curve = state.get("curve", [])
     if not curve or curve[-1]["env_steps"] < cfg.steps:
         return None
-    return {"curve": curve, "seconds": state.get("seconds", float("nan"))}
+    return {"curve": curve, "seconds": state.get("seconds")}
 
 
 def main() -> None:
@@ -96,25 +102,26 @@ def main() -> None:
             if result is None:
                 torch.set_num_threads(1)
                 result = train(cfg, progress=False)
-            xs = [m["env_steps"] for m in result["curve"]]
-            for metric in metrics:
-                ys = [m.get(metric, 0.0) for m in result["curve"]]
+            for metric in metrics:  # iterations in which no episode ended have no point
+                points = [(m["env_steps"], m[metric]) for m in result["curve"] if metric in m]
+                xs, ys = [x for x, _ in points] or [0.0], [y for _, y in points] or [0.0]
                 curves[metric].setdefault(variant, []).append((xs, ys))
                 finals[metric].setdefault(variant, []).append(final(ys))
-            seconds.setdefault(variant, []).append(round(result["seconds"], 1))
+            took = result["seconds"]
+            seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
             print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
                   f"env return {finals['return_env'][variant][-1]:.2f} "
-                  f"({result['seconds']:.0f} s)", flush=True)
+                  f"({'reused' if took is None else f'{took:.0f} s'})", flush=True)
     grid = np.linspace(0, args.steps, 60)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, metric in zip(axes, metrics):
         for variant, runs in curves[metric].items():
-            ys = np.array([np.interp(grid, xs, ys) for xs, ys in runs])
+            ys = np.array([np.interp(grid, xs, smooth(ys)) for xs, ys in runs])
             mean, std = ys.mean(0), ys.std(0)
             ax.plot(grid, mean, label=f"{variant} (n={len(runs)})")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
         ax.set_xlabel("env steps")
-        ax.set_ylabel(f"{metric.replace('_', ' ')} (episodes ended in each iteration)")
+        ax.set_ylabel(f"{metric.replace('_', ' ')} (trailing mean of 5 iterations)")
         ax.legend()
     axes[0].set_ylim(-0.05, 1.05)
     fig.suptitle(f"{name}: {args.algo}, reference LARMs, mean ± std over seeds "
