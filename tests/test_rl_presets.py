@@ -17,8 +17,8 @@ def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
     assert cfg.double_q is False and cfg.dueling is False and cfg.num_atoms == 1
     assert cfg.replay_buffer_config["capacity"] == 1_000_000
     assert cfg.grad_clip is None  # the table clips nothing (RLlib's default would clip at 40)
-    # The lean step samples 4 steps from each of 8 envs, then makes 8 updates: the same ratio.
-    assert cfg.rollout_fragment_length == 4 and cfg.num_envs_per_env_runner == 8
+    # The lean step samples 8 steps from each of 8 envs, then makes 16 updates: the same ratio.
+    assert cfg.rollout_fragment_length == 8 and cfg.num_envs_per_env_runner == 8
     assert cfg.lean_step and cfg.total_timesteps == 1_000_000
 
 

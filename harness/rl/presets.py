@@ -93,10 +93,11 @@ def rllib_config(name: str, total_timesteps: int | None = None,
         buffer = ({"type": "PrioritizedEpisodeReplayBuffer", "capacity": p["buffer_size"],
                    "alpha": p["per_alpha"], "beta": p["per_beta0"]} if rainbow else
                   {"type": "EpisodeReplayBuffer", "capacity": p["buffer_size"]})
-        # 8 envs x train_freq steps, then 8 updates: the table's ratio, with a training step
-        # (and, with a remote runner, a round trip) per 32 env steps instead of per 4.
+        # 8 envs x 8 steps, then 16 updates: the table's ratio, with one training step (and,
+        # with a remote runner, one round trip) per 64 env steps instead of per 4. Measured
+        # in benchmarks/train_throughput.py: 1.25-1.4x the loop at 64 steps, ~1.0x at 32.
         config = LeanDQNConfig().lean(total_timesteps=total).env_runners(
-            num_envs_per_env_runner=8, rollout_fragment_length=p["train_freq"])
+            num_envs_per_env_runner=8, rollout_fragment_length=8)
         return config.training(
             lr=p["lr"], gamma=p["gamma"], train_batch_size_per_learner=p["batch_size"],
             training_intensity=p["batch_size"] / p["train_freq"],
