@@ -109,11 +109,11 @@ def local_ray():
     ray.shutdown()
 
 
-def _dqn(tmp_path, algo="dqn", runners=0, **overrides):
+def _dqn(tmp_path, algo="dqn", runners=0, hook=None, **overrides):
     cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo=algo, steps=10**6,
                       num_env_runners=runners, num_envs_per_env_runner=4, out=str(tmp_path),
                       overrides={"learning_starts": 200, **overrides})
-    return build_algorithm(cfg)[0]
+    return build_algorithm(cfg, config_hook=hook)[0]
 
 
 def test_lean_dqn_learns_with_the_learners_own_module(local_ray, tmp_path):
@@ -193,3 +193,14 @@ def test_lean_dqn_resumes_acting_with_the_restored_weights(local_ray, tmp_path):
         assert again.train()["env_runners"]["num_env_steps_sampled_lifetime"] > before
     finally:
         again.stop()
+
+
+def test_with_a_remote_learner_rllibs_own_step_runs(local_ray, tmp_path):
+    algo = _dqn(tmp_path, hook=lambda c: c.learners(num_learners=1))
+    try:
+        assert algo._lean is False
+        result = algo.train()
+        assert result["env_runners"]["num_env_steps_sampled_lifetime"] >= 1000
+        assert result["learners"][DEFAULT_MODULE_ID]["qf_loss"] >= 0
+    finally:
+        algo.stop()

@@ -248,13 +248,17 @@ class LeanDQN(DQN):
 
     def setup(self, config) -> None:
         super().setup(config)
-        if not self.config.lean_step:
+        self._lean = self.config.lean_step
+        if not self._lean:
             return
         buffer = self.config.replay_buffer_config
         prioritized = "Prioritized" in str(buffer.get("type", ""))
         self._learner = self.learner_group._learner  # a local learner (num_learners=0)
-        if self._learner is None:
-            raise ValueError("the lean DQN step needs a local learner (num_learners=0)")
+        if self._learner is None:  # remote learners (num_learners > 0): RLlib's own step
+            logger.warning("the lean DQN step needs a local learner (num_learners=0); "
+                           "using RLlib's own DQN training step")
+            self._lean = False
+            return
         space = self._learner.module[DEFAULT_MODULE_ID].observation_space
         self.replay = TransitionReplay(space, buffer["capacity"], self.config.n_step,
                                        self.config.gamma,
@@ -271,12 +275,12 @@ class LeanDQN(DQN):
 
     def restore_from_path(self, *args, **kwargs):
         super().restore_from_path(*args, **kwargs)
-        if self.config.lean_step:
+        if self._lean:
             self._link_module()  # in case restoring built new module objects
 
     def set_state(self, state) -> None:
         super().set_state(state)
-        if self.config.lean_step:
+        if self._lean:
             self._link_module()
 
     def _beta(self, t: int) -> float:
@@ -285,7 +289,7 @@ class LeanDQN(DQN):
         return beta0 + (self.config.beta_final - beta0) * min(1.0, t / total)
 
     def training_step(self) -> None:
-        if not self.config.lean_step:
+        if not self._lean:
             return super().training_step()
         episodes = self._sample_local() if self._shared else self._sample_remote()
         sampled = self.replay.add_episodes(episodes)
