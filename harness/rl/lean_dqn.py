@@ -121,6 +121,7 @@ class TransitionReplay:
         if key not in self._larm_ids:
             self._larm_ids[key] = len(self.larm_table)
             self.larm_table.append(np.array(z, np.float32))
+            self._table = np.stack(self.larm_table)  # stacked once per new z_u, not per sample
         return self._larm_ids[key]
 
     def _split(self, observations) -> tuple[np.ndarray, list[int] | None]:
@@ -179,7 +180,7 @@ class TransitionReplay:
             weights = (weights / weights.max()).astype(np.float32)
         obs, next_obs = self.obs[index], self.next_obs[index]
         if self.product:
-            table = np.stack(self.larm_table)
+            table = self._table
             obs = {"obs": obs, "larm": table[self.larm[index]]}
             next_obs = {"obs": next_obs, "larm": table[self.next_larm[index]]}
         return index, {Columns.OBS: obs, Columns.NEXT_OBS: next_obs,

@@ -126,9 +126,13 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
     mode = cfg.variant
-    xland = triples[0][0].family == "xland"
+    family = triples[0][0].family
+    xland = family == "xland"
     if not cfg.with_larm and not xland:
         raise TrainError("with_larm=False (the bare env) exists for XLand task sets only")
+    if (cfg.algo == "sac") != (family == "metaworld"):
+        raise TrainError(f"--algo {cfg.algo} on {taskset.name}: SAC is for Meta-World's "
+                         "continuous actions, and Meta-World needs SAC")
     try:
         config = rllib_config(ALGOS[cfg.algo], cfg.steps, cfg.overrides)
     except PresetError as e:
@@ -158,9 +162,6 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     register_env(env_name, make_env)
     catalog = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(cfg.algo,
                                                                         ProductDQNCatalog)
-    if (cfg.algo == "sac") != (triples[0][0].family == "metaworld"):
-        raise TrainError(f"--algo {cfg.algo} on {taskset.name}: SAC is for Meta-World's "
-                         "continuous actions, and Meta-World needs SAC")
     config = (config.environment(env_name)
               .env_runners(**runner_kwargs)
               .learners(num_gpus_per_learner=cfg.num_gpus)
