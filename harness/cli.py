@@ -449,6 +449,298 @@ def train_cmd(
     out.print(f"MLflow run {result['run_id']}", highlight=False)
 
 
+def _fail(e: Exception, code: int = 2):
+    err.print(f"[bold red]error:[/] [red]{escape(str(e))}[/]", highlight=False)
+    raise typer.Exit(code)
+
+
+def _eval_errors():
+    from harness.eval.judge import JudgeError
+    from harness.eval.rollout import EvalError
+    from harness.eval.stats import StatsError
+    from harness.pipeline import PipelineError
+    from harness.rl.policy import PolicyError
+    from harness.rl.train import TrainError
+    from leaderboards.store import BoardError
+    from llm_serving.base import FMError
+    from tasksets.registry import TaskSetError
+
+    return (EvalError, PolicyError, BoardError, TrainError, TaskSetError, StatsError,
+            JudgeError, PipelineError, FMError, Unusable)
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise Unusable(f"--seeds {text}: expected integers separated by commas") from None
+    if not seeds:
+        raise Unusable("--seeds: give at least one seed")
+    return seeds
+
+
+def _eval_table(ev) -> Table:
+    table = Table(title=f"{ev.taskset} / {ev.split}")
+    for c in ("task", "seed", "episodes", "success", "return", "RM return", "length",
+              "LARM progress (share reaching each state)"):
+        table.add_column(c)
+    for r in ev.results:
+        s = r.summary()
+        table.add_row(r.task_id, str(r.seed), str(s["episodes"]), f"{s['success']:.2f}",
+                      f"{s['return_env']:.3f}", f"{s['return_rm']:.3f}", f"{s['length']:.0f}",
+                      " ".join(f"{u}:{p:.2f}" for u, p in s["progress"].items()))
+    return table
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    policy: Path = typer.Argument(..., help="A policy folder (<run>/policy from `harness "
+                                  "train`) or a training run folder."),
+    taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
+    split: str = typer.Option("held-out", "--split", help="train | held-out (zero-shot) | all"),
+    larms: Optional[str] = typer.Option(None, "--larms", help="'reference' or an FM's "
+                                        "artifact folder (default: the policy's)."),
+    seeds: str = typer.Option("0,1,2", "--seeds", help="Evaluation seeds, comma-separated."),
+    episodes: int = typer.Option(10, "--episodes", min=1, help="Episodes per task and seed."),
+    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
+    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every episode here."),
+) -> None:
+    """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
+    success, return, length and LARM progress, with the IQM of success and its 95% CI."""
+    from harness.eval.rollout import evaluate
+    from harness.eval.stats import iqm
+
+    folder = policy / "policy" if (policy / "policy").is_dir() else policy
+    try:
+        ev = evaluate(str(folder), taskset, split, larms, _seeds(seeds), episodes, task,
+                      address=address)
+        est = iqm(ev.matrix("success"))
+    except _eval_errors() as e:
+        _fail(e)
+    out.print(_eval_table(ev))
+    out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks",
+              highlight=False)
+    if as_json:
+        as_json.write_text(json.dumps(ev.to_json(), indent=1))
+
+
+@app.command("correctness")
+def correctness_cmd(
+    taskset: str = typer.Option(..., "--taskset"),
+    fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
+    artifacts: Path = typer.Option(Path("runs/generation"), "--artifacts",
+                                   help="`harness generate`'s --out."),
+    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
+    judge: Optional[str] = typer.Option(None, "--judge", help="A registered FM of another "
+                                        "family: the LLM-as-judge, compared by Cohen's kappa."),
+    samples: int = typer.Option(48, "--samples", min=1, help="Random-walk states per task."),
+    solved: int = typer.Option(3, "--solved", min=0, help="Solved episodes per task."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    record: bool = typer.Option(True, "--record/--no-record",
+                                help="Record on the larm-correctness board."),
+    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every verdict here."),
+    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+) -> None:
+    """LARM correctness per FM against the reference LARMs: parses, verifies, structure
+    (product construction, with a counterexample), labeling (on rollout states), fully
+    correct; optionally the LLM judge and its agreement with these verdicts."""
+    from harness.eval.correctness import assess, fm_info, rates
+    from tasksets.registry import load_taskset
+
+    try:
+        ts = load_taskset(taskset)
+        if not artifacts.is_dir():
+            raise Unusable(f"--artifacts {artifacts}: no such folder")
+        verdicts = assess(ts, fm, str(artifacts), task, samples, solved)
+        agreement = {name: None for name in fm}
+        if judge:
+            agreement = _run_judge(ts, fm, artifacts, verdicts, judge, models)
+        table = Table(title=f"LARM correctness on {ts.name}")
+        for c in ("fm", "family", "tasks", "parses", "verifies", "structure", "labeling",
+                  "fully correct [95% CI]", "judge kappa (fully correct)"):
+            table.add_column(c)
+        from leaderboards.records import record_correctness
+        from leaderboards.store import Store
+        store = Store(tracking_uri) if record else None
+        for name in fm:
+            info = fm_info(str(artifacts), name, [v.task_id for v in verdicts[name]])
+            r = rates(verdicts[name])
+            kappa = (agreement[name] or {}).get("fully_correct", {}).get("kappa")
+            table.add_row(name, info.family, str(len(verdicts[name])),
+                          *(f"{r[c]['rate']:.2f}" for c in ("parses", "verifies", "structure",
+                                                             "labeling")),
+                          f"{r['fully_correct']['rate']:.2f} [{r['fully_correct']['low']:.2f}, "
+                          f"{r['fully_correct']['high']:.2f}]",
+                          "-" if kappa is None else f"{kappa:.2f}")
+            if store is not None:
+                record_correctness(store, ts, name, info.family, info.params_b, verdicts[name],
+                                   agreement[name], judge or "")
+    except _eval_errors() as e:
+        _fail(e)
+    out.print(table)
+    for name in fm:
+        for v in verdicts[name]:
+            if not v.fully_correct:
+                first = next(iter(v.reasons.items()), ("?", ""))
+                out.print(f"{escape(name)}/{escape(v.task_id)}: {first[0]}: "
+                          f"{escape(first[1])}", highlight=False)
+    if as_json:
+        as_json.write_text(json.dumps({n: [v.to_json() for v in vs] for n, vs in
+                                       verdicts.items()}, indent=1))
+
+
+def _run_judge(ts, fms, artifacts, verdicts, judge, models):
+    from harness.eval.correctness import fm_info
+    from harness.eval.judge import agreement, check_families, run_judge
+    from harness.generation.artifacts import ArtifactError, read_artifact
+    from harness.larm.text import write_larm
+    from llm_serving.registry import get_model, make_backend
+
+    spec = get_model(judge, models)
+    check_families(spec.family, [fm_info(str(artifacts), n, [t.id for t in ts.tasks]).family
+                                 for n in fms])
+    backend = make_backend(spec)
+    try:
+        result = {}
+        for name in fms:
+            items = []
+            for v in verdicts[name]:
+                try:
+                    art = read_artifact(str(artifacts), name, v.task_id)
+                except ArtifactError:
+                    continue
+                if art.larm is not None:
+                    items.append((ts.task(v.task_id), name, write_larm(art.larm),
+                                  art.labeling_source or ""))
+            result[name] = agreement(verdicts[name], run_judge(backend, items))
+        return result
+    finally:
+        backend.close()
+
+
+leaderboard_app = typer.Typer(help="The MLflow leaderboards: larm-correctness/<taskset>, "
+                              "policy/<taskset>.", no_args_is_help=True)
+app.add_typer(leaderboard_app, name="leaderboard")
+
+
+@leaderboard_app.command("show")
+def leaderboard_show(
+    board: str = typer.Argument(..., help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
+    fmt: str = typer.Option("table", "--format", help="table | md | html | csv"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri",
+                                               help="Default: sqlite in runs/."),
+) -> None:
+    """Rank a board's entries with their 95% intervals."""
+    from leaderboards.store import Store, ranked, render
+
+    try:
+        if fmt not in ("table", "md", "html", "csv"):
+            raise Unusable(f"--format {fmt}: use table, md, html or csv")
+        cols, rows = ranked(Store(tracking_uri), board)
+    except _eval_errors() as e:
+        _fail(e)
+    text = render(cols, rows, fmt, board)
+    typer.echo(text, nl=not text.endswith("\n"))
+
+
+@leaderboard_app.command("list")
+def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri")) -> None:
+    """The boards in the store, with their entry counts."""
+    from leaderboards.store import Store
+
+    store = Store(tracking_uri)
+    for board in store.boards():
+        out.print(f"{board}: {len(store.entries(board))} entries", highlight=False)
+
+
+@app.command("submit")
+def submit_cmd(
+    checkpoint: Path = typer.Argument(..., help="A policy folder: policy.json and "
+                                      "weights.safetensors (or weights.pt, tensors only)."),
+    taskset: str = typer.Option(..., "--taskset"),
+    name: str = typer.Option(..., "--name", help="The entry's name on policy/<taskset>."),
+    larms: str = typer.Option("reference", "--larms", help="The LARMs it is evaluated with."),
+    seeds: str = typer.Option("0,1,2", "--seeds"),
+    episodes: int = typer.Option(10, "--episodes", min=1),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+) -> None:
+    """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
+    read without running code; an entry is never overwritten; the same checkpoint twice is
+    one entry."""
+    from leaderboards.records import submit
+
+    try:
+        rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
+                                     _seeds(seeds), episodes)
+    except _eval_errors() as e:
+        _fail(e)
+    if not created:
+        out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
+                  highlight=False)
+        return
+    for ev in evals.values():
+        out.print(_eval_table(ev))
+    out.print(f"recorded {name!r} on policy/{taskset}: run {rid}", highlight=False)
+
+
+@app.command("run")
+def run_cmd(
+    taskset: str = typer.Option(..., "--taskset"),
+    fm: str = typer.Option("reference", "--fm", help="Who writes the LARMs: 'reference' (the "
+                           "reference compiler) or a registered FM (harness fms list)."),
+    budget: str = typer.Option("small", "--budget", help="smoke | small | paper"),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Default: runs/run/<taskset>/"
+                                           "<fm>/<budget>."),
+    variant: List[str] = typer.Option([], "--variant", help="Override the budget's variants."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Override env steps."),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Override the budget's algorithm."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+) -> None:
+    """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
+    from harness.pipeline import run
+
+    try:
+        summary = run(taskset, fm, budget, str(out_dir) if out_dir else None, tracking_uri,
+                      tuple(variant) or None, steps, algo, tuple(models), console=out)
+    except _eval_errors() as e:
+        _fail(e)
+    _print_summary(summary)
+
+
+def _print_summary(s: dict) -> None:
+    out.rule("[bold]summary")
+    table = Table(title=f"{s['taskset']}: LARMs from {s['fm']}, {s['algo']}, budget {s['budget']}")
+    for c in ("variant", "split", "success IQM [95% CI]", "env return", "RM return",
+              "train RM return (first -> last tenth)"):
+        table.add_column(c)
+    for variant, row in s["variants"].items():
+        first, last = row["train_return_rm"]["first_tenth"], row["train_return_rm"]["last_tenth"]
+        rise = "-" if first is None else f"{first:.3f} -> {last:.3f}"
+        for split in ("train", "held-out"):
+            if split in row:
+                e = row[split]["success"]
+                table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
+                              f"{e['high']:.3f}]", f"{row[split]['return_env']:.3f}",
+                              f"{row[split]['return_rm']:.3f}", rise)
+    out.print(table)
+    c = s["correctness"]
+    out.print(f"LARMs: {s['verified']} verified; fully correct {c['fully_correct']:.2f} "
+              f"(structure {c['structure']:.2f}, labeling {c['labeling']:.2f})",
+              highlight=False)
+    if s.get("stopped"):
+        out.print(f"[yellow]stopped: {escape(s['stopped'])}[/]", highlight=False)
+    out.print(f"run folder: {escape(s['out'])} (summary.json, generation/, train/, plots/)",
+              highlight=False)
+    for p in s["plots"]:
+        out.print(f"plot: {escape(p)}", highlight=False)
+    out.print("boards: " + ", ".join(s["boards"]) + "  (harness leaderboard show BOARD)",
+              highlight=False)
+    out.print(f"MLflow UI: mlflow ui --backend-store-uri {s['tracking_uri']}", highlight=False)
+    out.print(f"wall time: {s['seconds']['total']:.0f} s", highlight=False)
+
+
 def _indent(text: str, n: int = 2) -> str:
     return "\n".join(" " * n + line if line else line for line in text.splitlines())
 

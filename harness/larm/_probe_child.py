@@ -77,6 +77,7 @@ def main() -> None:
     for name in names:
         _emit(start=name)
         fn, values, failure = namespace.get(name), set(), None
+        answers: list[bool] = []
         for i, snapshot in enumerate(snapshots):
             args = pickle.loads(snapshot)  # a fresh copy: no call sees another's mutation
             signal.setitimer(signal.ITIMER_REAL, limits.call_seconds)
@@ -104,11 +105,13 @@ def main() -> None:
                     failure = dict(kind="mutation", detail="the input was changed by the call")
                 else:
                     values.add(bool(value))
+                    answers.append(bool(value))
             if failure:
                 _emit(fail=name, sample=i, **failure)
                 break
         else:
-            _emit(done=name, constant=(values.pop() if len(values) == 1 else None))
+            _emit(done=name, constant=(values.pop() if len(values) == 1 else None),
+                  values=answers)
 
 
 def _split(raw: bytes):

@@ -411,9 +411,11 @@ def load_labeling(source: str, events: Iterable[str] | None = None,
 
 def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
           policy: SandboxPolicy = MINIGRID, limits: ProbeLimits = ProbeLimits(),
-          workdir: str | None = None) -> tuple[set[str], list[Diagnostic]]:
+          workdir: str | None = None, values: dict[str, list[bool]] | None = None
+          ) -> tuple[set[str], list[Diagnostic]]:
     """Run ``names`` on every sample in child processes. Returns the names that failed and the
-    diagnostics. A child that dies or hangs costs only the function it was running: the others
+    diagnostics; ``values``, when given, receives each passing function's answer on every
+    sample. A child that dies or hangs costs only the function it was running: the others
     are probed again in a fresh child."""
     payload = pickle.dumps({"source": source, "samples": list(samples), "policy": policy,
                             "limits": limits})
@@ -425,6 +427,8 @@ def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
         for rec in records:
             if rec.get("done"):
                 name = rec["done"]
+                if values is not None:
+                    values[name] = list(rec.get("values", []))
                 if rec.get("constant") is not None and len(samples) > 1:
                     out.append(diagnostic("labeling-probe-constant", f"{name} returned "
                                           f"{rec['constant']} on all {len(samples)} "

@@ -14,7 +14,7 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
@@ -70,18 +70,18 @@ class TrainConfig:
                             f"seed{self.seed}")
 
 
-def _larms(taskset, larms: str, only: list[str]):
-    """(task, LARM, labeling source) for each train task; generated artifacts must be
+def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"):
+    """(task, LARM, labeling source) for each task of ``split``; generated artifacts must be
     verified, and a missing or broken one is an error naming the task."""
     from harness.generation.artifacts import ArtifactError, read_artifact
 
-    train = taskset.split("train")
-    unknown = set(only) - {t.id for t in train}
+    pool = taskset.split(split)
+    unknown = set(only) - {t.id for t in pool}
     if unknown:
-        raise TrainError(f"--task {', '.join(sorted(unknown))}: not a train task of "
-                         f"{taskset.name} (train: {', '.join(t.id for t in train[:8])})")
+        raise TrainError(f"--task {', '.join(sorted(unknown))}: not a {split} task of "
+                         f"{taskset.name} ({split}: {', '.join(t.id for t in pool[:8])})")
     out = []
-    for task in (t for t in train if not only or t.id in only):
+    for task in (t for t in pool if not only or t.id in only):
         if larms == "reference":
             ref = task.reference()
             out.append((task, ref.larm, ref.labeling_source))
@@ -93,10 +93,10 @@ def _larms(taskset, larms: str, only: list[str]):
             raise TrainError(f"--larms {larms}: {e}") from None
         if art.status != "verified" or art.larm is None or art.labeling_source is None:
             raise TrainError(f"--larms {larms}: task {task.id}'s LARM is {art.status}; "
-                             "only verified LARMs can be trained on")
+                             "only verified LARMs can be trained on or evaluated")
         out.append((task, art.larm, art.labeling_source))
     if not out:
-        raise TrainError(f"task set {taskset.name} has no train task")
+        raise TrainError(f"task set {taskset.name} has no {split} task")
     return out
 
 
@@ -122,7 +122,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     if cfg.algo not in ALGOS:
         raise TrainError(f"--algo {cfg.algo}: use one of {', '.join(ALGOS)}")
     taskset = load_taskset(cfg.taskset)
-    triples = _larms(taskset, cfg.larms, cfg.tasks)
+    triples = task_larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
     mode = cfg.variant
@@ -197,6 +197,8 @@ def train(cfg: TrainConfig, progress: bool = True,
 
     from harness.provenance import provenance
 
+    from .policy import PolicySpec, export_policy
+
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     run_dir = os.path.abspath(cfg.run_dir)
     ckpt_root = os.path.join(run_dir, "checkpoints")
@@ -260,9 +262,23 @@ def train(cfg: TrainConfig, progress: bool = True,
                     with open(tmp, "w") as f:
                         json.dump(state, f)
                     os.replace(tmp, state_path)
+        policy_dir = export_policy(trained_module(algo), PolicySpec(
+            algo=cfg.algo, variant=cfg.variant, fusion=cfg.fusion,
+            overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
+            seed=cfg.seed, steps=int(steps)), os.path.join(run_dir, "policy"))
         mlflow.log_artifact(state_path)
+        mlflow.log_artifacts(policy_dir, "policy")
     finally:
         mlflow.end_run()
         algo.stop()
     return {"run_dir": run_dir, "checkpoint": checkpoint, "run_id": run.info.run_id,
-            "curve": curve, "seconds": time.perf_counter() - start}
+            "curve": curve, "seconds": time.perf_counter() - start, "policy": policy_dir}
+
+
+def trained_module(algo):
+    """The learner's module (the freshest weights); with remote learners, the local env
+    runner's copy, which RLlib syncs after each training step."""
+    from ray.rllib.core import DEFAULT_MODULE_ID
+
+    learner = getattr(algo.learner_group, "_learner", None)
+    return learner.module[DEFAULT_MODULE_ID] if learner is not None else algo.get_module()

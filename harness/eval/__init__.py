@@ -1,0 +1,1 @@
+"""Evaluation: rollouts on any split, statistics, LARM correctness, plots."""

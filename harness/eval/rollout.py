@@ -1,0 +1,270 @@
+"""``harness evaluate``: roll a trained policy out on a split of a task set, as Ray tasks.
+
+Held-out tasks are zero-shot: their LARMs come from the same source as training (the
+reference compiler or the same FM's artifacts) and the policy is not trained further. Each
+(task, seed) pair is one Ray task that loads the policy from its spec and weights (never a
+pickle), runs ``episodes`` episodes and reports, per episode, success (the env's own), env
+return, RM return, length, and which LARM states were reached. ``progress`` is the share of
+episodes that reach each state.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+SPLITS = ("train", "held-out", "all")
+
+
+class EvalError(ValueError):
+    """An evaluation that cannot run; the message names the task, folder or setting."""
+
+
+@dataclass
+class TaskResult:
+    """One (task, seed): per-episode values in episode order."""
+
+    task_id: str
+    split: str
+    seed: int
+    success: list[float] = field(default_factory=list)
+    return_env: list[float] = field(default_factory=list)
+    return_rm: list[float] = field(default_factory=list)
+    length: list[int] = field(default_factory=list)
+    reached: list[list[str]] = field(default_factory=list)  # LARM states each episode reached
+    states: list[str] = field(default_factory=list)  # the LARM's states, in order
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success)) if self.success else float("nan")
+
+    def progress(self) -> dict[str, float]:
+        """Share of episodes that reached each LARM state."""
+        n = max(1, len(self.reached))
+        return {u: sum(u in r for r in self.reached) / n for u in self.states}
+
+    def summary(self) -> dict[str, Any]:
+        return {"task_id": self.task_id, "split": self.split, "seed": self.seed,
+                "episodes": len(self.success), "success": self.success_rate,
+                "return_env": float(np.mean(self.return_env)),
+                "return_rm": float(np.mean(self.return_rm)),
+                "length": float(np.mean(self.length)), "progress": self.progress()}
+
+
+@dataclass
+class EvalResult:
+    policy: str
+    taskset: str
+    split: str
+    results: list[TaskResult]
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(dict.fromkeys(r.task_id for r in self.results))
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted({r.seed for r in self.results})
+
+    def matrix(self, metric: str = "success") -> np.ndarray:
+        """[seeds, tasks] of the per-(task, seed) mean of ``metric``: rliable's score matrix
+        (runs x tasks)."""
+        tasks, seeds = self.tasks, self.seeds
+        out = np.full((len(seeds), len(tasks)), np.nan)
+        for r in self.results:
+            out[seeds.index(r.seed), tasks.index(r.task_id)] = np.mean(getattr(r, metric))
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {"policy": self.policy, "taskset": self.taskset, "split": self.split,
+                "tasks": self.tasks, "seeds": self.seeds,
+                "results": [asdict(r) for r in self.results]}
+
+
+def _policy_bytes(folder: str) -> tuple[bytes, str, bytes]:
+    from harness.rl.policy import SPEC_FILE, read_spec, weights_file
+
+    read_spec(folder)  # fail in the driver, with the file named
+    weights = weights_file(folder)
+    with open(os.path.join(folder, SPEC_FILE), "rb") as f:
+        spec = f.read()
+    with open(weights, "rb") as f:
+        return spec, os.path.basename(weights), f.read()
+
+
+def _rebuild_folder(policy: tuple[bytes, str, bytes], root: str) -> str:
+    from harness.rl.policy import SPEC_FILE
+
+    spec, weights_name, weights = policy
+    with open(os.path.join(root, SPEC_FILE), "wb") as f:
+        f.write(spec)
+    with open(os.path.join(root, weights_name), "wb") as f:
+        f.write(weights)
+    return root
+
+
+def rollout(policy: tuple[bytes, str, bytes], pairs, table, seed: int, episodes: int,
+            max_steps: int | None = None) -> list[TaskResult]:
+    """``episodes`` episodes of every (split, task, LARM, labeling source) in ``pairs`` with
+    one seed; the body of one Ray task. XLand runs all of them in one compiled vector env
+    (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
+    import torch
+
+    from harness.rl.envs import product_env, xland_train_env
+    from harness.rl.policy import load_policy, read_spec
+
+    torch.set_num_threads(1)
+    results = [TaskResult(task.id, split, seed, states=_states(larm))
+               for split, task, larm, _ in pairs]
+    with tempfile.TemporaryDirectory() as root:
+        mode = read_spec(_rebuild_folder(policy, root)).variant
+        if pairs[0][1].family == "xland":
+            triples = [(task, larm, src) for _, task, larm, src in pairs]
+            env = xland_train_env(triples, table, mode, episodes * len(pairs))
+            pol = load_policy(root, env.single_observation_space, env.single_action_space)
+            _xland_episodes(pol, env, results, seed, max_steps)
+            return results
+        for (_, task, larm, src), result in zip(pairs, results):
+            env = product_env(task, table, mode, larm, src)
+            pol = load_policy(root, env.observation_space, env.action_space)
+            _episodes(pol, env, result, seed, episodes, max_steps)
+    return results
+
+
+def _states(larm) -> list[str]:
+    from harness.larm.runtime import compile_larm
+
+    return list(compile_larm(larm).states)
+
+
+def _record(result: TaskResult, success, return_env, return_rm, length, reached) -> None:
+    result.success.append(float(success))
+    result.return_env.append(float(return_env))
+    result.return_rm.append(float(return_rm))
+    result.length.append(int(length))
+    result.reached.append([u for u in result.states if u in reached])
+
+
+def _episodes(pol, env, result: TaskResult, seed: int, episodes: int,
+              max_steps: int | None) -> None:
+    rng = np.random.default_rng(seed)
+    for episode in range(episodes):
+        obs, info = env.reset(seed=seed * 100_003 + episode)
+        reached = {info.get("larm_state", result.states[0])}
+        totals, success, length = [0.0, 0.0], False, 0
+        while True:
+            action = pol.act({k: v[None] for k, v in obs.items()}, rng)[0]
+            obs, _, terminated, truncated, info = env.step(action)
+            length += 1
+            totals[0] += float(info.get("reward_env", 0.0))
+            totals[1] += float(info.get("reward_rm", 0.0))
+            success = success or bool(info.get("success", False))
+            reached.add(info.get("larm_state"))
+            if terminated or truncated or (max_steps and length >= max_steps):
+                break
+        _record(result, success, *totals, length, reached)
+    env.close()
+
+
+def _xland_episodes(pol, env, results: list[TaskResult], seed: int,
+                    max_steps: int | None) -> None:
+    """The first episode of every sub-env; sub-env ``b`` runs ``results[b % len(results)]``'s
+    task (xland_train_env deals the tasks in turn)."""
+    rng = np.random.default_rng(seed)
+    n = env.num_envs
+    obs, infos = env.reset(seed=seed)
+    names = [results[b % len(results)].states for b in range(n)]
+    reached = [{names[b][int(u)]} for b, u in enumerate(infos["larm_state"])]
+    totals, success = np.zeros((2, n)), np.zeros(n, bool)
+    length, open_ = np.zeros(n, int), np.ones(n, bool)
+    while open_.any() and not (max_steps and length.max() >= max_steps):
+        obs, _, terminated, truncated, infos = env.step(pol.act(obs, rng))
+        totals[0, open_] += infos["reward_env"][open_]
+        totals[1, open_] += infos["reward_rm"][open_]
+        success[open_] |= infos["success"][open_].astype(bool)
+        length[open_] += 1
+        for b in np.flatnonzero(open_):
+            reached[b].add(names[b][int(infos["larm_state"][b])])
+        open_ &= ~(terminated | truncated)
+    for b in range(n):
+        _record(results[b % len(results)], success[b], totals[0, b], totals[1, b], length[b],
+                reached[b])
+    env.close()
+
+
+def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out",
+             larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
+             tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
+             progress: bool = True, embedder=None) -> EvalResult:
+    """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``) on
+    ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
+    ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
+    (task, seed)."""
+    import ray
+    from rich.progress import Progress
+
+    from harness.larm.embeddings import SentenceTransformerEmbedder
+    from harness.rl.envs import TableEmbedder
+    from harness.rl.policy import read_spec
+    from harness.rl.train import TrainError, task_larms
+    from tasksets.registry import TaskSetError, load_taskset
+
+    if split not in SPLITS:
+        raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
+    if episodes < 1 or not seeds:
+        raise EvalError("--episodes must be at least 1 and --seeds not empty")
+    spec = read_spec(policy_dir)
+    taskset = taskset or spec.taskset
+    if not taskset:
+        raise EvalError(f"{policy_dir}: the policy names no task set; pass --taskset")
+    try:
+        ts = load_taskset(taskset)
+        splits = ["train", "held-out"] if split == "all" else [split]
+        pairs = []
+        for s in splits:
+            if not ts.split(s):
+                continue
+            only = [t for t in tasks if t in {x.id for x in ts.split(s)}]
+            if tasks and not only:
+                continue
+            pairs += [(s, triple) for triple in task_larms(ts, larms or spec.larms, only, s)]
+    except (TrainError, TaskSetError) as e:
+        raise EvalError(str(e)) from None
+    if not pairs:
+        raise EvalError(f"task set {ts.name} has no {split} task"
+                        + (f" among {', '.join(tasks)}" if tasks else ""))
+    table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
+                             embedder or SentenceTransformerEmbedder(spec.embedder))
+    policy = _policy_bytes(policy_dir)
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 ignore_reinit_error=True, logging_level="ERROR")
+    remote = ray.remote(num_cpus=1)(rollout)
+    policy_ref, table_ref = ray.put(policy), ray.put(table)
+    flat = [(s, task, larm, src) for s, (task, larm, src) in pairs]
+    # XLand: one Ray task per seed (one compiled vector env for every task); else per
+    # (task, seed).
+    groups = [flat] if ts.tasks[0].family == "xland" else [[p] for p in flat]
+    pending = {remote.remote(policy_ref, group, table_ref, seed, episodes, max_steps):
+               (", ".join(p[1].id for p in group[:3]), seed)
+               for group in groups for seed in seeds}
+    order = {(p[1].id, seed): i for i, (p, seed) in
+             enumerate((p, seed) for p in flat for seed in seeds)}
+    done: list[TaskResult] = []
+    with Progress(disable=not progress) as bar:
+        job = bar.add_task(f"evaluate {ts.name}/{split}", total=len(pending))
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            try:
+                done += ray.get(ready[0])
+            except ray.exceptions.RayTaskError as e:
+                what, seed = pending[ready[0]]
+                raise EvalError(f"task {what}, seed {seed}: {e.cause}") from None
+            del pending[ready[0]]
+            bar.advance(job)
+    done.sort(key=lambda r: order[(r.task_id, r.seed)])
+    return EvalResult(os.path.abspath(policy_dir), ts.name, split, done)

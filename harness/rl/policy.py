@@ -1,0 +1,240 @@
+"""A trained policy as data: ``policy.json`` (what to build) plus the weights, no code.
+
+``harness train`` writes ``<run>/policy/`` at its end; ``harness evaluate`` and ``harness
+submit`` load only this form. RLlib's own checkpoints unpickle classes, so a checkpoint from
+someone else could run code; here the module is rebuilt by the harness from the spec (algo,
+fusion, the preset's overrides, the spaces of the task set's envs) and the weights are read
+as safetensors, or as a torch file with ``weights_only=True``, which refuses any pickle that
+would construct an object.
+
+``policy.json``::
+
+    {"format": "armfm-policy/1", "algo": "dqn", "variant": "full", "fusion": "concat",
+     "overrides": {"lr": 0.0003}, "embedder": "all-MiniLM-L6-v2", "taskset": "xland-10",
+     "larms": "reference", "seed": 0, "steps": 100000}
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+FORMAT = "armfm-policy/1"
+SPEC_FILE, SAFETENSORS, TORCH_FILE = "policy.json", "weights.safetensors", "weights.pt"
+_SCALAR = (str, int, float, bool, type(None))
+
+
+class PolicyError(ValueError):
+    """A policy folder that cannot be loaded; the message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    algo: str
+    variant: str = "full"
+    fusion: str = "concat"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    embedder: str = "all-MiniLM-L6-v2"
+    taskset: str | None = None
+    larms: str = "reference"
+    seed: int | None = None
+    steps: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "algo": self.algo, "variant": self.variant,
+                "fusion": self.fusion, "overrides": dict(self.overrides),
+                "embedder": self.embedder, "taskset": self.taskset, "larms": self.larms,
+                "seed": self.seed, "steps": self.steps}
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> "PolicySpec":
+        from harness.envs.product import MODES
+        from harness.larm.embeddings import DEFAULT_MODEL
+
+        from .encoders import FUSIONS
+        from .train import ALGOS
+
+        if not isinstance(data, dict):
+            raise PolicyError(f"{where}: expected a JSON object, got {type(data).__name__}")
+        if data.get("format") != FORMAT:
+            raise PolicyError(f"{where}: format {data.get('format')!r}, expected {FORMAT!r}")
+        unknown = set(data) - set(cls.__dataclass_fields__) - {"format"}
+        if unknown:
+            raise PolicyError(f"{where}: unknown keys {sorted(unknown)}")
+        checks = {"algo": (lambda v: v in ALGOS, f"one of {', '.join(ALGOS)}"),
+                  "variant": (lambda v: v in MODES, f"one of {', '.join(MODES)}"),
+                  "fusion": (lambda v: v in FUSIONS, f"one of {', '.join(FUSIONS)}"),
+                  # A model folder is code and pickles too: only the harness's own embedder.
+                  "embedder": (lambda v: v == DEFAULT_MODEL, f"{DEFAULT_MODEL!r}"),
+                  "overrides": (lambda v: isinstance(v, dict) and all(
+                      isinstance(k, str) and isinstance(x, _SCALAR) for k, x in v.items()),
+                      "an object of scalar hyperparameters")}
+        if "algo" not in data:
+            raise PolicyError(f"{where}: 'algo' is missing")
+        for key, (ok, what) in checks.items():
+            if key in data and not ok(data[key]):
+                raise PolicyError(f"{where}: {key} = {data[key]!r}: expected {what}")
+        return cls(**{k: v for k, v in data.items() if k != "format"})
+
+
+def _rllib_spec(spec: PolicySpec, observation_space, action_space):
+    """The RLModuleSpec training used for ``spec`` on these spaces."""
+    from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
+    from .presets import PresetError, rllib_config
+    from .train import ALGOS
+
+    try:
+        config = rllib_config(ALGOS[spec.algo], 1000, spec.overrides)
+    except PresetError as e:
+        raise PolicyError(f"{SPEC_FILE}: overrides: {e}") from None
+    rl_spec = config.get_default_rl_module_spec()
+    rl_spec.catalog_class = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(
+        spec.algo, ProductDQNCatalog)
+    rl_spec.observation_space, rl_spec.action_space = observation_space, action_space
+    rl_spec.model_config = {**config.model_config, "fusion": spec.fusion}
+    rl_spec.inference_only = True  # acting needs no target nets or PPO's value branch
+    return rl_spec
+
+
+def export_policy(module, spec: PolicySpec, folder: str) -> str:
+    """Write the acting part of ``module``'s weights (safetensors) and ``spec`` to
+    ``folder``; returns it. ``module`` may be a learner's (with target nets) or an env
+    runner's; what is kept is exactly what :func:`load_policy` builds."""
+    from safetensors.torch import save_file
+
+    keep = _rllib_spec(spec, module.observation_space, module.action_space).build().state_dict()
+    own = module.state_dict()
+    if set(keep) - set(own):
+        raise PolicyError(f"the module lacks {sorted(set(keep) - set(own))[:3]} of a "
+                          f"{spec.algo} policy")
+    os.makedirs(folder, exist_ok=True)
+    state = {k: own[k].detach().cpu().contiguous().clone() for k in keep}
+    tmp = os.path.join(folder, SAFETENSORS + ".tmp")
+    save_file(state, tmp)
+    os.replace(tmp, os.path.join(folder, SAFETENSORS))
+    with open(os.path.join(folder, SPEC_FILE), "w") as f:
+        json.dump(spec.to_json(), f, indent=2)
+    return folder
+
+
+def read_spec(folder: str) -> PolicySpec:
+    path = os.path.join(folder, SPEC_FILE)
+    if not os.path.isdir(folder):
+        raise PolicyError(f"{folder}: not a policy folder (expected {SPEC_FILE} and "
+                          f"{SAFETENSORS} or {TORCH_FILE})")
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except OSError as e:
+        raise PolicyError(f"{path}: {e.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PolicyError(f"{path}: not JSON ({e})") from None
+    return PolicySpec.from_json(data, path)
+
+
+def weights_file(folder: str) -> str:
+    for name in (SAFETENSORS, TORCH_FILE):
+        if os.path.isfile(os.path.join(folder, name)):
+            return os.path.join(folder, name)
+    raise PolicyError(f"{folder}: no weights ({SAFETENSORS} or {TORCH_FILE}); RLlib "
+                      "checkpoints are not accepted, since loading them runs pickled code")
+
+
+def read_weights(folder: str) -> dict[str, Any]:
+    """The state dict, read without executing anything the file contains."""
+    import torch
+
+    path = weights_file(folder)
+    if path.endswith(".safetensors"):
+        from safetensors import SafetensorError
+        from safetensors.torch import load_file
+        try:
+            return load_file(path)
+        except (SafetensorError, OSError, ValueError) as e:
+            raise PolicyError(f"{path}: not a safetensors file ({e})") from None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds; all mean "refused"
+        raise PolicyError(f"{path}: refused: torch.load(weights_only=True) failed, so the "
+                          f"file holds more than tensors ({type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:200]})") from None
+    if not isinstance(state, dict) or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise PolicyError(f"{path}: expected a dict of name -> tensor")
+    return state
+
+
+def digest(folder: str) -> str:
+    """sha256 over the spec and the weights: the identity of a submission."""
+    h = hashlib.sha256()
+    for path in (os.path.join(folder, SPEC_FILE), weights_file(folder)):
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+class Policy:
+    """A loaded policy: ``act(obs)`` for a batch of product observations
+    ``{"obs": [B, ...], "larm": [B, dim]}``. Q-learners act greedily; PPO and SAC sample
+    from their action distribution unless ``greedy``."""
+
+    def __init__(self, spec: PolicySpec, module, greedy: bool | None = None):
+        self.spec, self.module = spec, module
+        self.greedy = spec.algo in ("dqn", "rainbow") if greedy is None else greedy
+        self.module.eval()
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator | None = None
+            ) -> np.ndarray:
+        import torch
+        from ray.rllib.core.columns import Columns
+
+        batch = {Columns.OBS: {k: torch.from_numpy(np.ascontiguousarray(v))
+                               for k, v in obs.items()}}
+        with torch.no_grad():
+            out = self.module.forward_inference(batch)
+            if Columns.ACTIONS in out:
+                return out[Columns.ACTIONS].cpu().numpy()
+            dist = self.module.get_inference_action_dist_cls().from_logits(
+                out[Columns.ACTION_DIST_INPUTS])
+            if self.greedy:
+                dist = dist.to_deterministic()
+            if rng is not None:
+                torch.manual_seed(int(rng.integers(2**31)))
+            return dist.sample().cpu().numpy()
+
+
+def load_policy(folder: str, observation_space, action_space,
+                greedy: bool | None = None) -> Policy:
+    """Build the module from ``folder``'s spec for these spaces and load its weights; a
+    mismatch (another task family, another architecture) is an error naming the tensors."""
+    import torch
+
+    spec = read_spec(folder)
+    state = read_weights(folder)
+    try:
+        module = _rllib_spec(spec, observation_space, action_space).build()
+    except Exception as e:  # noqa: BLE001 - RLlib's build errors are of many types
+        raise PolicyError(f"{folder}: cannot build a {spec.algo} module for these spaces: "
+                          f"{e}") from None
+    own = module.state_dict()
+    missing, extra = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    shapes = [k for k in set(own) & set(state) if tuple(own[k].shape) != tuple(state[k].shape)]
+    if missing or extra or shapes:
+        raise PolicyError(f"{folder}: the weights do not fit a {spec.algo} module for this "
+                          f"task set: missing {missing[:3]}, unexpected {extra[:3]}, shapes "
+                          f"differ for {sorted(shapes)[:3]}")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise PolicyError(f"{folder}: non-finite weights in {bad[:3]}")
+    module.load_state_dict(state)
+    return Policy(spec, module, greedy)
+
+
+__all__ = ["PolicyError", "PolicySpec", "Policy", "export_policy", "load_policy", "read_spec",
+           "read_weights", "digest"]

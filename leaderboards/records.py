@@ -1,0 +1,119 @@
+"""Turning evaluations and correctness verdicts into board entries; ``harness submit``."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from typing import Any, Sequence
+
+from .store import BoardError, Record, Store, board_name, taskset_version
+
+
+def _sha() -> str:
+    from harness.provenance import git_sha
+
+    return git_sha() or ""
+
+
+def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict, dict]:
+    """Headline metrics (per split: IQM and 95% interval of success and env return, mean
+    length, episode count) and the raw score matrices, from {split: EvalResult}."""
+    import numpy as np
+
+    from harness.eval.stats import REPS, iqm
+
+    metrics, scores = {}, {}
+    for split, ev in evals.items():
+        per = {}
+        for metric in ("success", "return_env", "return_rm", "length"):
+            m = ev.matrix(metric)
+            per[metric] = m.tolist()
+            if metric in ("success", "return_env"):
+                est = iqm(m, reps=reps or REPS)
+                metrics.update({f"{split}.{metric}.iqm": est.point,
+                                f"{split}.{metric}.low": est.low,
+                                f"{split}.{metric}.high": est.high})
+        metrics[f"{split}.length.mean"] = float(np.mean(per["length"]))
+        metrics[f"{split}.episodes"] = float(sum(len(r.success) for r in ev.results))
+        scores[split] = {**per, "tasks": ev.tasks, "seeds": ev.seeds,
+                         "progress": {r.task_id: r.progress() for r in ev.results
+                                      if r.seed == ev.seeds[0]}}
+    return metrics, scores
+
+
+def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec, digest: str,
+                  source: str = "harness", fm: str = "", family: str = "",
+                  size_b: float | None = None, files: dict[str, str] | None = None
+                  ) -> tuple[str, bool]:
+    metrics, scores = policy_metrics(evals)
+    seeds = sorted({s for ev in evals.values() for s in ev.seeds})
+    record = Record(entry=entry, board=board_name("policy", taskset.name),
+                    taskset=taskset.name, taskset_version=taskset_version(taskset),
+                    digest=digest, fm=fm or spec.larms, family=family, size_b=size_b,
+                    algo=spec.algo, variant=spec.variant, seeds=",".join(map(str, seeds)),
+                    source=source, harness_sha=_sha(),
+                    extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
+                           "train_steps": str(spec.steps)})
+    params = {f"hp.{k}": v for k, v in spec.overrides.items()}
+    return store.record(record, metrics, params, scores, files or {})
+
+
+def correctness_digest(verdicts: Sequence) -> str:
+    h = hashlib.sha256()
+    for v in verdicts:
+        h.update(repr(sorted(v.to_json().items())).encode())
+    return h.hexdigest()
+
+
+def record_correctness(store: Store, taskset, fm: str, family: str, size_b: float | None,
+                       verdicts: Sequence, judge: dict | None = None,
+                       judge_fm: str = "") -> tuple[str, bool]:
+    from harness.eval.correctness import rates
+
+    metrics = {"tasks": float(len(verdicts))}
+    for check, r in rates(verdicts).items():
+        metrics.update({f"{check}.rate": r["rate"], f"{check}.low": r["low"],
+                        f"{check}.high": r["high"]})
+    for check, a in (judge or {}).items():
+        for k in ("kappa", "agreement"):
+            if a.get(k) is not None:
+                metrics[f"judge.{check}.{k}"] = a[k]
+    record = Record(entry=fm, board=board_name("larm-correctness", taskset.name),
+                    taskset=taskset.name, taskset_version=taskset_version(taskset),
+                    digest=correctness_digest(verdicts), fm=fm, family=family, size_b=size_b,
+                    harness_sha=_sha(), extra={"judge": judge_fm} if judge_fm else {})
+    scores = {"verdicts": [v.to_json() for v in verdicts], "judge": judge or {}}
+    return store.record(record, metrics, {}, scores)
+
+
+def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
+           larms: str = "reference", seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
+           progress: bool = True) -> tuple[str, bool, dict[str, Any]]:
+    """Evaluate a submitted policy folder with the harness and record it on
+    ``policy/<taskset>``. The submitter's numbers are never read: only the spec and weights,
+    loaded without executing anything (see :mod:`harness.rl.policy`). Returns (run id,
+    created, {split: EvalResult})."""
+    from harness.eval.rollout import evaluate
+    from harness.rl.policy import digest, read_spec, read_weights
+    from tasksets.registry import load_taskset
+
+    folder = checkpoint
+    if os.path.isdir(os.path.join(checkpoint, "policy")):
+        folder = os.path.join(checkpoint, "policy")  # a `harness train` run folder
+    spec = read_spec(folder)
+    read_weights(folder)  # refuse a hostile file before anything else
+    taskset = load_taskset(taskset_name)
+    store = Store(tracking_uri)
+    board = board_name("policy", taskset.name)
+    ident = digest(folder)
+    existing = store.find(board, digest=ident)
+    if existing is not None:
+        return existing.info.run_id, False, {}
+    if store.find(board, entry=name) is not None:
+        raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
+    splits = [s for s in ("train", "held-out") if taskset.split(s)]
+    evals = {s: evaluate(folder, taskset.name, s, larms, seeds, episodes, progress=progress)
+             for s in splits}
+    rid, created = record_policy(store, taskset, name, evals, spec, ident, source="submission",
+                                 fm=larms)
+    return rid, created, evals

@@ -1,0 +1,263 @@
+"""MLflow-backed leaderboards: one experiment per board, one run per entry.
+
+Boards are ``larm-correctness/<taskset>`` (one entry per FM: its execution-based verdict
+rates, and the judge's agreement) and ``policy/<taskset>`` (one entry per policy: success,
+returns and lengths per split as IQMs with 95% stratified-bootstrap intervals). Every entry
+carries the record schema (:class:`Record`) as tags and params, its headline metrics, and its
+raw score matrix as the artifact ``scores.json``, so a row can be re-ranked, re-tested or
+reproduced.
+
+An entry's identity is its ``digest`` (of the policy's spec and weights, or of the FM's
+artifacts): recording the same digest again returns the existing entry, and an entry name
+that is taken by another digest is refused. Nothing is ever overwritten.
+
+The store is a local sqlite file by default (``runs/mlflow.db``, artifacts beside it), or any
+tracking server (``--tracking-uri http://host:5000``, or ``$MLFLOW_TRACKING_URI``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+SCHEMA_VERSION = "1"
+KINDS = ("larm-correctness", "policy")
+DEFAULT_STORE = "runs"
+
+
+class BoardError(ValueError):
+    """A board request that cannot be met; the message says which entry or board, and why."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """Who made an entry and with what: the columns a leaderboard row is reproduced from."""
+
+    entry: str
+    board: str
+    taskset: str
+    taskset_version: str
+    digest: str
+    fm: str = ""
+    family: str = ""
+    size_b: float | None = None
+    algo: str = ""
+    variant: str = ""
+    seeds: str = ""
+    source: str = "harness"  # harness (a run of this harness) | submission
+    harness_sha: str = ""
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def tags(self) -> dict[str, str]:
+        out = {k: "" if v is None else str(v) for k, v in asdict(self).items() if k != "extra"}
+        return {**out, **{f"extra.{k}": str(v) for k, v in self.extra.items()},
+                "schema_version": SCHEMA_VERSION, "mlflow.runName": self.entry}
+
+
+def board_name(kind: str, taskset: str) -> str:
+    if kind not in KINDS:
+        raise BoardError(f"board kind {kind!r}: use one of {', '.join(KINDS)}")
+    return f"{kind}/{taskset}"
+
+
+def default_uri(store: str = DEFAULT_STORE) -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or \
+        f"sqlite:///{os.path.abspath(os.path.join(store, 'mlflow.db'))}"
+
+
+def taskset_version(taskset) -> str:
+    """sha256 (first 12 hex) over the task set's definition: its YAML file and what every task
+    is (env, arguments, split, mission, spec, ruleset, reference files)."""
+    h = hashlib.sha256()
+    with open(taskset.path, "rb") as f:
+        h.update(f.read())
+    for t in taskset.tasks:
+        h.update(repr((t.id, t.family, t.env, t.split, t.mission, sorted(t.env_kwargs.items()),
+                       t.ruleset)).encode())
+        for path in (t.larm_path, t.labels_path):
+            if path:
+                with open(path, "rb") as f:
+                    h.update(f.read())
+    return h.hexdigest()[:12]
+
+
+class Store:
+    def __init__(self, tracking_uri: str | None = None):
+        from mlflow.tracking import MlflowClient
+
+        self.uri = tracking_uri or default_uri()
+        self.client = MlflowClient(tracking_uri=self.uri)
+
+    def _experiment(self, board: str, create: bool):
+        exp = self.client.get_experiment_by_name(board)
+        if exp is None and create:
+            location = None
+            if self.uri.startswith("sqlite:///"):  # artifacts beside the database
+                location = "file://" + os.path.join(os.path.dirname(self.uri[len("sqlite:///"):]),
+                                                    "mlartifacts", board.replace("/", "_"))
+            exp_id = self.client.create_experiment(board, artifact_location=location,
+                                                   tags={"board": board,
+                                                         "schema_version": SCHEMA_VERSION})
+            exp = self.client.get_experiment(exp_id)
+        return exp
+
+    def entries(self, board: str) -> list:
+        exp = self._experiment(board, create=False)
+        if exp is None:
+            return []
+        return self.client.search_runs([exp.experiment_id], filter_string="",
+                                       max_results=10_000)
+
+    def find(self, board: str, entry: str | None = None, digest: str | None = None):
+        for run in self.entries(board):
+            tags = run.data.tags
+            if (entry is None or tags.get("entry") == entry) and \
+                    (digest is None or tags.get("digest") == digest):
+                return run
+        return None
+
+    def boards(self) -> list[str]:
+        return sorted(e.name for e in self.client.search_experiments()
+                      if e.name.split("/")[0] in KINDS)
+
+    def record(self, record: Record, metrics: dict[str, float], params: dict[str, Any],
+               scores: dict[str, Any], files: dict[str, str] = ()) -> tuple[str, bool]:
+        """Add an entry; returns (run id, created). The same digest again returns the entry
+        already there; a name taken by another digest is a :class:`BoardError`."""
+        same = self.find(record.board, digest=record.digest)
+        if same is not None:
+            return same.info.run_id, False
+        taken = self.find(record.board, entry=record.entry)
+        if taken is not None:
+            raise BoardError(f"{record.board}: the entry name {record.entry!r} is taken (run "
+                             f"{taken.info.run_id}, digest {taken.data.tags.get('digest')}); "
+                             "choose another --name")
+        exp = self._experiment(record.board, create=True)
+        run = self.client.create_run(exp.experiment_id, tags=record.tags(),
+                                     run_name=record.entry)
+        rid = run.info.run_id
+        try:
+            from mlflow.entities import Metric, Param
+
+            flat = {**{k: v for k, v in asdict(record).items() if k != "extra"},
+                    **params}
+            self.client.log_batch(rid, params=[Param(k, str(v)[:6000]) for k, v in
+                                               flat.items() if v is not None],
+                                  metrics=[Metric(k, float(v), 0, 0) for k, v in
+                                           metrics.items() if v is not None])
+            with tempfile.TemporaryDirectory() as tmp:
+                path = os.path.join(tmp, "scores.json")
+                with open(path, "w") as f:
+                    json.dump(scores, f, indent=1, default=float)
+                self.client.log_artifact(rid, path)
+                for name, src in dict(files).items():
+                    self.client.log_artifact(rid, src, name)
+            self.client.set_terminated(rid, "FINISHED")
+        except BaseException:
+            self.client.set_terminated(rid, "FAILED")
+            self.client.delete_run(rid)  # a half entry never ranks
+            raise
+        return rid, True
+
+    def scores(self, run) -> dict[str, Any]:
+        path = self.client.download_artifacts(run.info.run_id, "scores.json",
+                                              tempfile.mkdtemp(prefix="armfm-scores-"))
+        with open(path) as f:
+            return json.load(f)
+
+
+def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
+    """(columns, rows) of ``board``, best first. Policy boards rank by the IQM of success on
+    the held-out split (train when there is none), with its interval and the probability that
+    each entry beats the next one down; correctness boards by the fully-correct rate."""
+    from harness.eval.stats import StatsError, probability_of_improvement
+
+    runs = [r for r in store.entries(board) if r.info.status == "FINISHED"]
+    if not runs:
+        raise BoardError(f"board {board!r} has no entries at {store.uri} (boards there: "
+                         f"{', '.join(store.boards()) or 'none'})")
+    kind = board.split("/")[0]
+    if kind == "policy":
+        split = "held-out" if any(f"held-out.success.iqm" in r.data.metrics for r in runs) \
+            else "train"
+        key = f"{split}.success.iqm"
+        runs.sort(key=lambda r: -r.data.metrics.get(key, float("-inf")))
+        cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
+                "95% CI", "return IQM", "episodes", "P(> next)"]
+        rows = []
+        matrices = [store.scores(r).get(split, {}).get("success") for r in runs]
+        for i, r in enumerate(runs):
+            m, t = r.data.metrics, r.data.tags
+            poi = ""
+            if i + 1 < len(runs) and matrices[i] and matrices[i + 1]:
+                try:
+                    poi = f"{probability_of_improvement(matrices[i], matrices[i + 1]).point:.2f}"
+                except StatsError:
+                    poi = "n/a"
+            rows.append([i + 1, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
+                         t.get("source"), f"{m.get(key, float('nan')):.3f}",
+                         f"[{m.get(f'{split}.success.low', float('nan')):.3f}, "
+                         f"{m.get(f'{split}.success.high', float('nan')):.3f}]",
+                         f"{m.get(f'{split}.return_env.iqm', float('nan')):.3f}",
+                         int(m.get(f"{split}.episodes", 0)), poi])
+        return cols, rows
+    runs.sort(key=lambda r: (-r.data.metrics.get("fully_correct.rate", -1),
+                             -r.data.metrics.get("structure.rate", -1)))
+    cols = ["rank", "fm", "family", "size (B)", "tasks", "parses", "verifies", "structure",
+            "labeling", "fully correct", "95% CI", "judge kappa"]
+    rows = []
+    for i, r in enumerate(runs):
+        m, t = r.data.metrics, r.data.tags
+        kappa = m.get("judge.fully_correct.kappa")
+        rows.append([i + 1, t.get("entry"), t.get("family"), t.get("size_b"),
+                     int(m.get("tasks", 0)),
+                     *(f"{m.get(f'{c}.rate', float('nan')):.2f}" for c in
+                       ("parses", "verifies", "structure", "labeling", "fully_correct")),
+                     f"[{m.get('fully_correct.low', float('nan')):.2f}, "
+                     f"{m.get('fully_correct.high', float('nan')):.2f}]",
+                     "" if kappa is None else f"{kappa:.2f}"])
+    return cols, rows
+
+
+def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: str = "") -> str:
+    """``table`` (rich, for a terminal), ``md``, ``html`` or ``csv``."""
+    import csv
+    import html
+    import io
+
+    cells = [[("" if c is None else str(c)) for c in row] for row in rows]
+    if fmt == "csv":
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(cols)
+        writer.writerows(cells)
+        return buf.getvalue()
+    if fmt == "md":
+        esc = [[c.replace("|", "\\|") for c in row] for row in cells]
+        lines = [f"| {' | '.join(cols)} |", f"|{'---|' * len(cols)}"]
+        lines += [f"| {' | '.join(row)} |" for row in esc]
+        return (f"### {title}\n\n" if title else "") + "\n".join(lines) + "\n"
+    if fmt == "html":
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
+                       for row in cells)
+        cap = f"<caption>{html.escape(title)}</caption>" if title else ""
+        return f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>\n"
+    if fmt == "table":
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=title or None)
+        for c in cols:
+            table.add_column(c)
+        for row in cells:
+            table.add_row(*row)
+        console = Console(record=True, width=160)
+        with console.capture():
+            console.print(table)
+        return console.export_text()
+    raise BoardError(f"--format {fmt}: use table, md, html or csv")
