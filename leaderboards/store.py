@@ -87,6 +87,7 @@ def taskset_version(taskset) -> str:
 
 class Store:
     def __init__(self, tracking_uri: str | None = None):
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or default_uri()
@@ -256,8 +257,7 @@ def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: 
             table.add_column(c)
         for row in cells:
             table.add_row(*row)
-        console = Console(record=True, width=160)
-        with console.capture():
-            console.print(table)
-        return console.export_text()
+        buf = io.StringIO()
+        Console(file=buf, width=160, color_system=None).print(table)
+        return buf.getvalue()
     raise BoardError(f"--format {fmt}: use table, md, html or csv")
