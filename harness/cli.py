@@ -713,7 +713,7 @@ def _print_summary(s: dict) -> None:
     out.rule("[bold]summary")
     table = Table(title=f"{s['taskset']}: LARMs from {s['fm']}, {s['algo']}, budget {s['budget']}")
     for c in ("variant", "split", "success IQM [95% CI]", "env return", "RM return",
-              "train RM return (first -> last tenth)"):
+              "LARM states reached", "train RM return (first -> last tenth)"):
         table.add_column(c)
     for variant, row in s["variants"].items():
         first, last = row["train_return_rm"]["first_tenth"], row["train_return_rm"]["last_tenth"]
@@ -723,7 +723,9 @@ def _print_summary(s: dict) -> None:
                 e = row[split]["success"]
                 table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
                               f"{e['high']:.3f}]", f"{row[split]['return_env']:.3f}",
-                              f"{row[split]['return_rm']:.3f}", rise)
+                              f"{row[split]['return_rm']:.3f}",
+                              f"{sum(p := list(row[split]['progress'].values())) / len(p):.2f}",
+                              rise)
     out.print(table)
     c = s["correctness"]
     out.print(f"LARMs: {s['verified']} verified; fully correct {c['fully_correct']:.2f} "

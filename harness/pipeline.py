@@ -164,7 +164,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         stage(f"train {algo}/{variant}")
         runs = []
         for seed in b.seeds:
-            cfg = TrainConfig(taskset=ts.name, larms=larms, algo=algo, variant=variant,
+            cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
                               steps=n_steps, seed=seed, out=os.path.join(out, "train"),
                               tasks=train_ids, overrides=hp, tracking_uri=uri,
                               checkpoint_every=50)
@@ -176,7 +176,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         evals = {}
         for split, ids in (("train", train_ids), ("held-out", held_ids)):
             if ids:
-                evals[split] = _merge([evaluate(r["policy"], ts.name, split, larms,
+                evals[split] = _merge([evaluate(r["policy"], taskset, split, larms,
                                                 b.eval_seeds, b.episodes, tasks=ids)
                                        for r in runs])
         ident = _digest(*(digest(r["policy"]) for r in runs))

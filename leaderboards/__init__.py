@@ -1,1 +1,1 @@
-"""MLflow-backed leaderboards: record schema, submission, ranking. Filled by the evaluation issue."""
+"""MLflow-backed leaderboards: the record schema, entries, ranking and rendering, submission."""

@@ -112,7 +112,7 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
     if store.find(board, entry=name) is not None:
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
     splits = [s for s in ("train", "held-out") if taskset.split(s)]
-    evals = {s: evaluate(folder, taskset.name, s, larms, seeds, episodes, progress=progress)
+    evals = {s: evaluate(folder, taskset_name, s, larms, seeds, episodes, progress=progress)
              for s in splits}
     rid, created = record_policy(store, taskset, name, evals, spec, ident, source="submission",
                                  fm=larms)

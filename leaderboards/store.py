@@ -183,7 +183,7 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                          f"{', '.join(store.boards()) or 'none'})")
     kind = board.split("/")[0]
     if kind == "policy":
-        split = "held-out" if any(f"held-out.success.iqm" in r.data.metrics for r in runs) \
+        split = "held-out" if any("held-out.success.iqm" in r.data.metrics for r in runs) \
             else "train"
         key = f"{split}.success.iqm"
         runs.sort(key=lambda r: -r.data.metrics.get(key, float("-inf")))

@@ -204,7 +204,8 @@ def reference_values(task, samples: Sequence[tuple]) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------- one artifact
 
 
-def judge_artifact(fm: str, family: str, task, larm, labeling_source: str | None, samples: Sequence[tuple],
+def judge_artifact(fm: str, family: str, task, larm, labeling_source: str | None,
+                   samples: Sequence[tuple],
                    ref_values: dict[str, np.ndarray]) -> Verdict:
     """The execution-based verdicts for one (FM, task) artifact."""
     from harness.larm.labeling import load_labeling

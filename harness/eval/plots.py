@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -53,11 +54,14 @@ def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
             ys.append(np.interp(grid, x[ok], y[ok], left=np.nan) if ok.any()
                       else np.full(len(grid), np.nan))
         ys = np.array(ys)
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():  # steps where no seed has a value yet
+            warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(ys, axis=0)
         ax.plot(grid, mean, label=variant)
         if len(ys) > 1:
-            ax.fill_between(grid, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), alpha=0.2)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                ax.fill_between(grid, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), alpha=0.2)
     ax.set_xlabel("env steps")
     ax.set_ylabel(metric.replace("_", " "))
     ax.set_title(title or f"{metric} during training")

@@ -51,16 +51,19 @@ def _matrix(scores) -> np.ndarray:
 
 
 def _interval(scores: dict, fn, reps: int, seed: int):
-    """rliable's stratified-bootstrap interval estimates (percentile, 95%), seeded."""
-    import warnings
+    """rliable's stratified-bootstrap interval estimates (percentile, 95%), seeded.
 
+    rliable draws its resamples from numpy's global generator (``np.random.choice``), not
+    from the ``random_state`` it takes, so the seed is set there and the caller's state is
+    put back afterwards."""
     from rliable import library as rly
 
-    with warnings.catch_warnings():  # arch deprecates the RandomState that rliable passes
-        warnings.simplefilter("ignore", FutureWarning)
-        return rly.get_interval_estimates(scores, fn, reps=reps,
-                                          confidence_interval_size=0.95,
-                                          random_state=np.random.RandomState(seed))
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        return rly.get_interval_estimates(scores, fn, reps=reps, confidence_interval_size=0.95)
+    finally:
+        np.random.set_state(saved)
 
 
 def iqm(scores, reps: int = REPS, seed: int = 0) -> Estimate:

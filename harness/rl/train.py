@@ -66,8 +66,8 @@ class TrainConfig:
     def run_dir(self) -> str:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
-        return os.path.join(self.out, self.taskset, name, self.algo, self.variant,
-                            f"seed{self.seed}")
+        taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
+        return os.path.join(self.out, taskset, name, self.algo, self.variant, f"seed{self.seed}")
 
 
 def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"):

@@ -1,0 +1,250 @@
+"""Policies as data, submissions and the MLflow boards: a round trip with a real (untrained)
+RLlib policy, a hostile checkpoint refused, entries never overwritten, a real mlflow server."""
+
+import csv
+import io
+import json
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from harness.cli import app
+from harness.rl.policy import (SAFETENSORS, SPEC_FILE, PolicyError, PolicySpec, digest,
+                               export_policy, load_policy, read_spec, read_weights)
+from leaderboards.records import record_correctness, submit
+from leaderboards.store import BoardError, Store, ranked, render
+
+TASKSET = """name: doorkey-tiny
+description: DoorKey 5x5 to train on, 6x6 held out (a test set)
+family: minigrid
+tasks:
+  - id: doorkey-5x5
+    env: MiniGrid-DoorKey-5x5-v0
+    mission: use the key to open the door and then get to the goal
+    spec: {family: doorkey, size: 5}
+    larm: {ref}/doorkey.rm
+    labels: {ref}/doorkey_labels.py
+    split: train
+  - id: doorkey-6x6
+    env: MiniGrid-DoorKey-6x6-v0
+    mission: use the key to open the door and then get to the goal
+    spec: {family: doorkey, size: 6}
+    larm: {ref}/doorkey.rm
+    labels: {ref}/doorkey_labels.py
+    split: held-out
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A two-task set and an exported PPO policy for it (RLlib's module, untrained)."""
+    import ray
+
+    from harness.rl.train import TrainConfig, build_algorithm, trained_module
+
+    root = tmp_path_factory.mktemp("tiny")
+    ref = os.path.abspath("tasksets/reference/minigrid")
+    path = root / "doorkey-tiny.yaml"
+    path.write_text(TASKSET.replace("{ref}", ref))
+    ray.init(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
+             logging_level="ERROR")
+    algo, _ = build_algorithm(TrainConfig(taskset=str(path), algo="ppo", steps=100,
+                                          num_env_runners=0))
+    module = trained_module(algo)
+    folder = export_policy(module, PolicySpec(algo="ppo", taskset=str(path)),
+                           str(root / "policy"))
+    spaces = (module.observation_space, module.action_space)
+    obs = {k: np.stack([v] * 3) for k, v in spaces[0].sample().items()}
+    expected = module.forward_inference({"obs": {k: __import__("torch").from_numpy(v)
+                                                 for k, v in obs.items()}})
+    algo.stop()
+    return {"taskset": str(path), "policy": folder, "spaces": spaces, "obs": obs,
+            "logits": expected["action_dist_inputs"].detach().numpy(), "root": root}
+
+
+def test_an_exported_policy_acts_like_the_module_it_came_from(tiny):
+    pol = load_policy(tiny["policy"], *tiny["spaces"], greedy=True)
+    assert pol.act(tiny["obs"]).tolist() == tiny["logits"].argmax(-1).tolist()
+    assert set(os.listdir(tiny["policy"])) == {SPEC_FILE, SAFETENSORS}
+
+
+def test_weights_for_other_spaces_are_refused_naming_the_tensors(tiny):
+    import gymnasium as gym
+
+    obs_space = gym.spaces.Dict(obs=gym.spaces.Box(0, 255, (5, 5, 2), np.uint8),
+                                larm=gym.spaces.Box(-1, 1, (384,), np.float32))
+    with pytest.raises(PolicyError, match="do not fit a ppo module"):
+        load_policy(tiny["policy"], obs_space, tiny["spaces"][1])
+
+
+def _copy_policy(tiny, name, spec=None):
+    import shutil
+
+    dst = tiny["root"] / name
+    shutil.copytree(tiny["policy"], dst)
+    if spec is not None:
+        (dst / SPEC_FILE).write_text(json.dumps(spec))
+    return dst
+
+
+@pytest.mark.parametrize("change,match", [
+    ({"algo": "a2c"}, "algo = 'a2c'"),
+    ({"format": "pickle"}, "format"),
+    ({"embedder": "/tmp/evil-model"}, "embedder"),
+    ({"overrides": {"lr": [1, 2]}}, "overrides"),
+    ({"extra": 1}, "unknown keys"),
+])
+def test_a_bad_policy_spec_is_an_error_naming_the_file_and_key(tiny, change, match):
+    spec = {**read_spec(tiny["policy"]).to_json(), **change}
+    folder = _copy_policy(tiny, f"bad-{abs(hash(match))}", spec)
+    with pytest.raises(PolicyError, match=match) as e:
+        read_spec(str(folder))
+    assert SPEC_FILE in str(e.value)
+
+
+def test_a_hostile_pickle_checkpoint_is_refused_without_running(tiny, tmp_path):
+    marker = tmp_path / "pwned"
+
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    folder = _copy_policy(tiny, "hostile")
+    os.remove(folder / SAFETENSORS)
+    import torch
+
+    with open(folder / "weights.pt", "wb") as f:  # what torch.save of a module would give
+        pickle.dump({"model": Exploit()}, f)
+    torch.save({"w": torch.zeros(2)}, tmp_path / "benign.pt")
+    uri = f"sqlite:///{tmp_path}/m.db"
+    with pytest.raises(PolicyError, match="refused"):
+        submit(str(folder), tiny["taskset"], "evil", uri, progress=False)
+    assert not marker.exists()
+    assert Store(uri).entries("policy/doorkey-tiny") == []
+    result = CliRunner().invoke(app, ["submit", str(folder), "--taskset", tiny["taskset"],
+                                      "--name", "evil", "--tracking-uri", uri])
+    assert result.exit_code == 2 and "refused" in result.output and not marker.exists()
+
+
+def test_a_truncated_safetensors_file_is_refused(tiny):
+    folder = _copy_policy(tiny, "truncated")
+    data = (folder / SAFETENSORS).read_bytes()
+    (folder / SAFETENSORS).write_bytes(data[:100])
+    with pytest.raises(PolicyError, match="not a safetensors file"):
+        read_weights(str(folder))
+
+
+def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tiny, tmp_path):
+    uri = f"sqlite:///{tmp_path}/m.db"
+    rid, created, evals = submit(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
+                                 seeds=(0, 1), episodes=2, progress=False)
+    assert created and set(evals) == {"train", "held-out"}
+    assert evals["held-out"].matrix("success").shape == (2, 1)  # 2 seeds x the held-out task
+    store = Store(uri)
+    run = store.client.get_run(rid)
+    tags = run.data.tags
+    assert tags["entry"] == "untrained-ppo" and tags["source"] == "submission"
+    assert tags["digest"] == digest(tiny["policy"]) and tags["algo"] == "ppo"
+    assert len(tags["taskset_version"]) == 12
+    assert "held-out.success.iqm" in run.data.metrics
+    scores = store.scores(run)
+    assert scores["held-out"]["tasks"] == ["doorkey-6x6"] and scores["held-out"]["seeds"] == [0, 1]
+    # The same checkpoint again: the same entry, nothing new.
+    again, created2, _ = submit(tiny["policy"], tiny["taskset"], "another-name", uri,
+                                progress=False)
+    assert (again, created2) == (rid, False)
+    # Another checkpoint under a taken name: refused, and the entry is untouched.
+    other = _copy_policy(tiny, "other")
+    spec = read_spec(str(other)).to_json()
+    (other / SPEC_FILE).write_text(json.dumps({**spec, "seed": 9}))
+    with pytest.raises(BoardError, match="taken"):
+        submit(str(other), tiny["taskset"], "untrained-ppo", uri, progress=False)
+    assert len(store.entries("policy/doorkey-tiny")) == 1
+    # Ranked and rendered in every format.
+    result = CliRunner().invoke(app, ["leaderboard", "show", "policy/doorkey-tiny",
+                                      "--format", "csv", "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    rows = list(csv.reader(io.StringIO(result.output)))
+    assert rows[0][:2] == ["rank", "entry"] and rows[1][1] == "untrained-ppo"
+    assert rows[0][6] == "held-out success IQM"
+    for fmt, needle in (("md", "| 1 | untrained-ppo |"), ("html", "<td>untrained-ppo</td>"),
+                        ("table", "untrained-ppo")):
+        r = CliRunner().invoke(app, ["leaderboard", "show", "policy/doorkey-tiny", "--format",
+                                     fmt, "--tracking-uri", uri])
+        assert r.exit_code == 0 and needle in r.output, r.output
+
+
+def test_an_unknown_board_names_the_boards_there(tmp_path):
+    uri = f"sqlite:///{tmp_path}/m.db"
+    result = CliRunner().invoke(app, ["leaderboard", "show", "policy/nope",
+                                      "--tracking-uri", uri])
+    assert result.exit_code == 2 and "has no entries" in result.output
+
+
+def test_render_escapes_cells():
+    md = render(["a", "b"], [["x|y", "<b>"]], "md")
+    assert "x\\|y" in md
+    assert "&lt;b&gt;" in render(["a", "b"], [["x|y", "<b>"]], "html")
+    with pytest.raises(BoardError, match="--format"):
+        render(["a"], [], "pdf")
+
+
+def _verdicts(n_correct: int, n: int):
+    from harness.eval.correctness import Verdict
+
+    return [Verdict("fm", "fam", f"t{i}", parses=True, verifies=True, structure=True,
+                    labeling=i < n_correct) for i in range(n)]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_correctness_boards_on_a_real_mlflow_server(tmp_path):
+    from tasksets.registry import load_taskset
+
+    port = _free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
+         "--backend-store-uri", f"sqlite:///{tmp_path}/server.db",
+         "--artifacts-destination", str(tmp_path / "artifacts"), "--workers", "1"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        uri = f"http://127.0.0.1:{port}"
+        import urllib.request
+        deadline = time.time() + 120
+        while True:
+            try:
+                urllib.request.urlopen(f"{uri}/health", timeout=2)
+                break
+            except OSError:
+                if time.time() > deadline or server.poll() is not None:
+                    raise RuntimeError("mlflow server did not start")
+                time.sleep(1)
+        ts = load_taskset("xland-1")
+        store = Store(uri)
+        small, _ = record_correctness(store, ts, "small-fm", "fam", 0.1, _verdicts(1, 4))
+        big, created = record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4))
+        assert created
+        cols, rows = ranked(store, "larm-correctness/xland-1")
+        assert [r[1] for r in rows] == ["big-fm", "small-fm"]
+        assert rows[0][cols.index("fully correct")] == "0.75"
+        scores = store.scores(store.client.get_run(big))
+        assert len(scores["verdicts"]) == 4 and scores["verdicts"][0]["fully_correct"]
+        # The same verdicts again are the same entry; other verdicts under the name: refused.
+        assert record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4)) == \
+            (big, False)
+        with pytest.raises(BoardError, match="taken"):
+            record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(2, 4))
+    finally:
+        server.terminate()
+        server.wait(30)

@@ -1,0 +1,104 @@
+"""``harness run`` end to end (generate -> verify -> correctness -> train -> evaluate ->
+boards -> plots) on xland-1 with the smoke budget, and ``harness evaluate`` on a split."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from harness.cli import app
+from leaderboards.store import Store
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    uri = f"sqlite:///{root}/mlflow.db"
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--budget", "smoke",
+                                      "--out", str(root / "out"), "--tracking-uri", uri])
+    return root, uri, result
+
+
+def test_harness_run_smoke_goes_through_every_stage(smoke):
+    root, uri, result = smoke
+    assert result.exit_code == 0, result.output
+    summary = json.loads((root / "out" / "summary.json").read_text())
+    assert summary["verified"] == "1/1" and summary["correctness"]["fully_correct"] == 1.0
+    row = summary["variants"]["full"]
+    assert 0.0 <= row["train"]["success"]["point"] <= 1.0
+    assert row["train"]["success"]["low"] <= row["train"]["success"]["point"]
+    assert set(summary["seconds"]) >= {"generate + verify", "correctness", "train ppo/full",
+                                       "evaluate ppo/full", "plots", "total"}
+    for name in ("learning-success.png", "learning-return_rm.png", "success-vs-tasks.png",
+                 "instruction-pca.png"):
+        path = root / "out" / "plots" / name
+        assert path.stat().st_size > 5000 and path.read_bytes()[:4] == b"\x89PNG"
+    assert "MLflow UI: mlflow ui --backend-store-uri" in result.output
+    assert "wall time" in result.output
+
+
+def test_harness_run_fills_both_boards_with_the_record_schema(smoke):
+    _, uri, _ = smoke
+    store = Store(uri)
+    (policy,) = store.entries("policy/xland-1")
+    tags = policy.data.tags
+    assert tags["entry"] == "reference/ppo/full/smoke"
+    assert {tags["algo"], tags["variant"], tags["fm"], tags["seeds"]} == {"ppo", "full",
+                                                                          "reference", "0"}
+    assert tags["harness_sha"] and tags["taskset_version"]
+    assert policy.data.params["algo"] == "ppo"
+    (corr,) = store.entries("larm-correctness/xland-1")
+    assert corr.data.metrics["fully_correct.rate"] == 1.0
+    artifacts = {a.path for a in store.client.list_artifacts(corr.info.run_id, "plots")}
+    assert "plots/instruction-pca.png" in artifacts
+
+
+def test_a_second_run_in_the_same_folder_reuses_everything(smoke):
+    root, uri, _ = smoke
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--budget", "smoke",
+                                      "--out", str(root / "out"), "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    assert len(Store(uri).entries("policy/xland-1")) == 1  # same policy digest: same entry
+    assert len(Store(uri).entries("larm-correctness/xland-1")) == 1
+
+
+def test_harness_evaluate_reports_every_task_and_seed(smoke, tmp_path):
+    root, _, _ = smoke
+    policy = next((root / "out" / "train").rglob("policy"))
+    out = tmp_path / "eval.json"
+    result = CliRunner().invoke(app, ["evaluate", str(policy), "--split", "train", "--seeds",
+                                      "0,1", "--episodes", "3", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    assert data["seeds"] == [0, 1] and data["tasks"] == ["xland-medium-1"]
+    for r in data["results"]:
+        assert len(r["success"]) == 3 and all(0 < n <= 243 for n in r["length"])
+        assert all(e[0] == r["states"][0] for e in r["reached"])  # every episode starts at u0
+    assert "success IQM" in result.output
+
+
+def test_harness_evaluate_refuses_a_split_the_set_lacks(smoke):
+    root, _, _ = smoke
+    policy = next((root / "out" / "train").rglob("policy"))
+    result = CliRunner().invoke(app, ["evaluate", str(policy), "--split", "held-out"])
+    assert result.exit_code == 2 and "no held-out task" in result.output
+
+
+def test_harness_run_names_a_bad_budget(tmp_path):
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--budget", "huge",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "--budget huge" in result.output
+
+
+def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
+    root, _, _ = smoke
+    out = tmp_path / "verdicts.json"
+    result = CliRunner().invoke(app, ["correctness", "--taskset", "xland-1", "--fm",
+                                      "reference", "--fm", "missing-fm", "--artifacts",
+                                      str(root / "out" / "generation"), "--samples", "8",
+                                      "--solved", "1", "--no-record", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    assert data["reference"][0]["fully_correct"] is True
+    assert data["missing-fm"][0]["parses"] is False  # no artifact: a failed verdict, named
+    assert "missing-fm/xland-medium-1: parses: " in result.output
