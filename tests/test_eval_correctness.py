@@ -21,15 +21,16 @@ def machine(body: str, rewards: str):
     return parse_larm("REWARD_MACHINE:\n" + body + "REWARD_FUNCTION:\n" + rewards)
 
 
-RENAMED_RM = machine("""STATES: a, b, c, d
+RENAMED_BODY = """STATES: a, b, c, d
 INITIAL_STATE: a
 TRANSITION_FUNCTION:
 (a, got_key) -> b
 (b, door_open) -> c
 (b, lost_key) -> a
 (c, on_goal) -> d
-""", "(a, got_key, b) -> 0.2\n(b, door_open, c) -> 0.3\n(b, lost_key, a) -> -0.2\n"
-     "(c, on_goal, d) -> 1\n")
+"""
+RENAMED_RM = machine(RENAMED_BODY, "(a, got_key, b) -> 0.2\n(b, door_open, c) -> 0.3\n"
+                     "(b, lost_key, a) -> -0.2\n(c, on_goal, d) -> 1\n")
 
 
 @pytest.fixture(scope="module")
@@ -73,14 +74,9 @@ def test_no_machine_fails_parses_and_everything_after(doorkey):
 
 
 def test_a_positive_reward_cycle_fails_verifies_only(doorkey):
-    farm = machine("""STATES: a, b, c, d
-INITIAL_STATE: a
-TRANSITION_FUNCTION:
-(a, got_key) -> b
-(b, door_open) -> c
-(b, lost_key) -> a
-(c, on_goal) -> d
-""", "(a, got_key, b) -> 0.2\n(b, door_open, c) -> 0.3\n(c, on_goal, d) -> 1\n")
+    # Losing the key no longer costs what picking it up paid: a -> b -> a farms +0.2.
+    farm = machine(RENAMED_BODY, "(a, got_key, b) -> 0.2\n(b, door_open, c) -> 0.3\n"
+                   "(c, on_goal, d) -> 1\n")
     v = verdict(doorkey, farm, RENAMED)
     assert v.parses and not v.verifies and "positive-reward-cycle" in v.reasons["verifies"]
     assert v.structure and v.labeling and not v.fully_correct
