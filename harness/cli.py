@@ -654,6 +654,32 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
         out.print(f"{board}: {len(store.entries(board))} entries", highlight=False)
 
 
+@leaderboard_app.command("chart")
+def leaderboard_chart(
+    png: Path = typer.Option(Path("success-vs-tasks.png"), "--png"),
+    board: List[str] = typer.Option([], "--board", help="Policy boards (default: all)."),
+    fm: Optional[str] = typer.Option(None, "--fm"),
+    algo: Optional[str] = typer.Option(None, "--algo"),
+    budget: Optional[str] = typer.Option(None, "--budget", help="Entries of `harness run`."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+) -> None:
+    """The paper's bar chart: success (IQM, 95% CI) against the number of training tasks,
+    one bar per variant, from the policy boards (e.g. xland-1, -3, -5, -10)."""
+    from harness.eval.plots import success_vs_tasks
+    from leaderboards.records import success_by_tasks
+    from leaderboards.store import Store
+
+    match = {k: v for k, v in (("fm", fm), ("algo", algo), ("extra.budget", budget)) if v}
+    data = success_by_tasks(Store(tracking_uri), list(board) or None, **match)
+    if not data:
+        _fail(Unusable("no policy entries match (see `harness leaderboard list`)"))
+    success_vs_tasks(data, str(png))
+    for variant, per in data.items():
+        out.print(f"{variant}: " + ", ".join(f"{n} tasks {e}" for n, e in sorted(per.items())),
+                  highlight=False)
+    out.print(f"wrote {escape(str(png))}", highlight=False)
+
+
 @app.command("submit")
 def submit_cmd(
     checkpoint: Path = typer.Argument(..., help="A policy folder: policy.json and "

@@ -41,7 +41,7 @@ BUDGETS = {
                     4, {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"},
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32}}, (8, 1)),
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
-    "small": Budget({"xland": 300_000, "minigrid": 60_000, "metaworld": 20_000},
+    "small": Budget({"xland": 300_000, "minigrid": 60_000, "metaworld": 5_000},
                     ("full", "baseline"), (0,), (0, 1, 2), 16,
                     {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"}, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
@@ -90,7 +90,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.rl.policy import digest
     from harness.rl.train import TrainConfig, task_larms, train
-    from leaderboards.records import record_correctness, record_policy
+    from leaderboards.records import record_correctness, record_policy, success_by_tasks
     from leaderboards.store import Store, board_name, default_uri
     from tasksets.registry import load_taskset
 
@@ -137,7 +137,9 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     # 3. correctness against the reference
     stage("correctness")
     verdicts = assess(ts, [fm], gen_out, n_random=b.samples[0], solved=b.samples[1])[fm]
-    corr_id, _ = record_correctness(store, ts, fm, info.family, info.params_b, verdicts)
+    corr_id, corr_new = record_correctness(store, ts, fm, info.family, info.params_b,
+                                           verdicts, rename=True)
+    new_entries = [corr_id] if corr_new else []  # plots go to these: entries never change
     done("correctness")
 
     larms = os.path.join(gen_out, fm)
@@ -159,7 +161,6 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     n_steps = steps or b.steps[family]
     hp = dict(b.hp.get(algo, {}))
     curves: dict[str, list] = {}
-    held_estimates: dict[str, Any] = {}
     for variant in variants:
         stage(f"train {algo}/{variant}")
         runs = []
@@ -180,15 +181,13 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
                                                 b.eval_seeds, b.episodes, tasks=ids)
                                        for r in runs])
         ident = _digest(*(digest(r["policy"]) for r in runs))
-        entry = f"{fm}/{algo}/{variant}/{budget}"
-        from leaderboards.store import BoardError
-        for k in range(2, 100):
-            try:
-                rid, _ = record_policy(store, ts, entry, evals, _spec(runs[0]), ident,
-                                       fm=fm, family=info.family, size_b=info.params_b)
-                break
-            except BoardError:
-                entry = f"{fm}/{algo}/{variant}/{budget}-{k}"
+        rid, created = record_policy(store, ts, f"{fm}/{algo}/{variant}/{budget}", evals,
+                               _spec(runs[0]), ident, fm=fm, family=info.family,
+                               size_b=info.params_b, rename=True,
+                               extra={"budget": budget})
+        entry = store.client.get_run(rid).data.tags["entry"]
+        if created:
+            new_entries.append(rid)
         row = {"entry": entry, "run_id": rid, "train_seconds": sum(r["seconds"] for r in runs)}
         for split, ev in evals.items():
             est = iqm(ev.matrix("success"))
@@ -201,8 +200,6 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         first, last = _ends(curves[variant], "success")
         row["train_success"] = {"first_tenth": first, "last_tenth": last}
         summary["variants"][variant] = row
-        held_estimates[variant] = {len(train_ids): iqm(evals["held-out" if held_ids
-                                                            else "train"].matrix("success"))}
         done(f"evaluate {algo}/{variant}")
     summary["boards"].append(board_name("policy", ts.name))
 
@@ -214,16 +211,19 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         summary["plots"].append(plots.learning_curves(
             curves, os.path.join(plot_dir, f"learning-{metric}.png"), metric,
             f"{ts.name}, {algo}, LARMs from {fm}"))
+    # The paper's bar chart, over every task set this store has run with this FM, algo, budget.
+    by_tasks = success_by_tasks(store, fm=fm, algo=algo, **{"extra.budget": budget})
     summary["plots"].append(plots.success_vs_tasks(
-        held_estimates, os.path.join(plot_dir, "success-vs-tasks.png"),
-        f"{ts.name}: {'held-out' if held_ids else 'train'} success"))
+        by_tasks, os.path.join(plot_dir, "success-vs-tasks.png"),
+        f"{fm}, {algo}, budget {budget}: success against training tasks"))
     triples = task_larms(ts, larms, train_ids) + (task_larms(ts, larms, held_ids, "held-out")
                                                   if held_ids else [])
     summary["plots"].append(plots.embedding_pca(
         [larm for _, larm, _ in triples], SentenceTransformerEmbedder(),
         os.path.join(plot_dir, "instruction-pca.png"), f"{ts.name}: state instructions"))
-    for path in summary["plots"]:
-        store.client.log_artifact(corr_id, path, "plots")
+    for rid in new_entries:
+        for path in summary["plots"]:
+            store.client.log_artifact(rid, path, "plots")
     done("plots")
     _write_summary(out, summary, timings, started)
     return summary

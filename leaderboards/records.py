@@ -43,7 +43,8 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
 
 def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec, digest: str,
                   source: str = "harness", fm: str = "", family: str = "",
-                  size_b: float | None = None, files: dict[str, str] | None = None
+                  size_b: float | None = None, files: dict[str, str] | None = None,
+                  rename: bool = False, extra: dict[str, str] | None = None
                   ) -> tuple[str, bool]:
     metrics, scores = policy_metrics(evals)
     seeds = sorted({s for ev in evals.values() for s in ev.seeds})
@@ -53,9 +54,9 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     algo=spec.algo, variant=spec.variant, seeds=",".join(map(str, seeds)),
                     source=source, harness_sha=_sha(),
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
-                           "train_steps": str(spec.steps)})
+                           "train_steps": str(spec.steps), **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
-    return store.record(record, metrics, params, scores, files or {})
+    return store.record(record, metrics, params, scores, files or {}, rename=rename)
 
 
 def correctness_digest(verdicts: Sequence) -> str:
@@ -67,7 +68,7 @@ def correctness_digest(verdicts: Sequence) -> str:
 
 def record_correctness(store: Store, taskset, fm: str, family: str, size_b: float | None,
                        verdicts: Sequence, judge: dict | None = None,
-                       judge_fm: str = "") -> tuple[str, bool]:
+                       judge_fm: str = "", rename: bool = False) -> tuple[str, bool]:
     from harness.eval.correctness import rates
 
     metrics = {"tasks": float(len(verdicts))}
@@ -83,7 +84,7 @@ def record_correctness(store: Store, taskset, fm: str, family: str, size_b: floa
                     digest=correctness_digest(verdicts), fm=fm, family=family, size_b=size_b,
                     harness_sha=_sha(), extra={"judge": judge_fm} if judge_fm else {})
     scores = {"verdicts": [v.to_json() for v in verdicts], "judge": judge or {}}
-    return store.record(record, metrics, {}, scores)
+    return store.record(record, metrics, {}, scores, rename=rename)
 
 
 def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
@@ -117,3 +118,30 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
     rid, created = record_policy(store, taskset, name, evals, spec, ident, source="submission",
                                  fm=larms)
     return rid, created, evals
+
+
+def success_by_tasks(store: Store, boards: Sequence[str] | None = None, **match: str
+                     ) -> dict[str, dict[int, Any]]:
+    """{variant: {number of training tasks: success Estimate}} over the policy boards
+    (default: all in the store), from the entries whose tags equal ``match`` (e.g. fm=...,
+    algo=..., ``extra.budget``=...). Held-out success where a set has a held-out split."""
+    from harness.eval.stats import Estimate
+    from tasksets.registry import TaskSetError, load_taskset
+
+    out: dict[str, dict[int, Any]] = {}
+    for board in boards or [b for b in store.boards() if b.startswith("policy/")]:
+        try:
+            n = len(load_taskset(board.split("/", 1)[1]).split("train"))
+        except TaskSetError:
+            continue  # a board of a task set this checkout does not have
+        for run in store.entries(board):
+            tags, m = run.data.tags, run.data.metrics
+            if run.info.status != "FINISHED" or any(tags.get(k) != v for k, v in match.items()):
+                continue
+            split = "held-out" if "held-out.success.iqm" in m else "train"
+            est = Estimate(m[f"{split}.success.iqm"], m[f"{split}.success.low"],
+                           m[f"{split}.success.high"])
+            best = out.setdefault(tags.get("variant", "?"), {}).get(n)
+            if best is None or est.point > best.point:  # several entries: the best one
+                out[tags.get("variant", "?")][n] = est
+    return out

@@ -21,7 +21,7 @@ import hashlib
 import json
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
 SCHEMA_VERSION = "1"
@@ -126,17 +126,22 @@ class Store:
                       if e.name.split("/")[0] in KINDS)
 
     def record(self, record: Record, metrics: dict[str, float], params: dict[str, Any],
-               scores: dict[str, Any], files: dict[str, str] = ()) -> tuple[str, bool]:
+               scores: dict[str, Any], files: dict[str, str] = (),
+               rename: bool = False) -> tuple[str, bool]:
         """Add an entry; returns (run id, created). The same digest again returns the entry
-        already there; a name taken by another digest is a :class:`BoardError`."""
+        already there. A name taken by another digest is a :class:`BoardError`, or, with
+        ``rename`` (the harness's own runs), the first free ``name-2``, ``name-3``, ..."""
         same = self.find(record.board, digest=record.digest)
         if same is not None:
             return same.info.run_id, False
-        taken = self.find(record.board, entry=record.entry)
-        if taken is not None:
-            raise BoardError(f"{record.board}: the entry name {record.entry!r} is taken (run "
-                             f"{taken.info.run_id}, digest {taken.data.tags.get('digest')}); "
-                             "choose another --name")
+        base, k = record.entry, 1
+        while (taken := self.find(record.board, entry=record.entry)) is not None:
+            if not rename:
+                raise BoardError(f"{record.board}: the entry name {record.entry!r} is taken "
+                                 f"(run {taken.info.run_id}, digest "
+                                 f"{taken.data.tags.get('digest')}); choose another --name")
+            k += 1
+            record = replace(record, entry=f"{base}-{k}")
         exp = self._experiment(record.board, create=True)
         run = self.client.create_run(exp.experiment_id, tags=record.tags(),
                                      run_name=record.entry)

@@ -248,3 +248,42 @@ def test_correctness_boards_on_a_real_mlflow_server(tmp_path):
     finally:
         server.terminate()
         server.wait(30)
+
+
+def test_the_harness_own_runs_take_the_next_free_name(tmp_path):
+    from tasksets.registry import load_taskset
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+    ts = load_taskset("xland-1")
+    first, _ = record_correctness(store, ts, "fm", "fam", None, _verdicts(1, 2), rename=True)
+    second, created = record_correctness(store, ts, "fm", "fam", None, _verdicts(2, 2),
+                                         rename=True)
+    assert created and second != first
+    assert store.client.get_run(second).data.tags["entry"] == "fm-2"
+    assert store.client.get_run(first).data.metrics["fully_correct.rate"] == 0.5  # untouched
+
+
+def test_success_against_tasks_reads_the_policy_boards_and_charts_them(tmp_path, tiny):
+    from harness.eval.rollout import EvalResult, TaskResult
+    from leaderboards.records import record_policy, success_by_tasks
+    from tasksets.registry import load_taskset
+
+    uri = f"sqlite:///{tmp_path}/m.db"
+    store = Store(uri)
+    spec = read_spec(tiny["policy"])
+    for name, rate in (("xland-1", 1.0), ("xland-3", 0.5)):
+        ts = load_taskset(name)
+        results = [TaskResult(t.id, "train", s, success=[rate, rate], return_env=[0, 0],
+                              return_rm=[0, 0], length=[5, 5])
+                   for s in (0, 1) for t in ts.split("train")]
+        ev = EvalResult("p", name, "train", results)
+        record_policy(store, ts, "e", {"train": ev}, spec, f"d-{name}", fm="reference",
+                      extra={"budget": "small"})
+    data = success_by_tasks(store, fm="reference", **{"extra.budget": "small"})
+    assert {n: e.point for n, e in data["full"].items()} == {1: 1.0, 3: 0.5}
+    assert success_by_tasks(store, fm="someone-else") == {}
+    png = tmp_path / "chart.png"
+    result = CliRunner().invoke(app, ["leaderboard", "chart", "--png", str(png), "--budget",
+                                      "small", "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    assert png.read_bytes()[:4] == b"\x89PNG" and "3 tasks 0.500" in result.output

@@ -49,8 +49,10 @@ def test_harness_run_fills_both_boards_with_the_record_schema(smoke):
     assert policy.data.params["algo"] == "ppo"
     (corr,) = store.entries("larm-correctness/xland-1")
     assert corr.data.metrics["fully_correct.rate"] == 1.0
-    artifacts = {a.path for a in store.client.list_artifacts(corr.info.run_id, "plots")}
-    assert "plots/instruction-pca.png" in artifacts
+    for run in (corr, policy):
+        artifacts = {a.path for a in store.client.list_artifacts(run.info.run_id, "plots")}
+        assert {"plots/instruction-pca.png", "plots/learning-success.png"} <= artifacts
+    assert tags["extra.budget"] == "smoke"
 
 
 def test_a_second_run_in_the_same_folder_reuses_everything(smoke):
@@ -102,3 +104,35 @@ def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
     assert data["reference"][0]["fully_correct"] is True
     assert data["missing-fm"][0]["parses"] is False  # no artifact: a failed verdict, named
     assert "missing-fm/xland-medium-1: parses: " in result.output
+
+
+@pytest.mark.slow
+def test_harness_run_xland_10_default_learns(tmp_path):
+    """The README's main command with its defaults (about 11 minutes on 2 cores)."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-10", "--out",
+                                      str(tmp_path / "out"), "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    full, baseline = summary["variants"]["full"], summary["variants"]["baseline"]
+    rise = full["train_return_rm"]
+    assert rise["last_tenth"] > 2 * rise["first_tenth"]  # the RM return climbs
+    reached = {v: sum(r["train"]["progress"].values()) for v, r in (("full", full),
+                                                                   ("baseline", baseline))}
+    assert reached["full"] > reached["baseline"]  # z_u and R_RM take it further along
+
+
+@pytest.mark.slow
+def test_harness_run_with_a_real_fm_reports_its_larms(tmp_path):
+    """The embedded SmolLM2 writes the LARMs: whatever it writes is judged and, if verified,
+    trained on; a run with no verified LARM stops after the correctness board, saying so."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--fm", "smollm2-135m",
+                                      "--budget", "smoke", "--out", str(tmp_path / "out"),
+                                      "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["fm"] == "smollm2-135m"
+    (corr,) = Store(uri).entries("larm-correctness/xland-1")
+    assert corr.data.tags["family"] != "reference"
+    assert summary.get("stopped") or summary["variants"]
