@@ -41,7 +41,7 @@ BUDGETS = {
                     4, {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"},
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32}}, (8, 1)),
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
-    "small": Budget({"xland": 300_000, "minigrid": 60_000, "metaworld": 5_000},
+    "small": Budget({"xland": 256_000, "minigrid": 60_000, "metaworld": 5_000},
                     ("full", "baseline"), (0,), (0, 1, 2), 16,
                     {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"}, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
