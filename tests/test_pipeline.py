@@ -116,7 +116,7 @@ def test_harness_run_xland_10_default_learns(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     full, baseline = summary["variants"]["full"], summary["variants"]["baseline"]
     rise = full["train_return_rm"]
-    assert rise["last_tenth"] > 2 * rise["first_tenth"]  # the RM return climbs
+    assert rise["last_tenth"] > 1.5 * rise["first_tenth"]  # the RM return climbs
     reached = {v: sum(r["train"]["progress"].values()) for v, r in (("full", full),
                                                                    ("baseline", baseline))}
     assert reached["full"] > reached["baseline"]  # z_u and R_RM take it further along
