@@ -455,6 +455,7 @@ def _fail(e: Exception, code: int = 2):
 
 
 def _eval_errors():
+    from harness.eval.correctness import CorrectnessError
     from harness.eval.judge import JudgeError
     from harness.eval.rollout import EvalError
     from harness.eval.stats import StatsError
@@ -466,7 +467,7 @@ def _eval_errors():
     from tasksets.registry import TaskSetError
 
     return (EvalError, PolicyError, BoardError, TrainError, TaskSetError, StatsError,
-            JudgeError, PipelineError, FMError, Unusable)
+            JudgeError, PipelineError, FMError, CorrectnessError, Unusable)
 
 
 def _seeds(text: str) -> list[int]:

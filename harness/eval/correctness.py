@@ -31,6 +31,10 @@ MAP_AGREEMENT = 0.9
 CHECKS = ("parses", "verifies", "structure", "labeling", "fully_correct")
 
 
+class CorrectnessError(ValueError):
+    """A correctness request that cannot run (an unknown task, say); the message names it."""
+
+
 @dataclass
 class Verdict:
     fm: str
@@ -279,10 +283,6 @@ def _accepts(larm, word, mapping, is_fm: bool) -> bool:
     return u in larm.final_states
 
 
-__all__ = ["CHECKS", "Verdict", "judge_artifact", "map_events", "predicate_values",
-           "reference_values", "rollout_samples", "structure_counterexample"]
-
-
 # ---------------------------------------------------------------- many artifacts
 
 
@@ -325,7 +325,7 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
     chosen = [t for t in taskset.tasks if not tasks or t.id in tasks]
     unknown = set(tasks) - {t.id for t in chosen}
     if unknown:
-        raise ValueError(f"--task {', '.join(sorted(unknown))}: not in {taskset.name}")
+        raise CorrectnessError(f"--task {', '.join(sorted(unknown))}: not in {taskset.name}")
     infos = {fm: fm_info(artifacts_out, fm, [t.id for t in chosen]) for fm in fms}
     out: dict[str, list[Verdict]] = {fm: [] for fm in fms}
     with Progress(disable=not progress) as bar:
