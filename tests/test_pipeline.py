@@ -136,3 +136,11 @@ def test_harness_run_with_a_real_fm_reports_its_larms(tmp_path):
     (corr,) = Store(uri).entries("larm-correctness/xland-1")
     assert corr.data.tags["family"] != "reference"
     assert summary.get("stopped") or summary["variants"]
+
+
+def test_harness_correctness_names_an_unknown_task(smoke):
+    root, _, _ = smoke
+    result = CliRunner().invoke(app, ["correctness", "--taskset", "xland-1", "--fm", "reference",
+                                      "--artifacts", str(root / "out" / "generation"),
+                                      "--task", "nope", "--no-record"])
+    assert result.exit_code == 2 and "--task nope: not in xland-1" in result.output
