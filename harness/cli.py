@@ -650,7 +650,10 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
     """The boards in the store, with their entry counts."""
     from leaderboards.store import Store
 
-    store = Store(tracking_uri)
+    try:
+        store = Store(tracking_uri)
+    except _eval_errors() as e:
+        _fail(e)
     for board in store.boards():
         out.print(f"{board}: {len(store.entries(board))} entries", highlight=False)
 
@@ -671,7 +674,10 @@ def leaderboard_chart(
     from leaderboards.store import Store
 
     match = {k: v for k, v in (("fm", fm), ("algo", algo), ("extra.budget", budget)) if v}
-    data = success_by_tasks(Store(tracking_uri), list(board) or None, **match)
+    try:
+        data = success_by_tasks(Store(tracking_uri), list(board) or None, **match)
+    except _eval_errors() as e:
+        _fail(e)
     if not data:
         _fail(Unusable("no policy entries match (see `harness leaderboard list`)"))
     success_vs_tasks(data, str(png))

@@ -88,10 +88,16 @@ def taskset_version(taskset) -> str:
 class Store:
     def __init__(self, tracking_uri: str | None = None):
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+        from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or default_uri()
-        self.client = MlflowClient(tracking_uri=self.uri)
+        try:  # a store that cannot be opened is a message, not a traceback from MLflow
+            self.client = MlflowClient(tracking_uri=self.uri)
+            self.client.search_experiments(max_results=1)
+        except (MlflowException, OSError) as e:
+            raise BoardError(f"--tracking-uri {self.uri}: cannot open the MLflow store "
+                             f"({str(e).strip().splitlines()[0][:200]})") from None
 
     def _experiment(self, board: str, create: bool):
         exp = self.client.get_experiment_by_name(board)

@@ -287,3 +287,11 @@ def test_success_against_tasks_reads_the_policy_boards_and_charts_them(tmp_path,
                                       "small", "--tracking-uri", uri])
     assert result.exit_code == 0, result.output
     assert png.read_bytes()[:4] == b"\x89PNG" and "3 tasks 0.500" in result.output
+
+
+@pytest.mark.parametrize("args", [["leaderboard", "list"], ["leaderboard", "show", "policy/x"],
+                                  ["leaderboard", "chart"]])
+def test_a_store_that_cannot_be_opened_is_a_message(args):
+    result = CliRunner().invoke(app, [*args, "--tracking-uri", "bogus://nowhere"])
+    assert result.exit_code == 2 and "cannot open the MLflow store" in result.output
+    assert "Traceback" not in result.output
