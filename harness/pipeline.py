@@ -84,7 +84,6 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     from harness.eval import plots
     from harness.eval.correctness import assess, fm_info
     from harness.eval.rollout import evaluate
-    from harness.eval.stats import iqm
     from harness.generation.artifacts import ArtifactError, read_artifact
     from harness.generation.runner import generate
     from harness.larm.embeddings import SentenceTransformerEmbedder
@@ -185,13 +184,16 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
                                _spec(runs[0]), ident, fm=fm, family=info.family,
                                size_b=info.params_b, rename=True,
                                extra={"budget": budget})
-        entry = store.client.get_run(rid).data.tags["entry"]
+        recorded = store.client.get_run(rid).data
         if created:
             new_entries.append(rid)
-        row = {"entry": entry, "run_id": rid, "train_seconds": sum(r["seconds"] for r in runs)}
+        row = {"entry": recorded.tags["entry"], "run_id": rid,
+               "train_seconds": sum(r["seconds"] for r in runs)}
         for split, ev in evals.items():
-            est = iqm(ev.matrix("success"))
-            row[split] = {"success": est.to_json(),
+            # The entry's own interval: the bootstrap ran once, when it was recorded.
+            m = recorded.metrics
+            row[split] = {"success": {k: m[f"{split}.success.{key}"] for k, key in
+                                      (("point", "iqm"), ("low", "low"), ("high", "high"))},
                           "return_env": float(np.mean(ev.matrix("return_env"))),
                           "return_rm": float(np.mean(ev.matrix("return_rm"))),
                           "progress": _mean_progress(ev)}
