@@ -101,14 +101,6 @@ def test_prioritized_weights_and_priority_updates():
     assert batch["weights"][index == 0].max() < batch["weights"][index != 0].min()
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    import ray
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
-    yield
-    ray.shutdown()
-
-
 def _dqn(tmp_path, algo="dqn", runners=0, hook=None, **overrides):
     cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo=algo, steps=10**6,
                       num_env_runners=runners, num_envs_per_env_runner=4, out=str(tmp_path),

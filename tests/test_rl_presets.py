@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from harness.rl.presets import PRESETS, PresetError, preset, rllib_config
+from harness.rl.presets import PRESETS, PresetError, preset, preset_name, rllib_config
 
 
 def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
@@ -39,6 +39,19 @@ def test_ppo_preset_batches_and_anneals_as_the_table_says():
     assert cfg.num_epochs == 4 and cfg.clip_param == 0.1 and cfg.lambda_ == 0.95
     assert cfg.lr == [[0, 5e-5], [2_000, 0.0]] and cfg.grad_clip == 0.5
     assert cfg.entropy_coeff == 0.01 and cfg.vf_loss_coeff == 0.5
+
+
+def test_ppo_on_xland_takes_xland_minigrids_settings_and_the_lean_step():
+    assert preset_name("ppo", "xland") == "ppo-xland"
+    assert preset_name("ppo", "minigrid") == "ppo" and preset_name("rainbow", "xland") == "rainbow"
+    cfg = rllib_config("ppo-xland", total_timesteps=1_000_000)
+    # upstream's train_single_task.py: 16 steps, 1 epoch of 16 minibatches, lr 1e-3, clip 0.2
+    assert cfg.rollout_fragment_length == 16 and cfg.num_envs_per_env_runner == 1024
+    assert cfg.train_batch_size_per_learner == 16 * 1024 and cfg.minibatch_size == 1024
+    assert cfg.num_epochs == 1 and cfg.clip_param == 0.2 and cfg.lr == [[0, 1e-3],
+                                                                        [1_000_000, 0.0]]
+    assert cfg.lean_step and cfg.torch_threads == 2
+    assert set(PRESETS["ppo-xland"]) == set(PRESETS["ppo"])  # one override vocabulary
 
 
 def test_sac_preset():

@@ -16,14 +16,6 @@ from harness.rl.train import TrainConfig, TrainError, train
 PPO_SMALL = {"lr": 3e-4, "num_envs": 2, "rollout_steps": 128}  # 256 env steps an iteration
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    import ray
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
-    yield
-    ray.shutdown()
-
-
 def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
     runner = CliRunner()
     args = ["train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "ppo",

@@ -44,6 +44,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
 from .encoders import is_product_space
+from .tensors import to_torch
 
 TD_ERROR_KEY = "td_error"
 logger = logging.getLogger(__name__)
@@ -197,12 +198,6 @@ class TransitionReplay:
         self.tree.update(index, priority ** self.alpha)
 
 
-def _to_torch(value, device):
-    if isinstance(value, dict):
-        return {k: _to_torch(v, device) for k, v in value.items()}
-    return torch.from_numpy(np.ascontiguousarray(value)).to(device)
-
-
 class LeanDQNTorchLearner(DQNTorchLearner):
     """RLlib's DQN learner with two per-update costs made flat: one fused finiteness check of
     all gradients (RLlib checks each parameter twice: 1.3 ms an update here), and Adam's
@@ -306,7 +301,7 @@ class LeanDQN(DQN):
         self._owed_updates -= updates
         for _ in range(updates):
             index, batch = self.replay.sample(batch_size, beta)
-            learner._update({DEFAULT_MODULE_ID: _to_torch(batch, device)})
+            learner._update({DEFAULT_MODULE_ID: to_torch(batch, device)})
             if self.replay.tree is not None:
                 td = learner.metrics.peek((DEFAULT_MODULE_ID, TD_ERROR_KEY), compile=False)
                 self.replay.update_priorities(index, torch.as_tensor(td[-1]).cpu().numpy())

@@ -11,7 +11,9 @@ translation into RLlib 2.61 (new API stack) configs.
   parts (n-step 3, prioritized replay alpha 0.5 / beta0 0.4, 51 atoms on [-10, 10], dueling,
   double Q) are RLlib's.
 - PPO's learning-rate annealing becomes a linear ``lr`` schedule to 0 over the run, and its
-  value-loss clipping RLlib's ``vf_clip_param``.
+  value-loss clipping RLlib's ``vf_clip_param``. ``ppo-xland`` is not the paper's: PPO on
+  XLand takes xland-minigrid's own baseline settings (:func:`preset_name`), with the same keys.
+  Both run the lean PPO step (:mod:`harness.rl.lean_ppo`).
 - SAC's delayed policy updates (policy every 2 critic updates) and its RND intrinsic reward
   have no RLlib counterpart: listed in ``UNSUPPORTED``, not applied.
 """
@@ -39,6 +41,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
+        "torch_threads": 1,
+    },
+    # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
+    # 8,192 envs x 16 steps, 1 epoch, 16 minibatches, lr 1e-3 annealed, clip 0.2, entropy
+    # 0.01, value coefficient 0.5, grad norm 0.5). One change for a CPU: 1,024 envs, not 8,192.
+    # torch_threads: torch's threads in the training step (sampling's forward passes and the
+    # updates; the JAX env step between them has its own pool).
+    "ppo-xland": {
+        "total_timesteps": 10_000_000, "num_envs": 1024, "rollout_steps": 16,
+        "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
+        "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2,
+        "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
+        "torch_threads": 2,
     },
     "sac": {  # Table: SAC hyperparameters, Meta-World
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
@@ -54,6 +69,12 @@ UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"],
 
 class PresetError(ValueError):
     pass
+
+
+def preset_name(algo: str, family: str) -> str:
+    """The preset ``--algo`` means on a family: PPO on XLand takes xland-minigrid's own
+    settings (thousands of envs, one epoch), elsewhere the paper's table."""
+    return "ppo-xland" if (algo, family) == ("ppo", "xland") else algo
 
 
 def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -108,12 +129,12 @@ def rllib_config(name: str, total_timesteps: int | None = None,
             double_q=p.get("double_q", True), dueling=rainbow, noisy=False,
             n_step=p.get("n_step", 1), num_atoms=p.get("atoms", 1),
             v_min=p.get("v_min", -10.0), v_max=p.get("v_max", 10.0))
-    if name == "ppo":
-        from ray.rllib.algorithms.ppo import PPOConfig
+    if name in ("ppo", "ppo-xland"):
+        from .lean_ppo import LeanPPOConfig
 
         batch = p["num_envs"] * p["rollout_steps"]
         lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
-        return (PPOConfig()
+        return (LeanPPOConfig().lean(torch_threads=p["torch_threads"])
                 .env_runners(num_envs_per_env_runner=p["num_envs"],
                              rollout_fragment_length=p["rollout_steps"])
                 .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],

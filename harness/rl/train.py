@@ -18,7 +18,7 @@ from typing import Any, Callable, Sequence
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from .presets import PresetError, preset, rllib_config
+from .presets import PresetError, preset, preset_name, rllib_config
 
 ALGOS = {"dqn": "dqn", "rainbow": "rainbow", "ppo": "ppo", "sac": "sac"}
 
@@ -134,7 +134,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
         raise TrainError(f"--algo {cfg.algo} on {taskset.name}: SAC is for Meta-World's "
                          "continuous actions, and Meta-World needs SAC")
     try:
-        config = rllib_config(ALGOS[cfg.algo], cfg.steps, cfg.overrides)
+        config = rllib_config(preset_name(ALGOS[cfg.algo], family), cfg.steps, cfg.overrides)
     except PresetError as e:
         raise TrainError(str(e)) from None
     runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo)
@@ -229,7 +229,8 @@ def train(cfg: TrainConfig, progress: bool = True,
                                if k not in ("overrides", "resume")})
             # The preset as applied (overrides typed and merged), not the raw override text.
             mlflow.log_params({f"hp.{k}": v for k, v in
-                               preset(ALGOS[cfg.algo], cfg.overrides).items()})
+                               preset(preset_name(ALGOS[cfg.algo], taskset.tasks[0].family),
+                                      cfg.overrides).items()})
             mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
                              "taskset": taskset.name, "algo": cfg.algo,
                              "variant": cfg.variant})

@@ -1,0 +1,279 @@
+"""A lean training step for RLlib's PPO on vector envs (``harness train --algo ppo`` on XLand).
+
+Profiled on xland-10 (README, "Training"): RLlib 2.61's env runner keeps one episode object
+per sub-env and appends every observation, action, reward and extra model output to it in
+Python, then its learner connector rebuilds the batch from those episodes and computes GAE
+episode by episode. With 256 sub-envs that glue took most of an iteration; with 1,024 it got
+slower still, although the env itself steps 1,024 sub-envs in one compiled call. This step keeps
+RLlib's parts (the RLModule with its actor-critic heads, the PPO Learner with its loss,
+optimizer, learning-rate and entropy schedules, checkpoints and metrics) and replaces the glue:
+
+- the rollout is a loop over the vector env's own arrays: one batched forward pass of the
+  learner's module per step (actions, log-probs and values together; no weight copy, the
+  runner acts with the learner's module), written into preallocated ``[T, B]`` arrays;
+- GAE is computed over those arrays at once. Autoreset is gymnasium's NEXT_STEP: the step
+  after a sub-env's last one returns its reset observation and ignores the action, so that row
+  is left out of the loss, and its observation (the episode's last) bootstraps a truncated
+  episode's value;
+- the minibatches go straight to ``Learner._update`` as tensors.
+
+Metrics keep RLlib's names where the rest of the harness reads them
+(``env_runners/num_env_steps_sampled_lifetime``, ``episode_return_mean``) plus the product
+env's episode summary (``return_env``, ``return_rm``, ``success``, per task).
+The rollout continues across training steps (the env is not reset between them).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict, deque
+
+import gymnasium as gym
+import numpy as np
+import torch
+from ray.rllib.algorithms.ppo import PPO, PPOConfig
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.core.columns import Columns
+from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
+                                     NUM_ENV_STEPS_SAMPLED_LIFETIME,
+                                     NUM_ENV_STEPS_TRAINED_LIFETIME)
+
+from .tensors import map_nested, to_torch
+
+ADVANTAGES, VALUE_TARGETS = "advantages", "value_targets"
+logger = logging.getLogger(__name__)
+
+
+def gae(rewards: np.ndarray, values: np.ndarray, last_values: np.ndarray,
+        terminated: np.ndarray, ended: np.ndarray, gamma: float, lam: float) -> np.ndarray:
+    """Advantages ``[T, B]`` for a NEXT_STEP-autoreset rollout.
+
+    ``values[t]`` is V(obs_t); ``last_values`` V(obs_T). At a step that ended an episode
+    (``ended[t]``) the next row's observation is that episode's last one: a terminated episode
+    is not bootstrapped, a truncated one is (with V of its last observation), and the advantage
+    chain is cut either way. Rows that follow an end are not transitions; the caller drops them.
+    """
+    steps = len(rewards)
+    adv = np.zeros_like(values)
+    next_adv = np.zeros_like(last_values)
+    next_values = last_values
+    for t in range(steps - 1, -1, -1):
+        delta = rewards[t] + gamma * next_values * (1.0 - terminated[t]) - values[t]
+        next_adv = delta + gamma * lam * (1.0 - ended[t]) * next_adv
+        adv[t] = next_adv
+        next_values = values[t]
+    return adv
+
+
+def vector_env_of(env_runner) -> gym.vector.VectorEnv | None:
+    """The gymnasium vector env an RLlib env runner steps, unwrapped from RLlib's own
+    wrappers; None when it has none (a multi-agent runner, say)."""
+    from gymnasium.wrappers.vector import DictInfoToList
+
+    env = getattr(env_runner, "env", None)
+    # RLlib wraps the env in DictInfoToList (infos as a list per sub-env): read below it.
+    while env is not None and (isinstance(env, DictInfoToList) or
+                               not isinstance(env, gym.vector.VectorEnv)):
+        env = getattr(env, "env", None)
+    if env is None:
+        return None
+    mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+    return env if mode == gym.vector.AutoresetMode.NEXT_STEP else None
+
+
+class LeanPPOConfig(PPOConfig):
+    def __init__(self, algo_class=None):
+        super().__init__(algo_class=algo_class or LeanPPO)
+        self.lean_step = True  # False: RLlib's own training step (for comparisons)
+        self.torch_threads = 0  # torch's threads during the training step (0: leave as set)
+
+    def lean(self, *, lean_step: bool | None = None,
+             torch_threads: int | None = None) -> "LeanPPOConfig":
+        if lean_step is not None:
+            self.lean_step = lean_step
+        if torch_threads is not None:
+            self.torch_threads = torch_threads
+        return self
+
+
+class LeanPPO(PPO):
+    @classmethod
+    def get_default_config(cls) -> LeanPPOConfig:
+        return LeanPPOConfig()
+
+    def setup(self, config) -> None:
+        super().setup(config)
+        self._lean = self.config.lean_step
+        if not self._lean:
+            return
+        why = None
+        self._learner = self.learner_group._learner
+        if self._learner is None:
+            why = "it needs a local learner (num_learners=0)"
+        elif self.config.num_env_runners:
+            why = "it samples in this process (num_env_runners=0)"
+        else:
+            self._env = vector_env_of(self.env_runner)
+            if self._env is None:
+                why = "the env runner has no NEXT_STEP-autoreset gymnasium vector env"
+        if why:
+            logger.warning("the lean PPO step is off (%s); using RLlib's own PPO step", why)
+            self._lean = False
+            return
+        self._obs = None
+        self._ended = np.zeros(self._env.num_envs, bool)  # the last step ended that sub-env
+        self._episode_return = np.zeros(self._env.num_envs)
+        window = max(100, self._env.num_envs)
+        self._recent = defaultdict(lambda: deque(maxlen=window))
+        self.timings = dict.fromkeys(("sample", "policy", "env", "gae", "learn"), 0.0)
+
+    @property
+    def module(self):
+        return self._learner.module[DEFAULT_MODULE_ID]
+
+    # -- sampling
+    def _policy(self, obs):
+        """(actions, log-probs, values, logits) for a batch of observations, no gradients."""
+        module = self.module
+        with torch.no_grad():
+            batch = {Columns.OBS: to_torch(obs, self._learner._device)}
+            out = module._forward_train(batch)
+            values = module.compute_values(batch, embeddings=out.get(Columns.EMBEDDINGS))
+            dist = module.get_train_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
+            actions = dist.sample()
+            logp = dist.logp(actions)
+        return (actions.cpu().numpy(), logp.cpu().numpy(), values.cpu().numpy(),
+                out[Columns.ACTION_DIST_INPUTS].cpu().numpy())
+
+    def _rollout(self, steps: int) -> dict:
+        env, n = self._env, self._env.num_envs
+        if self._obs is None:
+            self._obs, _ = env.reset(seed=self.config.seed)
+        obs_buf = gym.vector.utils.create_empty_array(env.single_observation_space, steps * n)
+        obs_buf = _reshape(obs_buf, (steps, n))
+        actions = np.zeros((steps, n), np.int64)
+        logp, values, rewards = (np.zeros((steps, n), np.float32) for _ in range(3))
+        logits = np.zeros((steps, n, env.single_action_space.n), np.float32)
+        terminated, ended, valid = (np.zeros((steps, n), bool) for _ in range(3))
+        for t in range(steps):
+            _write(obs_buf, t, self._obs)
+            valid[t] = ~self._ended  # a row after an end is a reset, not a transition
+            t0 = time.perf_counter()
+            actions[t], logp[t], values[t], logits[t] = self._policy(self._obs)
+            t1 = time.perf_counter()
+            self._obs, rewards[t], terminated[t], truncated, infos = env.step(actions[t])
+            self.timings["policy"] += t1 - t0
+            self.timings["env"] += time.perf_counter() - t1
+            ended[t] = terminated[t] | truncated
+            self._episode_return[self._ended] = 0.0
+            self._episode_return += rewards[t]
+            if ended[t].any():
+                self._record_episodes(infos, ended[t])
+            self._ended = ended[t]
+        last_values = self._policy(self._obs)[2]
+        self._log_windows()
+        self.metrics.log_value((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME),
+                               int(steps * n), reduce="lifetime_sum")
+        return {"obs": obs_buf, "actions": actions, "logp": logp, "values": values,
+                "logits": logits, "rewards": rewards, "terminated": terminated, "ended": ended,
+                "valid": valid, "last_values": last_values}
+
+    def _record_episodes(self, infos: dict, ended: np.ndarray) -> None:
+        """Keep the ended episodes' summaries in rolling windows (see _log_windows)."""
+        rows = np.flatnonzero(ended)
+        self._recent["episode_return_mean"].extend(self._episode_return[rows].tolist())
+        summary = infos.get("episode")
+        if not isinstance(summary, dict):
+            return
+        rows = np.flatnonzero(np.asarray(infos.get("_episode", ended), bool))
+        tasks = summary.get("task_id")
+        for key in ("return_env", "return_rm", "success"):
+            if key in summary:
+                values = np.asarray(summary[key], np.float64)[rows]
+                self._recent[key].extend(values.tolist())
+                if tasks is not None:
+                    for task, v in zip(np.asarray(tasks)[rows], values):
+                        self._recent[f"{key}/{task}"].append(float(v))
+
+    def _log_windows(self) -> None:
+        """Each metric is the mean over the last max(100, num_envs) episodes that ended, as of
+        this iteration, logged once that many have ended. Not a per-iteration mean: sub-envs
+        that start together time out together, so one iteration may see only timeouts and the
+        next only early successes; and the first episodes to end are the early successes."""
+        overall = self._recent["episode_return_mean"]
+        if len(overall) < overall.maxlen:
+            return
+        for key, values in self._recent.items():
+            if values:
+                self.metrics.log_value((ENV_RUNNER_RESULTS, key), float(np.mean(values)),
+                                       window=1)
+
+    # -- the training step
+    def training_step(self) -> None:
+        if not self._lean:
+            return super().training_step()
+        threads = torch.get_num_threads()
+        if self.config.torch_threads:
+            torch.set_num_threads(self.config.torch_threads)
+        try:
+            self._lean_step()
+        finally:
+            torch.set_num_threads(threads)
+
+    def _lean_step(self) -> None:
+        cfg = self.config
+        t0 = time.perf_counter()
+        steps = cfg.rollout_fragment_length if isinstance(cfg.rollout_fragment_length, int) \
+            else max(1, cfg.train_batch_size_per_learner // self._env.num_envs)
+        roll = self._rollout(steps)
+        t1 = time.perf_counter()
+        adv = gae(roll["rewards"], roll["values"], roll["last_values"],
+                  roll["terminated"].astype(np.float32), roll["ended"].astype(np.float32),
+                  cfg.gamma, cfg.lambda_)
+        rows = np.flatnonzero(roll["valid"].reshape(-1))
+        flat = lambda a: a.reshape(-1, *a.shape[2:])[rows]  # noqa: E731
+        obs = map_nested(roll["obs"], flat)
+        advantages = flat(adv)
+        targets = advantages + flat(roll["values"])
+        std = max(1e-4, float(advantages.std()))
+        batch = {Columns.OBS: obs, Columns.ACTIONS: flat(roll["actions"]),
+                 Columns.ACTION_LOGP: flat(roll["logp"]),
+                 Columns.ACTION_DIST_INPUTS: flat(roll["logits"]),
+                 Columns.VF_PREDS: flat(roll["values"]),
+                 ADVANTAGES: ((advantages - advantages.mean()) / std).astype(np.float32),
+                 VALUE_TARGETS: targets.astype(np.float32)}
+        t2 = time.perf_counter()
+        self._learn(batch, len(rows))
+        t3 = time.perf_counter()
+        for key, dt in (("sample", t1 - t0), ("gae", t2 - t1), ("learn", t3 - t2)):
+            self.timings[key] += dt
+
+    def _learn(self, batch: dict, size: int) -> None:
+        cfg, learner = self.config, self._learner
+        minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
+        device = learner._device
+        tensors = to_torch(batch, device)
+        rng = np.random.default_rng((cfg.seed or 0) + self.iteration)
+        for _ in range(cfg.num_epochs):
+            for part in np.array_split(rng.permutation(size), minibatches):
+                index = torch.from_numpy(part).to(device)
+                learner._update({DEFAULT_MODULE_ID: map_nested(tensors, lambda x: x[index])})
+        now = int(self.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME),
+                                    default=0))
+        learner.after_gradient_based_update(timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: now})
+        learner.metrics.log_value(NUM_ENV_STEPS_TRAINED_LIFETIME, size * cfg.num_epochs,
+                                  reduce="lifetime_sum")
+        self.metrics.aggregate([learner.metrics.reduce()], key=LEARNER_RESULTS)
+
+
+def _reshape(value, lead: tuple[int, int]):
+    return map_nested(value, lambda a: a.reshape(*lead, *a.shape[1:]))
+
+
+def _write(buf, t: int, obs) -> None:
+    if isinstance(buf, dict):
+        for k in buf:
+            _write(buf[k], t, obs[k])
+    else:
+        buf[t] = obs
