@@ -219,7 +219,7 @@ def test_xland_1000_sample_solved_episodes_end_final_exactly_at_success():
 def test_vector_env_matches_one_env_at_a_time_reference_on_the_same_actions():
     tasks = [_task(t.id, t.ruleset) for t in _set_tasks("xland-5")] + \
         [_task(t.id, t.ruleset) for t in load_taskset("xland-zeroshot").tasks[:3]]
-    venv = XLandVectorEnv(tasks, reset_slots=4)
+    venv = XLandVectorEnv(tasks, reset_slots=(2, 4))
     obs, infos = venv.reset(seed=3)
     rng = np.random.default_rng(0)
     plans, refs = [], []

@@ -10,7 +10,8 @@ over their literals; so 1,024 tasks compile to a handful of functions.
 
 Autoreset is gymnasium's NEXT_STEP mode (what RLlib assumes): a sub-env whose episode ended
 returns its reset observation on the next call and ignores that action. Only the ended
-sub-envs are reset (a fixed number of slots per call, all of them when more ended).
+sub-envs are reset, in the smallest of a few fixed slot counts that holds them (8, 64, or all
+sub-envs when more ended): each count is one compiled step, and unused slots still cost a reset.
 """
 
 from __future__ import annotations
@@ -252,7 +253,8 @@ class XLandVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
     def __init__(self, tasks: Sequence[XLandTask], env_id: str = DEFAULT_ENV,
-                 mode: str = "full", reset_slots: int = 64, with_larm: bool = True):
+                 mode: str = "full", reset_slots: int | Sequence[int] = (8, 64),
+                 with_larm: bool = True):
         from xminigrid.types import RuleSet
 
         from harness.envs.product import MODES
@@ -297,11 +299,15 @@ class XLandVectorEnv(gym.vector.VectorEnv):
         one = jax.tree.map(lambda x: x[0], self.params)
         state_shape = jax.eval_shape(self.env.reset, one, jax.random.key(0)).state
         self.labels = BatchLabeling(lifted, batch.priority.shape[2], names, state_shape)
-        self.reset_slots = min(reset_slots, self.num_envs)
+        # Ended sub-envs are reset in a fixed number of slots per call (one compiled step per
+        # slot count): the smallest bucket that holds them, or all sub-envs. Every slot costs
+        # a reset whether used or not, so a small first bucket keeps the usual step cheap.
+        buckets = (reset_slots,) if isinstance(reset_slots, int) else tuple(reset_slots)
+        self.reset_buckets = tuple(sorted({min(int(k), self.num_envs) for k in buckets}))
         self._consts = tuple(jnp.asarray(a) for a in (batch.next_state, batch.reward,
                                                      batch.priority, batch.initial,
                                                      batch.final, emb))
-        self._step_fn = jax.jit(self._step)  # retraced once per reset-slot count (two)
+        self._step_fn = jax.jit(self._step)  # traced once per reset-slot count in use
         self._reset_fn = jax.jit(self._reset_all)
         obs_shape = self.env.observation_shape(params)
         self.single_observation_space = gym.spaces.Dict({
@@ -386,7 +392,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
         if self._carry is None:
             raise RuntimeError("call reset() before step()")
         done_rows = np.flatnonzero(self._done)
-        slots = self.reset_slots if len(done_rows) <= self.reset_slots else self.num_envs
+        slots = next((k for k in self.reset_buckets if len(done_rows) <= k), self.num_envs)
         reset_rows = np.full(slots, self.num_envs, np.int32)
         reset_rows[:len(done_rows)] = done_rows
         self._carry, out = self._step_fn(self._consts, self._carry,
