@@ -182,6 +182,24 @@ class Store:
             return json.load(f)
 
 
+def policy_order_key(success_iqm: float | None, scores: dict) -> tuple[float, ...]:
+    """What a policy board sorts by, best highest: success IQM, then (for equal IQMs) mean
+    success, mean env return, and the mean share of LARM states reached, from the entry's
+    raw score matrices. Entries with equal keys share a rank."""
+    import numpy as np
+
+    def mean(name: str) -> float:
+        values = scores.get(name)
+        return float(np.mean(values)) if values else float("-inf")
+
+    # progress: {task: {LARM state: share of episodes that reached it}}
+    progress = [float(np.mean(list(shares.values())))
+                for shares in (scores.get("progress") or {}).values() if shares]
+    return (float("-inf") if success_iqm is None else round(float(success_iqm), 6),
+            round(mean("success"), 6), round(mean("return_env"), 6),
+            round(float(np.mean(progress)), 6) if progress else float("-inf"))
+
+
 def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
     """(columns, rows) of ``board``, best first. Policy boards rank by the IQM of success on
     the held-out split (train when there is none), with its interval and the probability that
@@ -197,25 +215,36 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
         split = "held-out" if any("held-out.success.iqm" in r.data.metrics for r in runs) \
             else "train"
         key = f"{split}.success.iqm"
-        runs.sort(key=lambda r: -r.data.metrics.get(key, float("-inf")))
+        matrices = {r.info.run_id: store.scores(r).get(split, {}) for r in runs}
+        order = {rid: policy_order_key(m.get(key), matrices[rid]) for rid, m in
+                 ((r.info.run_id, r.data.metrics) for r in runs)}
+        runs.sort(key=lambda r: order[r.info.run_id], reverse=True)
         cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
-                "95% CI", "return IQM", "episodes", "P(> next)"]
+                "95% CI", "success mean", "return IQM", "LARM progress", "episodes",
+                "P(> next)"]
         rows = []
-        matrices = [store.scores(r).get(split, {}).get("success") for r in runs]
         for i, r in enumerate(runs):
             m, t = r.data.metrics, r.data.tags
+            here = matrices[r.info.run_id].get("success")
+            below = matrices[runs[i + 1].info.run_id].get("success") if i + 1 < len(runs) \
+                else None
             poi = ""
-            if i + 1 < len(runs) and matrices[i] and matrices[i + 1]:
+            if here and below:
                 try:
-                    poi = f"{probability_of_improvement(matrices[i], matrices[i + 1]).point:.2f}"
+                    poi = f"{probability_of_improvement(here, below).point:.2f}"
                 except StatsError:
                     poi = "n/a"
-            rows.append([i + 1, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
+            # Entries whose whole key is equal share a rank (1, 1, 3: competition ranking).
+            rank = rows[-1][0] if i and order[r.info.run_id] == order[runs[i - 1].info.run_id] \
+                else i + 1
+            _, mean, _, progress = order[r.info.run_id]
+            rows.append([rank, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
                          f"[{m.get(f'{split}.success.low', float('nan')):.3f}, "
                          f"{m.get(f'{split}.success.high', float('nan')):.3f}]",
+                         f"{mean:.3f}",
                          f"{m.get(f'{split}.return_env.iqm', float('nan')):.3f}",
-                         int(m.get(f"{split}.episodes", 0)), poi])
+                         f"{progress:.2f}", int(m.get(f"{split}.episodes", 0)), poi])
         return cols, rows
     runs.sort(key=lambda r: (-r.data.metrics.get("fully_correct.rate", -1),
                              -r.data.metrics.get("structure.rate", -1)))

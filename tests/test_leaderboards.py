@@ -295,3 +295,37 @@ def test_a_store_that_cannot_be_opened_is_a_message(args):
     result = CliRunner().invoke(app, [*args, "--tracking-uri", "bogus://nowhere"])
     assert result.exit_code == 2 and "cannot open the MLflow store" in result.output
     assert "Traceback" not in result.output
+
+
+def test_equal_success_iqms_rank_by_the_documented_second_keys_and_exact_ties_share(tmp_path,
+                                                                                     tiny):
+    """Three entries with success IQM 0: the one that reached more LARM states ranks first,
+    two identical ones share rank 2; a higher IQM still beats everything."""
+    from harness.eval.rollout import EvalResult, TaskResult
+    from leaderboards.records import record_policy
+    from tasksets.registry import load_taskset
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+    spec = read_spec(tiny["policy"])
+    ts = load_taskset("xland-1")
+    (task,) = ts.split("train")
+
+    def entry(name, success, reached):
+        results = [TaskResult(task.id, "train", s, success=list(success),
+                              return_env=[0.0] * len(success), return_rm=[0.0] * len(success),
+                              length=[5] * len(success), reached=reached,
+                              states=["u0", "u1", "u2"]) for s in (0, 1, 2)]
+        record_policy(store, ts, name, {"train": EvalResult(name, ts.name, "train", results)},
+                      spec, f"d-{name}", fm="reference")
+
+    entry("tied-a", [0, 0], [["u0"], ["u0"]])
+    entry("climbs", [0, 0], [["u0", "u1"], ["u0", "u1"]])
+    entry("tied-b", [0, 0], [["u0"], ["u0"]])
+    entry("solves", [1, 0], [["u0", "u1", "u2"], ["u0"]])
+    cols, rows = ranked(store, "policy/xland-1")
+    by_entry = {r[cols.index("entry")]: r for r in rows}
+    assert [r[cols.index("entry")] for r in rows[:2]] == ["solves", "climbs"]
+    assert by_entry["tied-a"][0] == by_entry["tied-b"][0] == 3
+    assert by_entry["climbs"][0] == 2 and by_entry["solves"][0] == 1
+    assert float(by_entry["climbs"][cols.index("LARM progress")]) > \
+        float(by_entry["tied-a"][cols.index("LARM progress")])
