@@ -55,9 +55,13 @@ def minigrid(steps: int, seed: int) -> dict:
                     env.reset()
         return go
 
-    bare_rate, wrapped_rate, ratio = paired_rates(steps, run(bare), steps, run(wrapped))
+    spread: dict = {}
+    bare_rate, wrapped_rate, ratio = paired_rates(steps, run(bare), steps, run(wrapped),
+                                                  spread=spread)
+    # rates bare / wrapped per pair = time wrapped / bare
     return {"minigrid_bare_steps_per_s": bare_rate, "minigrid_wrapped_steps_per_s": wrapped_rate,
-            "minigrid_time_ratio_wrapped_over_bare": ratio}
+            "minigrid_time_ratio_wrapped_over_bare": ratio,
+            "minigrid_time_ratio_spread": spread}
 
 
 def xland(n_envs: int, steps: int, seed: int) -> dict:
@@ -99,11 +103,15 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
             venv.step(a)
 
     work = steps * n_envs
-    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=5)
+    spread: dict = {}
+    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=7,
+                                                  spread=spread)
     return {"xland_envs": n_envs, "xland_traced_label_functions": len(venv.labels.groups),
             "xland_build_and_compile_s": build, "xland_bare_steps_per_s": bare_rate,
             "xland_vector_env_steps_per_s": wrapped_rate,
-            "xland_throughput_ratio_wrapped_over_bare": 1 / ratio}
+            "xland_throughput_ratio_wrapped_over_bare": 1 / ratio,
+            "xland_throughput_ratio_spread": {"min": 1 / spread["max"], "max": 1 / spread["min"],
+                                              "pairs": spread["pairs"]}}
 
 
 def main() -> None:

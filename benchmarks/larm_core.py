@@ -34,15 +34,19 @@ def median_rate(work: float, fn, repeats: int = 5) -> float:
     return work / statistics.median(seconds(fn) for _ in range(repeats))
 
 
-def paired_rates(work_a: float, fn_a, work_b: float, fn_b, repeats: int = 7):
-    """Rates of a and b, and the median of per-pair ratios: a and b run back to back each
-    repeat, so host drift (up to 2x here) hits both sides of every ratio alike."""
+def paired_rates(work_a: float, fn_a, work_b: float, fn_b, repeats: int = 7,
+                 spread: dict | None = None):
+    """Rates of a and b, and the median of per-pair ratios a / b: a and b run back to back each
+    repeat, so host drift (up to 2x here) hits both sides of every ratio alike. ``spread``,
+    when given, receives the per-pair ratios' min, max and count."""
     rates_a, rates_b = [], []
-    for _ in range(repeats):
+    for _ in range(max(5, repeats)):  # at least 5 pairs: fewer gave misleading medians
         rates_a.append(work_a / seconds(fn_a))
         rates_b.append(work_b / seconds(fn_b))
-    ratio = statistics.median(a / b for a, b in zip(rates_a, rates_b))
-    return statistics.median(rates_a), statistics.median(rates_b), ratio
+    ratios = [a / b for a, b in zip(rates_a, rates_b)]
+    if spread is not None:
+        spread.update(min=min(ratios), max=max(ratios), pairs=len(ratios))
+    return statistics.median(rates_a), statistics.median(rates_b), statistics.median(ratios)
 
 
 def main() -> None:

@@ -2,12 +2,17 @@
 
     python benchmarks/learning_check.py [--taskset minigrid-doorkey] [--task doorkey-6x6]
         [--algo ppo|dqn] [--steps 60000] [--seeds 0 1 2] [--out runs/learning-check]
-    python benchmarks/learning_check.py --taskset xland-1 --task '' --algo ppo --steps 300000
+    python benchmarks/learning_check.py --taskset xland-10 --task '' --algo ppo --steps 3000000 \
+        --variants full no-rm-reward no-embedding baseline --eval-episodes 16
 
 Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs, the whole
 train split when ``--task`` is empty); the plot shows the success rate and the env return of
 the episodes that ended in each training iteration against env steps, mean and std over seeds.
 "Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
+With ``--eval-episodes N`` (default 16) every trained policy is also evaluated as
+``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
+for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
+(rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
 again (to add seeds or variants to a plot). The last line is one JSON object with the final
 figures per run and the wall time.
@@ -32,7 +37,8 @@ sys.path.insert(0, ROOT)
 FAST = {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 64, "anneal_lr": False},
         "dqn": {"learning_starts": 5000, "exploration_fraction": 0.2,
                 "target_update_freq": 1000, "buffer_size": 200_000}}
-FAST_XLAND_PPO = {**FAST["ppo"], "num_envs": 16}
+# XLand PPO takes the ppo-xland preset as it is (xland-minigrid's settings, 1,024 envs).
+FAST_XLAND_PPO: dict = {}
 
 
 def final(values: list[float]) -> float:
@@ -71,6 +77,10 @@ def main() -> None:
                    help="z_u fusions to compare (each variant runs with each)")
     p.add_argument("--out", default="runs/learning-check")
     p.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
+    p.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
+                   help="preset overrides on top of this script's (as harness train --hp)")
+    p.add_argument("--eval-episodes", type=int, default=16,
+                   help="evaluate each trained policy (0: curves only)")
     args = p.parse_args()
 
     import matplotlib
@@ -86,8 +96,10 @@ def main() -> None:
     curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
     finals: dict[str, dict[str, list]] = {m: {} for m in metrics}
     seconds: dict[str, list] = {}
+    evals: dict[str, list] = {}  # variant -> one success matrix [eval seeds, tasks] per run
     xland = args.taskset.startswith("xland")
-    overrides = FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {})
+    overrides = dict(FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {}))
+    overrides.update(item.split("=", 1) for item in args.hp)
     name = args.task or args.taskset
     start = time.perf_counter()
     runs = [(v, f) for v in args.variants for f in args.fusions]
@@ -107,6 +119,13 @@ def main() -> None:
                 xs, ys = [x for x, _ in points] or [0.0], [y for _, y in points] or [0.0]
                 curves[metric].setdefault(variant, []).append((xs, ys))
                 finals[metric].setdefault(variant, []).append(final(ys))
+            if args.eval_episodes:
+                from harness.eval.rollout import evaluate
+
+                ev = evaluate(os.path.join(cfg.run_dir, "policy"), split="train",
+                              seeds=(0, 1, 2), episodes=args.eval_episodes,
+                              tasks=[args.task] if args.task else (), progress=False)
+                evals.setdefault(variant, []).append(ev.matrix("success"))
             took = result["seconds"]
             seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
             print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
@@ -133,9 +152,24 @@ def main() -> None:
     fig.savefig(png, dpi=120)
     summary = {f"{stat}_final_{metric}": {v: float(fn(s)) for v, s in finals[metric].items()}
                for metric in metrics for stat, fn in (("mean", np.mean), ("std", np.std))}
+    evaluated = {}
+    if evals:
+        from harness.eval.stats import iqm
+
+        for variant, mats in evals.items():
+            # rows: (training seed, eval seed), columns: tasks
+            est = iqm(np.concatenate(mats, 0))
+            per_seed = [float(m.mean()) for m in mats]
+            evaluated[variant] = {"success_iqm": est.point, "ci95": [est.low, est.high],
+                                  "mean": float(np.mean(per_seed)),
+                                  "sd": float(np.std(per_seed)), "per_seed": per_seed}
+            print(f"{variant}: evaluated success IQM {est.point:.3f} [{est.low:.3f}, "
+                  f"{est.high:.3f}], mean ± sd over seeds {np.mean(per_seed):.2f} ± "
+                  f"{np.std(per_seed):.2f}", flush=True)
     print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
-                      "overrides": overrides, "final": finals, **summary, "run_seconds": seconds,
+                      "overrides": overrides, "final": finals, **summary,
+                      "evaluated": evaluated, "run_seconds": seconds,
                       "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
 
 

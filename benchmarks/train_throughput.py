@@ -1,6 +1,6 @@
 """Training throughput: env steps/s including learning, as ratios measured in one command.
 
-    python benchmarks/train_throughput.py [--steps 6000] [--repeats 2] [--part dqn|ppo|all]
+    python benchmarks/train_throughput.py [--steps 6000] [--repeats 5] [--part dqn|ppo|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
 per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
@@ -12,11 +12,17 @@ linear Q head, the same Huber loss and Adam). The runs alternate (loop, harness,
 harness, ...) so host drift hits both; the ratio is harness / loop per pair, then the median.
 Target: DQN ratio >= 1.0.
 
-PPO part (xland-10's train split, the paper's PPO table): ``full`` (the LARM stepped in the
-compiled vector env, R_RM paid, z_u shown) against the same run without a LARM (the bare
-XLand env, z_u a constant zero, no labeling). Target: ratio >= 0.9.
+PPO part (xland-10's train split, ``harness train --algo ppo``: the lean PPO step with the
+``ppo-xland`` preset, 1,024 envs x 16 steps, one epoch of 16 minibatches): ``full`` (the LARM
+stepped in the compiled vector env, R_RM paid, z_u shown) against the same run without a LARM
+(the bare XLand env, z_u a constant zero, no labeling), and against the single-file JAX PPO of
+``benchmarks/ppo_anchor.py`` on the same tasks, LARMs, network shape and batch. Keys:
+``xland_ppo_steps_per_s``, ``xland_ppo_anchor_steps_per_s``, ``xland_ppo_vs_anchor`` (median of
+per-repeat ratios) and ``ppo_larm_ratio``. Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
+the anchor, LARM ratio >= 0.9.
 
-The last line is one JSON object with every rate and ratio.
+Every ratio is the median of ``--repeats`` interleaved pairs (default 5), with its spread
+(``*_spread``: median, min, max). The last line is one JSON object with every rate and ratio.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 TASKSET, TASK = "minigrid-doorkey", "doorkey-8x8"
 LEARNING_STARTS = 1000
@@ -143,23 +150,44 @@ def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = 
     return {"steps_per_s": rate, "params": params}
 
 
-def ppo_xland(with_larm: bool, steps: int) -> float:
-    """Median env steps/s over PPO's iterations on xland-10 (the first, which compiles the
-    XLand step, left out)."""
+def ppo_xland(with_larm: bool, steps: int, **overrides) -> float:
+    """Median env steps/s over PPO's iterations on xland-10 with the ``ppo-xland`` preset
+    (the first iteration, which compiles the XLand step, left out)."""
     from harness.rl.train import TrainConfig, train
 
     cfg = TrainConfig(taskset="xland-10", algo="ppo", steps=steps,
                       variant="full" if with_larm else "baseline", with_larm=with_larm,
-                      out=os.path.join(ROOT, "runs", "bench-throughput"), checkpoint_every=10**6)
+                      out=os.path.join(ROOT, "runs", "bench-throughput"), checkpoint_every=10**6,
+                      overrides=overrides)
     rates = [c["env_steps_per_s"] for c in train(cfg, progress=False)["curve"][1:]]
     return statistics.median(rates)
+
+
+def ppo_anchor(steps: int) -> float:
+    """The single-file JAX PPO (benchmarks/ppo_anchor.py) on the same tasks and batch."""
+    from ppo_anchor import anchor
+
+    from harness.rl.presets import preset
+
+    p = preset("ppo-xland")
+    batch = p["num_envs"] * p["rollout_steps"]
+    return anchor("xland-10", p["num_envs"], p["rollout_steps"], p["num_minibatches"],
+                  p["update_epochs"], p["lr"], iterations=max(1, steps // batch - 1))[
+                      "steps_per_s"]
+
+
+def spread(values) -> dict:
+    """Median, min and max of a list of per-pair figures."""
+    values = list(values)
+    return {"median": statistics.median(values), "min": min(values), "max": max(values),
+            "pairs": len(values)}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=6000)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--ppo-steps", type=int, default=20480)
+    p.add_argument("--repeats", type=int, default=5, help="interleaved pairs per figure")
+    p.add_argument("--ppo-steps", type=int, default=163840)
     p.add_argument("--part", choices=["dqn", "ppo", "all"], default="all")
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
@@ -183,17 +211,26 @@ def main() -> None:
         for name, pairs in runs.items():
             out[f"{name}_steps_per_s"] = statistics.median(h for h, _ in pairs)
             out[f"{name}_ratio"] = statistics.median(h / b for h, b in pairs)
+            out[f"{name}_ratio_spread"] = spread(h / b for h, b in pairs)
     if args.part in ("ppo", "all"):
-        ratios = []
-        for r in range(args.repeats):
+        larm_ratios, anchor_ratios = [], []
+        for r in range(args.repeats):  # bare, full and the anchor back to back per repeat
             bare = ppo_xland(False, args.ppo_steps)
             full = ppo_xland(True, args.ppo_steps)
-            ratios.append(full / bare)
-            print(f"repeat {r} PPO xland-10: with LARM {full:.0f} steps/s, without {bare:.0f}",
-                  flush=True)
+            anchor = ppo_anchor(args.ppo_steps)
+            larm_ratios.append(full / bare)
+            anchor_ratios.append(full / anchor)
+            print(f"repeat {r} PPO xland-10: with LARM {full:.0f} steps/s, without {bare:.0f}, "
+                  f"JAX anchor {anchor:.0f}", flush=True)
             out.setdefault("ppo_with_larm_steps_per_s", []).append(full)
             out.setdefault("ppo_without_larm_steps_per_s", []).append(bare)
-        out["ppo_larm_ratio"] = statistics.median(ratios)
+            out.setdefault("ppo_anchor_steps_per_s", []).append(anchor)
+        out["xland_ppo_steps_per_s"] = statistics.median(out["ppo_with_larm_steps_per_s"])
+        out["xland_ppo_anchor_steps_per_s"] = statistics.median(out["ppo_anchor_steps_per_s"])
+        out["xland_ppo_vs_anchor"] = statistics.median(anchor_ratios)
+        out["xland_ppo_vs_anchor_spread"] = spread(anchor_ratios)
+        out["ppo_larm_ratio"] = statistics.median(larm_ratios)
+        out["ppo_larm_ratio_spread"] = spread(larm_ratios)
     print(json.dumps(out))
 
 

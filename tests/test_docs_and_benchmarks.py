@@ -49,12 +49,16 @@ def test_generation_benchmark_prints_json_last():
 def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
                            "--task", "doorkey-5x5", "--steps", "512", "--seeds", "0",
-                           "--variants", "full", "--out", str(tmp_path)],
+                           "--variants", "full", "--out", str(tmp_path), "--eval-episodes",
+                           "2"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert set(result["final"]["success"]) == {"full"}
     assert len(result["final"]["return_env"]["full"]) == 1
+    evaluated = result["evaluated"]["full"]  # the trained policy, rolled out: 3 seeds x 2
+    assert 0 <= evaluated["ci95"][0] <= evaluated["success_iqm"] <= evaluated["ci95"][1] <= 1
+    assert len(evaluated["per_seed"]) == 1
     assert Path(result["plot"]).stat().st_size > 1000
 
 
@@ -67,3 +71,30 @@ def test_train_throughput_benchmark_prints_ratios_last():
     assert result["dqn_one_process_ratio"] > 0 and result["cleanrl_steps_per_s"] > 0
     # "the same network": the loop's Q-network has exactly the harness module's parameters
     assert result["params"]["cleanrl"] == result["params"]["dqn_one_process"]
+
+
+def test_ppo_anchor_trains_on_the_harness_xland_step_and_prints_json_last():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_anchor.py"), "--taskset",
+                           "xland-3", "--num-envs", "6", "--rollout-steps", "16",
+                           "--iterations", "2"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["num_envs"] == 6 and result["steps"] == 2 * 16 * 6
+    assert result["steps_per_s"] > 0 and 0 <= result["success"] <= 1
+
+
+def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_profile.py"),
+                           "--iterations", "1", "--warmup", "1", "--num-envs", "20",
+                           "--rollout-steps", "8", "--epochs", "1", "--minibatches", "2"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    for step in ("rllib", "lean"):
+        row = result[step]
+        assert row["env step (compiled XLand + LARM)"] > 0, row
+        assert row["learner: forward + loss + backward + optimizer"] > 0, row
+        parts = sum(v for k, v in row.items() if k not in (
+            "wall_s_per_iteration", "env_steps_per_iteration", "env_steps_per_s", "other"))
+        assert parts <= row["wall_s_per_iteration"] * 1.05, row
+    assert result["lean"]["episode bookkeeping"] == 0 < result["rllib"]["episode bookkeeping"]
