@@ -30,18 +30,23 @@ class Budget:
     eval_seeds: tuple[int, ...]
     episodes: int
     algo: dict[str, str]  # per family
-    hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per algo
+    hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
 
 
-_FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64}}
+# PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
+# ppo-xland preset with 2 epochs, which solved more of xland-10 per env step than 1 epoch
+# (evaluated IQM 0.20 at 3M steps against 0.09 at 4M) and than 256 envs (0.16 at 3M; README).
+_FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
+            "ppo-xland": {"update_epochs": 2}}
 BUDGETS = {
     # A few thousand steps: checks that every stage runs and joins up (CI's end-to-end run).
     "smoke": Budget({"xland": 4096, "minigrid": 2048, "metaworld": 600}, ("full",), (0,), (0,),
                     4, {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"},
-                    {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32}}, (8, 1)),
+                    {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
+                     "ppo-xland": {"num_envs": 64}}, (8, 1)),
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
-    "small": Budget({"xland": 256_000, "minigrid": 60_000, "metaworld": 5_000},
+    "small": Budget({"xland": 2_300_000, "minigrid": 60_000, "metaworld": 5_000},
                     ("full", "baseline"), (0,), (0, 1, 2), 16,
                     {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"}, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
@@ -88,6 +93,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     from harness.generation.runner import generate
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.rl.policy import digest
+    from harness.rl.presets import preset_name
     from harness.rl.train import TrainConfig, task_larms, train
     from leaderboards.records import record_correctness, record_policy, success_by_tasks
     from leaderboards.store import Store, board_name, default_uri
@@ -158,7 +164,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
 
     # 4-6. train, evaluate, record
     n_steps = steps or b.steps[family]
-    hp = dict(b.hp.get(algo, {}))
+    hp = dict(b.hp.get(preset_name(algo, family), {}))
     curves: dict[str, list] = {}
     for variant in variants:
         stage(f"train {algo}/{variant}")

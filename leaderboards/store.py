@@ -220,8 +220,7 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                  ((r.info.run_id, r.data.metrics) for r in runs)}
         runs.sort(key=lambda r: order[r.info.run_id], reverse=True)
         cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
-                "95% CI", "success mean", "return IQM", "LARM progress", "episodes",
-                "P(> next)"]
+                "95% CI", "return IQM", "episodes", "P(> next)"]
         rows = []
         for i, r in enumerate(runs):
             m, t = r.data.metrics, r.data.tags
@@ -237,14 +236,12 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
             # Entries whose whole key is equal share a rank (1, 1, 3: competition ranking).
             rank = rows[-1][0] if i and order[r.info.run_id] == order[runs[i - 1].info.run_id] \
                 else i + 1
-            _, mean, _, progress = order[r.info.run_id]
             rows.append([rank, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
                          f"[{m.get(f'{split}.success.low', float('nan')):.3f}, "
                          f"{m.get(f'{split}.success.high', float('nan')):.3f}]",
-                         f"{mean:.3f}",
                          f"{m.get(f'{split}.return_env.iqm', float('nan')):.3f}",
-                         f"{progress:.2f}", int(m.get(f"{split}.episodes", 0)), poi])
+                         int(m.get(f"{split}.episodes", 0)), poi])
         return cols, rows
     runs.sort(key=lambda r: (-r.data.metrics.get("fully_correct.rate", -1),
                              -r.data.metrics.get("structure.rate", -1)))

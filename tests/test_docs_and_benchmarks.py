@@ -98,3 +98,15 @@ def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
             "wall_s_per_iteration", "env_steps_per_iteration", "env_steps_per_s", "other"))
         assert parts <= row["wall_s_per_iteration"] * 1.05, row
     assert result["lean"]["episode bookkeeping"] == 0 < result["rllib"]["episode bookkeeping"]
+
+
+def test_gpu_check_script_parses_and_names_every_gpu_path():
+    """The GPU check cannot run here (no CUDA); it must at least parse, and cover the learner
+    on CUDA, the JAX env and anchor on the device, and vLLM in a Ray actor."""
+    script = ROOT / "benchmarks" / "gpu_check.sh"
+    proc = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    text = script.read_text()
+    for needle in ("num_gpus=1", "ppo_anchor.py", "XLandVectorEnv", "@ray.remote(num_gpus=1)",
+                   "from vllm import LLM"):
+        assert needle in text, needle

@@ -327,5 +327,3 @@ def test_equal_success_iqms_rank_by_the_documented_second_keys_and_exact_ties_sh
     assert [r[cols.index("entry")] for r in rows[:2]] == ["solves", "climbs"]
     assert by_entry["tied-a"][0] == by_entry["tied-b"][0] == 3
     assert by_entry["climbs"][0] == 2 and by_entry["solves"][0] == 1
-    assert float(by_entry["climbs"][cols.index("LARM progress")]) > \
-        float(by_entry["tied-a"][cols.index("LARM progress")])

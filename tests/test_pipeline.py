@@ -108,7 +108,8 @@ def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
 
 @pytest.mark.slow
 def test_harness_run_xland_10_default_learns(tmp_path):
-    """The README's main command with its defaults (about 11 minutes on 2 cores)."""
+    """The README's main command with its defaults (about 14 minutes on 2 cores): full's
+    evaluated success interval lies above baseline's, and its RM return climbs."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     result = CliRunner().invoke(app, ["run", "--taskset", "xland-10", "--out",
                                       str(tmp_path / "out"), "--tracking-uri", uri])
@@ -117,6 +118,8 @@ def test_harness_run_xland_10_default_learns(tmp_path):
     full, baseline = summary["variants"]["full"], summary["variants"]["baseline"]
     rise = full["train_return_rm"]
     assert rise["last_tenth"] > 1.5 * rise["first_tenth"]  # the RM return climbs
+    assert full["train"]["success"]["low"] > baseline["train"]["success"]["high"]
+    assert full["train"]["success"]["point"] >= 0.1
     reached = {v: sum(r["train"]["progress"].values()) for v, r in (("full", full),
                                                                    ("baseline", baseline))}
     assert reached["full"] > reached["baseline"]  # z_u and R_RM take it further along

@@ -13,7 +13,8 @@ from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 
-from harness.rl.lean_dqn import LeanDQNTorchLearner, SumTree, TransitionReplay, _to_torch
+from harness.rl.lean_dqn import LeanDQNTorchLearner, SumTree, TransitionReplay
+from harness.rl.tensors import to_torch
 from harness.rl.train import TrainConfig, build_algorithm
 
 SPACE = gym.spaces.Dict(obs=gym.spaces.Box(0, 255, (2,), np.uint8),
@@ -138,10 +139,10 @@ def test_an_update_with_non_finite_gradients_is_skipped(local_ray, tmp_path):
         _, batch = algo.replay.sample(32)
         batch[Columns.REWARDS][:] = np.nan  # a real NaN loss, hence NaN gradients
         before = {k: v.clone() for k, v in module.state_dict().items()}
-        learner._update({DEFAULT_MODULE_ID: _to_torch(batch, "cpu")})
+        learner._update({DEFAULT_MODULE_ID: to_torch(batch, "cpu")})
         assert all(torch.equal(v, before[k]) for k, v in module.state_dict().items())
         _, batch = algo.replay.sample(32)
-        learner._update({DEFAULT_MODULE_ID: _to_torch(batch, "cpu")})
+        learner._update({DEFAULT_MODULE_ID: to_torch(batch, "cpu")})
         assert any(not torch.equal(v, before[k]) for k, v in module.state_dict().items())
     finally:
         algo.stop()

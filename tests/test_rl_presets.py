@@ -71,4 +71,4 @@ def test_overrides_are_typed_and_unknown_keys_are_errors():
         preset("ppo", {"lr": "abc"})
     with pytest.raises(PresetError, match="unknown preset 'a2c'"):
         preset("a2c")
-    assert set(PRESETS) == {"dqn", "rainbow", "ppo", "sac"}
+    assert set(PRESETS) == {"dqn", "rainbow", "ppo", "ppo-xland", "sac"}

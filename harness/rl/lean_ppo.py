@@ -198,11 +198,11 @@ class LeanPPO(PPO):
 
     def _log_windows(self) -> None:
         """Each metric is the mean over the last max(100, num_envs) episodes that ended, as of
-        this iteration, logged once that many have ended. Not a per-iteration mean: sub-envs
-        that start together time out together, so one iteration may see only timeouts and the
-        next only early successes; and the first episodes to end are the early successes."""
-        overall = self._recent["episode_return_mean"]
-        if len(overall) < overall.maxlen:
+        this iteration, logged once num_envs episodes have ended. Not a per-iteration mean:
+        sub-envs that start together time out together, so one iteration may see only
+        timeouts and the next only early successes; and the first episodes to end are the
+        early successes, so the first point waits for as many episodes as there are envs."""
+        if len(self._recent["episode_return_mean"]) < self._env.num_envs:
             return
         for key, values in self._recent.items():
             if values:
