@@ -1,4 +1,4 @@
-"""GGUF -> Hugging Face folder, for engines that cannot read GGUF (vLLM on CPU, FACTS.md).
+"""GGUF -> Hugging Face folder, for engines that cannot read GGUF (vLLM on CPU, docs/facts.md).
 
 ``python -m llm_serving.convert smollm2-135m OUT_DIR`` dequantises the registry model's GGUF
 with transformers (needs the ``gguf`` package) and writes a folder vLLM can load; nothing is

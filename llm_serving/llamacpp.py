@@ -27,7 +27,8 @@ class LlamaCppBackend:
         if not os.path.isfile(model_path):
             raise FMError(f"embedded model: no GGUF file at {model_path}")
         self._llama_cpp = llama_cpp
-        # use_mmap=False: mapped weights page in lazily and made the first answers slow (FACTS).
+        # use_mmap=False: mapped weights page in lazily and made the first answers slow
+        # (docs/facts.md).
         with _quiet():
             self.model = llama_cpp.Llama(model_path=model_path, n_ctx=n_ctx, seed=seed,
                                          n_threads=n_threads or os.cpu_count() or 1,

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # CMAKE_ARGS for building llama-cpp-python from source (PyPI ships no wheel).
 # On x86-64 Linux the default native build can select AMX kernels that the CPU advertises but
-# the VM does not enable (illegal instruction at the first matmul; FACTS.md), so build for the
+# the VM does not enable (illegal instruction at the first matmul; docs/facts.md), so build for the
 # vector extensions /proc/cpuinfo lists and never for AMX. Elsewhere keep llama.cpp's defaults.
 set -euo pipefail
 if [[ "$(uname -s)" == Linux && "$(uname -m)" == x86_64 ]]; then

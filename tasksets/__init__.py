@@ -1,5 +1,5 @@
 """Task-set registry: YAML task definitions with train/held-out splits and XLand ruleset files.
 
-Filled by the task-set issue; the package exists now so that the layout of DESIGN.md is installed
-from the first commit.
+The package holds the task-set YAML files, the reference machines and the generated XLand
+ruleset files (see docs/design.md for the data flow).
 """

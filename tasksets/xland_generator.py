@@ -47,7 +47,7 @@ class Settings:
     distractor_objects: int  # extra objects that no useful rule needs
 
 
-#: Upstream's benchmark levels (medium as FACTS.md records; the others as upstream's README
+#: Upstream's benchmark levels (medium as docs/facts.md records; the others as upstream's README
 #: lists them, to our reading).
 SETTINGS = {
     "trivial": Settings(chain_depth=0, prune_prob=0.0, max_distractor_rules=0,

@@ -1,6 +1,6 @@
 """Labeling functions: untrusted Python written by a model, checked before it is run.
 
-Admission has two gates (DESIGN.md):
+Admission has two gates (docs/design.md):
 
 1. **Static** (:func:`check_source`): the source is parsed and walked against an AST allow-list.
    No imports, classes, ``try``/``with``/``raise`` (a ``try`` could swallow the probe's timeout),

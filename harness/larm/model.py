@@ -6,7 +6,7 @@ them, nothing here repairs them. Rewards are :class:`~decimal.Decimal` so that t
 model wrote survives a round trip (``0.20`` stays ``0.20``) and so that cycle sums are exact
 (``0.1 + 0.2 - 0.3`` is zero, not ``5.5e-17``; Proposition 1 is decided on exact sums).
 
-The step rule (DESIGN.md), implemented plainly in :meth:`LARM.step` and as tables in
+The step rule (docs/design.md), implemented plainly in :meth:`LARM.step` and as tables in
 :mod:`harness.larm.runtime`: in state ``u``, the events of ``u``'s outgoing transitions are
 evaluated in the order they are listed and the first that holds fires; if none holds, the
 ``else`` transition fires (an implicit self-loop when ``u`` has none). The reward is

@@ -1,4 +1,5 @@
-"""The LARM text formats: the paper's plaintext format (with DESIGN.md's extensions) and JSON.
+"""The LARM text formats: the paper's plaintext format (with the extensions of docs/design.md)
+and JSON.
 
 Plaintext, as printed in the paper's appendix::
 

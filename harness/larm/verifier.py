@@ -1,6 +1,6 @@
 """Static checks of a LARM, as structured diagnostics.
 
-Every check of DESIGN.md is here, each with a stable code (:data:`diagnostics.CODES`). The
+Every check of docs/design.md is here, each with a stable code (:data:`diagnostics.CODES`). The
 graph checks (reachability, a path to a final state, Proposition 1's positive-reward cycles and
 terminal dominance) run over the whole machine, on the transitions that the step rule can
 actually fire (:meth:`LARM.outgoing`); final states are absorbing, so their own transitions take

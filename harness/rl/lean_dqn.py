@@ -1,7 +1,7 @@
 """A lean training step for RLlib's DQN and Rainbow (``harness train --algo dqn|rainbow``).
 
 RLlib 2.61's own DQN training step spends about 14 ms of fixed cost around each 5 ms gradient
-step (FACTS.md: episode-buffer sampling, the learner connector, a metrics reduce and a weight
+step (docs/facts.md: episode-buffer sampling, the learner connector, a metrics reduce and a weight
 sync per update), so it ran at 0.14-0.28x a single-file PyTorch loop here. This step keeps
 RLlib's parts (the env runner with its exploration, the RLModule with its dueling and
 distributional heads, the Learner with its loss, optimizer and target-network updates,

@@ -7,7 +7,7 @@ translation into RLlib 2.61 (new API stack) configs.
   RLlib that is ``training_intensity = 32 / 4 = 8`` replayed transitions per sampled one.
 - Exploration fraction f with final epsilon e becomes the schedule [[0, 1.0], [f * T, e]].
 - Rainbow's noisy nets do not exist on RLlib's new stack (``noisy=True`` is silently ignored,
-  FACTS.md), so the ``rainbow`` preset keeps the table's epsilon-greedy exploration; its other
+  docs/facts.md), so the ``rainbow`` preset keeps the table's epsilon-greedy exploration; its other
   parts (n-step 3, prioritized replay alpha 0.5 / beta0 0.4, 51 atoms on [-10, 10], dueling,
   double Q) are RLlib's.
 - PPO's learning-rate annealing becomes a linear ``lr`` schedule to 0 over the run, and its
