@@ -100,6 +100,7 @@ def _copy_policy(tiny, name, spec=None):
     ({"embedder": "/tmp/evil-model"}, "embedder"),
     ({"overrides": {"lr": [1, 2]}}, "overrides"),
     ({"extra": 1}, "unknown keys"),
+    ({"preset": "rainbow"}, "preset = 'rainbow'"),
 ])
 def test_a_bad_policy_spec_is_an_error_naming_the_file_and_key(tiny, change, match):
     spec = {**read_spec(tiny["policy"]).to_json(), **change}

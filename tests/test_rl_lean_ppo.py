@@ -79,7 +79,8 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
     algo, _ = build_algorithm(cfg)
     assert isinstance(algo, LeanPPO) and algo._lean  # the lean step, not RLlib's fallback
     untrained = export_policy(trained_module(algo),
-                              PolicySpec(algo="ppo", taskset="xland-trivial-3"),
+                              PolicySpec(algo="ppo", preset="ppo-xland",
+                                         taskset="xland-trivial-3"),
                               str(tmp_path / "untrained"))
     algo.stop()
     trained = train(cfg, progress=False)["policy"]

@@ -52,6 +52,11 @@ def test_ppo_on_xland_takes_xland_minigrids_settings_and_the_lean_step():
                                                                         [1_000_000, 0.0]]
     assert cfg.lean_step and cfg.torch_threads == 2
     assert set(PRESETS["ppo-xland"]) == set(PRESETS["ppo"])  # one override vocabulary
+    # upstream's ActorCriticRNN shares its encoder; RLlib's PPO default builds two
+    assert cfg.model_config["vf_share_layers"] is True
+    assert rllib_config("ppo").model_config["vf_share_layers"] is False
+    assert rllib_config("ppo-xland", overrides={"share_encoder": "false"}
+                        ).model_config["vf_share_layers"] is False
 
 
 def test_sac_preset():
@@ -69,6 +74,11 @@ def test_overrides_are_typed_and_unknown_keys_are_errors():
         preset("dqn", {"n_step": 3})
     with pytest.raises(PresetError, match="preset ppo: lr must be a number \\(float\\), not 'abc'"):
         preset("ppo", {"lr": "abc"})
+    # booleans arrive as text from --hp: "false" must not read as a non-empty, true string
+    assert preset("ppo", {"clip_vloss": "false"})["clip_vloss"] is False
+    assert preset("ppo", {"clip_vloss": "Yes"})["clip_vloss"] is True
+    with pytest.raises(PresetError, match="clip_vloss must be true or false, not 'maybe'"):
+        preset("ppo", {"clip_vloss": "maybe"})
     with pytest.raises(PresetError, match="unknown preset 'a2c'"):
         preset("a2c")
     assert set(PRESETS) == {"dqn", "rainbow", "ppo", "ppo-xland", "sac"}

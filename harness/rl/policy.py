@@ -9,9 +9,12 @@ would construct an object.
 
 ``policy.json``::
 
-    {"format": "armfm-policy/1", "algo": "dqn", "variant": "full", "fusion": "concat",
-     "overrides": {"lr": 0.0003}, "embedder": "all-MiniLM-L6-v2", "taskset": "xland-10",
-     "larms": "reference", "seed": 0, "steps": 100000}
+    {"format": "armfm-policy/1", "algo": "ppo", "preset": "ppo-xland", "variant": "full",
+     "fusion": "concat", "overrides": {"lr": 0.0003}, "embedder": "all-MiniLM-L6-v2",
+     "taskset": "xland-10", "larms": "reference", "seed": 0, "steps": 100000}
+
+``preset`` names the hyperparameter preset the module was built from (``ppo-xland`` shares
+one encoder between actor and critic, ``ppo`` does not); absent, it is the algo's own.
 """
 
 from __future__ import annotations
@@ -44,9 +47,17 @@ class PolicySpec:
     larms: str = "reference"
     seed: int | None = None
     steps: int | None = None
+    preset: str | None = None  # None: the algo's own (ALGOS[algo])
+
+    @property
+    def preset_name(self) -> str:
+        from .train import ALGOS
+
+        return self.preset or ALGOS[self.algo]
 
     def to_json(self) -> dict[str, Any]:
-        return {"format": FORMAT, "algo": self.algo, "variant": self.variant,
+        return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,
+                "variant": self.variant,
                 "fusion": self.fusion, "overrides": dict(self.overrides),
                 "embedder": self.embedder, "taskset": self.taskset, "larms": self.larms,
                 "seed": self.seed, "steps": self.steps}
@@ -57,6 +68,7 @@ class PolicySpec:
         from harness.larm.embeddings import DEFAULT_MODEL
 
         from .encoders import FUSIONS
+        from .presets import presets_of
         from .train import ALGOS
 
         if not isinstance(data, dict):
@@ -79,6 +91,10 @@ class PolicySpec:
         for key, (ok, what) in checks.items():
             if key in data and not ok(data[key]):
                 raise PolicyError(f"{where}: {key} = {data[key]!r}: expected {what}")
+        allowed = presets_of(ALGOS[data["algo"]])
+        if data.get("preset") is not None and data["preset"] not in allowed:
+            raise PolicyError(f"{where}: preset = {data['preset']!r}: expected one of "
+                              f"{', '.join(allowed)} for algo {data['algo']}")
         return cls(**{k: v for k, v in data.items() if k != "format"})
 
 
@@ -86,10 +102,9 @@ def _rllib_spec(spec: PolicySpec, observation_space, action_space):
     """The RLModuleSpec training used for ``spec`` on these spaces."""
     from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
     from .presets import PresetError, rllib_config
-    from .train import ALGOS
 
     try:
-        config = rllib_config(ALGOS[spec.algo], 1000, spec.overrides)
+        config = rllib_config(spec.preset_name, 1000, spec.overrides)
     except PresetError as e:
         raise PolicyError(f"{SPEC_FILE}: overrides: {e}") from None
     rl_spec = config.get_default_rl_module_spec()

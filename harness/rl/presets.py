@@ -41,19 +41,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 1,
+        "torch_threads": 1, "share_encoder": False,
     },
     # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
     # 8,192 envs x 16 steps, 1 epoch, 16 minibatches, lr 1e-3 annealed, clip 0.2, entropy
     # 0.01, value coefficient 0.5, grad norm 0.5). One change for a CPU: 1,024 envs, not 8,192.
     # torch_threads: torch's threads in the training step (sampling's forward passes and the
-    # updates; the JAX env step between them has its own pool).
+    # updates; the JAX env step between them has its own pool). share_encoder: actor and
+    # critic read one encoder, as upstream's ActorCriticRNN does (RLlib's PPO default builds
+    # two, which doubles every update's cost; benchmarks/train_throughput.py --part ppo).
     "ppo-xland": {
         "total_timesteps": 10_000_000, "num_envs": 1024, "rollout_steps": 16,
         "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 2,
+        "torch_threads": 2, "share_encoder": True,
     },
     "sac": {  # Table: SAC hyperparameters, Meta-World
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
@@ -67,8 +69,16 @@ UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"],
                        "intrinsic_reward RND"]}
 
 
+BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+
+
 class PresetError(ValueError):
     pass
+
+
+def presets_of(algo: str) -> tuple[str, ...]:
+    """The presets an algo's modules may be built from (its own, and per-family ones)."""
+    return tuple(dict.fromkeys(preset_name(algo, f) for f in ("minigrid", "xland", "metaworld")))
 
 
 def preset_name(algo: str, family: str) -> str:
@@ -88,7 +98,13 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
             raise PresetError(f"preset {name}: no hyperparameter {key!r}; it has "
                               f"{', '.join(sorted(out))}")
         kind = type(out[key])
-        if kind in (int, float):
+        if kind is bool and not isinstance(value, bool):
+            # "--hp clip_vloss=false" arrives as a string, and bool("false") is True
+            word = str(value).strip().lower()
+            if word not in BOOL_WORDS:
+                raise PresetError(f"preset {name}: {key} must be true or false, not {value!r}")
+            value = BOOL_WORDS[word]
+        elif kind in (int, float):
             try:
                 value = kind(float(value)) if kind is int else kind(value)
             except (TypeError, ValueError):
@@ -137,6 +153,7 @@ def rllib_config(name: str, total_timesteps: int | None = None,
         return (LeanPPOConfig().lean(torch_threads=p["torch_threads"])
                 .env_runners(num_envs_per_env_runner=p["num_envs"],
                              rollout_fragment_length=p["rollout_steps"])
+                .rl_module(model_config={"vf_share_layers": bool(p["share_encoder"])})
                 .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],
                           clip_param=p["clip_coef"], entropy_coeff=p["ent_coef"],
                           vf_loss_coeff=p["vf_coef"], grad_clip=p["max_grad_norm"],

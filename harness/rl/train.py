@@ -264,7 +264,8 @@ def train(cfg: TrainConfig, progress: bool = True,
                         json.dump(state, f)
                     os.replace(tmp, state_path)
         policy_dir = export_policy(trained_module(algo), PolicySpec(
-            algo=cfg.algo, variant=cfg.variant, fusion=cfg.fusion,
+            algo=cfg.algo, preset=preset_name(ALGOS[cfg.algo], taskset.tasks[0].family),
+            variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
             seed=cfg.seed, steps=int(steps)), os.path.join(run_dir, "policy"))
         mlflow.log_artifact(state_path)
