@@ -114,9 +114,11 @@ def test_each_code_is_triggered_by_its_machine(code):
 
 def test_every_code_has_a_trigger_somewhere():
     import test_generation  # the FM answers' codes are triggered by the generation tests
+    import test_hostile_answers
     import test_labeling  # the sandbox's codes are triggered by its corpus
 
-    covered = set(TRIGGERS) | test_labeling.CODES_EXERCISED | test_generation.CODES_EXERCISED
+    covered = set(TRIGGERS) | test_labeling.CODES_EXERCISED | test_generation.CODES_EXERCISED \
+        | test_hostile_answers.CODES_EXERCISED
     assert covered == set(CODES), set(CODES) ^ covered
 
 

@@ -3,7 +3,8 @@
 ``OUT/<fm>/<task>/`` holds
 
 - ``larm.rm``           the machine in the paper's plaintext format, INSTRUCTIONS block included
-                        (absent when no answer ever parsed)
+                        (absent when no answer ever parsed); ``larm.json`` instead for a
+                        machine plaintext cannot hold (a state named like a section header)
 - ``labeling.py``       the labeling functions (absent when none were written)
 - ``instructions.json`` state -> instruction
 - ``transcript.jsonl``  every prompt, answer (with token counts and latency), diagnostic,
@@ -29,7 +30,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.larm.model import LARM
-from harness.larm.text import LARMParseError, parse_larm, write_larm
+from harness.larm.text import (LARMParseError, parse_larm, parse_larm_json, write_larm,
+                               write_larm_json)
 from harness.provenance import provenance
 
 from .loop import TaskResult
@@ -58,6 +60,12 @@ def is_done(out: str, fm: str, task_id: str) -> bool:
     return os.path.isfile(os.path.join(task_dir(out, fm, task_id), MANIFEST))
 
 
+def _write_text(path: str, text: str) -> None:
+    # Model text may hold what UTF-8 cannot encode (a lone surrogate): escaped, not a crash.
+    with open(path, "w", encoding="utf-8", errors="backslashreplace") as f:
+        f.write(text)
+
+
 def _dump(path: str, data: Any) -> None:
     with open(path, "w", encoding="utf-8") as f:
         json.dump(data, f, indent=1, sort_keys=False, default=str)
@@ -74,12 +82,14 @@ def write_result(out: str, fm: str, result: TaskResult, manifest: dict[str, Any]
     os.makedirs(tmp)
     try:
         if result.larm is not None:
-            with open(os.path.join(tmp, "larm.rm"), "w", encoding="utf-8") as f:
-                f.write(write_larm(result.larm))
+            try:
+                name, text = "larm.rm", write_larm(result.larm)
+            except ValueError:  # e.g. a state named FINAL_STATES: the verifier reports it
+                name, text = "larm.json", write_larm_json(result.larm)
+            _write_text(os.path.join(tmp, name), text)
             _dump(os.path.join(tmp, "instructions.json"), dict(result.larm.instructions))
         if result.labeling_source is not None:
-            with open(os.path.join(tmp, "labeling.py"), "w", encoding="utf-8") as f:
-                f.write(result.labeling_source)
+            _write_text(os.path.join(tmp, "labeling.py"), result.labeling_source)
         with open(os.path.join(tmp, "transcript.jsonl"), "w", encoding="utf-8") as f:
             for record in result.transcript:
                 f.write(json.dumps(record, default=str) + "\n")
@@ -130,13 +140,16 @@ def read_artifact(out: str, fm: str, task_id: str) -> Artifact:
     if not isinstance(manifest, dict) or manifest.get("task_id") != task_id:
         raise ArtifactError(f"{mpath}: the manifest is not task {task_id}'s")
     larm = source = None
-    rm_path, lf_path = os.path.join(path, "larm.rm"), os.path.join(path, "labeling.py")
-    if os.path.isfile(rm_path):
-        try:
-            with open(rm_path, encoding="utf-8") as f:
-                larm = parse_larm(f.read(), rm_path)
-        except (OSError, UnicodeDecodeError, LARMParseError) as e:
-            raise ArtifactError(f"{rm_path}: {e}") from None
+    lf_path = os.path.join(path, "labeling.py")
+    for rm_path, parse in ((os.path.join(path, "larm.rm"), parse_larm),
+                           (os.path.join(path, "larm.json"), parse_larm_json)):
+        if os.path.isfile(rm_path):
+            try:
+                with open(rm_path, encoding="utf-8") as f:
+                    larm = parse(f.read(), rm_path)
+            except (OSError, UnicodeDecodeError, LARMParseError) as e:
+                raise ArtifactError(f"{rm_path}: {e}") from None
+            break
     if os.path.isfile(lf_path):
         with open(lf_path, encoding="utf-8", errors="replace") as f:
             source = f.read()

@@ -25,12 +25,19 @@ _FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\n(.*?)(?:```|\Z)", re.S)
 _RM_START = re.compile(r"^\s*(REWARD_MACHINE|STATES)\s*:", re.M)
 
 
+_NOT_TEXT = re.compile("[\x00\ud800-\udfff]")  # NUL and lone surrogates: not UTF-8 text
+
+
 def _answer_problem(answer: str) -> Diagnostic | None:
     if not answer.strip():
         return diagnostic("answer-empty", "the answer is empty")
     if len(answer) > MAX_ANSWER_CHARS:
         return diagnostic("answer-too-long", f"the answer has {len(answer):,} characters "
                           f"(at most {MAX_ANSWER_CHARS:,} are read)")
+    bad = _NOT_TEXT.search(answer)
+    if bad:  # such a string cannot be written as UTF-8, nor parsed as Python
+        return diagnostic("answer-not-text", f"character {bad.start() + 1} of the answer is "
+                          f"{ascii(bad.group())}, not text")
     return None
 
 
@@ -86,7 +93,8 @@ def function_names(source: str) -> list[str]:
     """The top-level functions a labeling source defines ([] when it is not Python)."""
     try:
         return [n.name for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)]
-    except SyntaxError:
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        # ValueError: NUL bytes, lone surrogates (UnicodeEncodeError); deep nesting recurses
         return []
 
 

@@ -17,6 +17,7 @@ knowing. Everything asked and answered is recorded in the task's transcript.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Generator, Iterable, Mapping
@@ -163,7 +164,7 @@ def _refine(ctx: _Context, phase: str, first_prompt: str, check: Callable[[str],
     cfg = ctx.cfg
     exchanges: list[tuple[str, str]] = []
     best, best_diags, approved = None, [], False
-    fallback = None
+    fallback, last_diags = None, []
     keep = None if ctx.human else cfg.history
     for rnd in range(1, cfg.rounds + 1):
         value = None
@@ -177,6 +178,7 @@ def _refine(ctx: _Context, phase: str, first_prompt: str, check: Callable[[str],
                 diags.append(diagnostic("answer-truncated", f"the answer was cut at the "
                                         f"{max_tokens}-token limit: write less"))
             ctx.record("diagnostics", phase, rnd, items=[d.to_dict() for d in diags])
+            last_diags = diags
             if value is not None and not has_errors(diags):
                 break
             if value is not None:  # read, but wrong: kept in case nothing better comes
@@ -206,6 +208,8 @@ def _refine(ctx: _Context, phase: str, first_prompt: str, check: Callable[[str],
         # Nothing passed the automatic critic: keep the last answer that could be read, so the
         # artifact shows what the model wrote (its status will be invalid).
         best, _, best_diags = fallback
+    elif best is None:
+        best_diags = last_diags  # nothing could be read: say why (no-larm's verification.json)
     return best, best_diags, approved
 
 
@@ -216,8 +220,26 @@ def _with_findings(prompt: str, diags: list[Diagnostic]) -> str:
 
 def task_program(task, cfg: GenerationConfig = GenerationConfig(), human: bool = False
                  ) -> Generator[Request | HumanReview, Any, TaskResult]:
-    """The whole loop for one task (:class:`tasksets.registry.Task`) as a program."""
+    """The whole loop for one task (:class:`tasksets.registry.Task`) as a program.
+
+    A program that raises (a bug of the harness met by some answer) returns a result all the
+    same: status no-larm, an internal-error diagnostic, and the transcript so far. So it is
+    written like any other task instead of failing its batch, which a retry would repeat."""
     ctx = _Context(task, cfg, human)
+    try:
+        return (yield from _task_loop(ctx))
+    except Exception as e:  # noqa: BLE001 - one task's crash, kept with its transcript
+        import traceback
+
+        where = traceback.extract_tb(e.__traceback__)[-1]
+        diag = diagnostic("internal-error", f"{type(e).__name__}: {e} (at "
+                          f"{os.path.basename(where.filename)}:{where.lineno})")
+        ctx.record("error", "harness", 0, text=diag.message)
+        return _result(ctx, "no-larm", None, None, [diag], {})
+
+
+def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, TaskResult]:
+    task, cfg = ctx.task, ctx.cfg
     fam = task.family
     family_name = {"minigrid": "MiniGrid", "xland": "XLand-MiniGrid",
                    "metaworld": "Meta-World"}[fam]

@@ -46,6 +46,10 @@ CODES: dict[str, tuple[str, str]] = {
     "answer-too-long": (ERROR, "the model's answer is too long to be read"),
     "answer-no-block": (ERROR, "the answer has no block of the kind asked for"),
     "answer-truncated": (ERROR, "the answer was cut at the token limit before it was usable"),
+    "answer-not-text": (ERROR, "the answer holds a character that is not text (a lone "
+                               "surrogate, NUL)"),
+    "internal-error": (ERROR, "the harness failed on this task's answers (a bug; the "
+                              "transcript keeps them)"),
     "labeling-trace-error": (ERROR, "an XLand labeling function cannot be traced by JAX or "
                                     "does not return one boolean"),
     # the labeling sandbox (harness.larm.labeling)

@@ -36,6 +36,9 @@ JSON_FORMAT = "larm/1"
 _HEADER = re.compile(r"\s*([A-Z_]+)\s*:(.*)$")
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _NUMBER = re.compile(r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?")
+#: The largest reward magnitude read. Rewards are exact Decimals; a value like 1e999999999
+#: parses, but the verifier's sums overflow Decimal's context and float() makes it inf.
+MAX_REWARD = Decimal("1e9")
 
 
 class LARMParseError(ValueError):
@@ -81,8 +84,11 @@ class _Line:
         m = _NUMBER.match(self.text, self.pos)
         if not m:
             raise self.fail(expected)
+        value = Decimal(m.group())
+        if not value.copy_abs() <= MAX_REWARD:  # copy_abs: exact, no context to overflow
+            raise self.fail(f"a number of at most {MAX_REWARD:.0E} in magnitude")
         self.pos = m.end()
-        return Decimal(m.group())
+        return value
 
     def end(self) -> None:
         self.skip_space()
@@ -286,8 +292,10 @@ def larm_from_dict(data: Any, source: str = "<json>") -> LARM:
     for i, r in enumerate(items("rewards", required=False)):
         r = entry(i, "rewards", r, ("source", "event", "target", "value"))
         value = r["value"]
-        if isinstance(value, bool) or not isinstance(value, Decimal) or not value.is_finite():
-            raise fail(f"rewards[{i}].value", "a finite number")
+        if isinstance(value, bool) or not isinstance(value, Decimal) or not value.is_finite() \
+                or not value.copy_abs() <= MAX_REWARD:
+            raise fail(f"rewards[{i}].value", f"a number of at most {MAX_REWARD:.0E} in "
+                       "magnitude")
         rewards.append(RewardEntry(name(r["source"], f"rewards[{i}].source"),
                                    name(r["event"], f"rewards[{i}].event"),
                                    name(r["target"], f"rewards[{i}].target"), value))
