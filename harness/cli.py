@@ -23,8 +23,10 @@ tasksets_app = typer.Typer(help="List and inspect the registered task sets (task
                            no_args_is_help=True)
 app.add_typer(tasksets_app, name="tasksets")
 
-out = Console(soft_wrap=True)  # long paths and messages stay on one line in logs
-err = Console(stderr=True, soft_wrap=True)
+# Long paths and messages stay on one line in logs. No emoji codes: ":warning:" in a user's
+# text is text. User text (names, paths, messages) goes through escape() or markup=False.
+out = Console(soft_wrap=True, emoji=False)
+err = Console(stderr=True, soft_wrap=True, emoji=False)
 STYLE = {"error": "bold red", "warning": "yellow", "info": "dim"}
 
 
@@ -32,8 +34,12 @@ class Unusable(Exception):
     """Input the command cannot work with at all (exit 2)."""
 
 
-def _read_text(path: Path, what: str) -> str:
+def _read_text(path: Path, what: str, limit: int | None = None) -> str:
+    """A UTF-8 file's text; ``limit`` (characters) is checked on the size before reading."""
     try:
+        if limit is not None and path.is_file() and path.stat().st_size > 4 * limit:
+            raise Unusable(f"{path}: {path.stat().st_size:,} bytes; a {what} file has at most "
+                           f"{limit:,} characters")
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise Unusable(f"{path}: no such {what} file") from None
@@ -49,8 +55,9 @@ def _parse(path: Path):
     """(larm or None, diagnostics): a parse error is a finding about the file, not unusable."""
     from harness.larm import LARMParseError, parse_larm, parse_larm_json
     from harness.larm.diagnostics import diagnostic
+    from harness.larm.text import MAX_LARM_CHARS
 
-    text = _read_text(path, "LARM")
+    text = _read_text(path, "LARM", MAX_LARM_CHARS)
     try:
         if path.suffix == ".json" or text.lstrip().startswith("{"):
             return parse_larm_json(text, str(path)), []
@@ -75,19 +82,19 @@ def larm_check(
     try:
         code = _check(files, labels, env, samples, as_json)
     except Unusable as e:
-        err.print(f"[bold red]error:[/] {e}")
+        err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         code = 2
     raise typer.Exit(code)
 
 
 def _check(files, labels, env, n_samples, as_json) -> int:
-    from harness.larm.diagnostics import has_errors
-    from harness.larm.labeling import MINIGRID, load_labeling
+    from harness.larm.diagnostics import collapse, has_errors
+    from harness.larm.labeling import MAX_SOURCE_CHARS, MINIGRID, load_labeling
     from harness.larm.verifier import verify
 
     if env and not labels:
         raise Unusable("--env probes labeling functions: give them with --labels FILE.py")
-    source = _read_text(labels, "labeling") if labels else None
+    source = _read_text(labels, "labeling", MAX_SOURCE_CHARS) if labels else None
     policy, samples = MINIGRID, None
     if env:
         from harness.envs.samples import UnsupportedEnvError, label_samples, policy_for
@@ -106,21 +113,27 @@ def _check(files, labels, env, n_samples, as_json) -> int:
                 diags += lab.diagnostics
         reports.append({"path": str(path), "diagnostics": diags})
     failed = any(has_errors(r["diagnostics"]) for r in reports)
+    for r in reports:  # each code's first ten findings, and a count of the rest
+        r["shown"], r["omitted"] = collapse(r["diagnostics"])
     if as_json:
         print(json.dumps({"ok": not failed, "files": [
             {"path": r["path"], "errors": sum(d.severity == "error" for d in r["diagnostics"]),
-             "diagnostics": [d.to_dict() for d in r["diagnostics"]]} for r in reports]},
-            indent=2))
+             "diagnostics": [d.to_dict() for d in r["shown"]], "omitted": r["omitted"]}
+            for r in reports]}, indent=2))
     else:
         for r in reports:
             n_err = sum(d.severity == "error" for d in r["diagnostics"])
             head = "[bold red]FAIL[/]" if n_err else "[bold green]ok[/]"
-            out.print(f"{head} {r['path']}: {n_err} error(s), "
-                      f"{sum(d.severity == 'warning' for d in r['diagnostics'])} warning(s)")
-            for d in r["diagnostics"]:
-                where = f"{r['path']}:{d.line}" if d.line else r["path"]
-                out.print(f"  {where}: [{STYLE[d.severity]}]{d.severity}[/] {d.message} "
+            path = escape(r["path"])
+            out.print(f"{head} {path}: {n_err} error(s), "
+                      f"{sum(d.severity == 'warning' for d in r['diagnostics'])} warning(s)",
+                      highlight=False)
+            for d in r["shown"]:
+                where = f"{path}:{d.line}" if d.line else path
+                out.print(f"  {where}: [{STYLE[d.severity]}]{d.severity}[/] {escape(d.message)} "
                           f"[dim]\\[{d.code}][/]", highlight=False)
+            for code, n in r["omitted"].items():
+                out.print(f"  {path}: [dim]... and {n:,} more \\[{code}][/]", highlight=False)
     return 1 if failed else 0
 
 
@@ -137,9 +150,10 @@ def larm_show(
     try:
         larm, diags = _parse(file)
         if larm is None:
-            err.print(f"[bold red]error:[/] {file}:{diags[0].line}: {diags[0].message}")
+            err.print(f"[bold red]error:[/] {escape(str(file))}:{diags[0].line}: "
+                      f"{escape(diags[0].message)}", highlight=False)
             raise typer.Exit(1)
-        table = Table(title=f"{file}", show_lines=False)
+        table = Table(title=escape(str(file)), show_lines=False)
         for col in ("state", "", "instruction", "transitions (event -> target: reward)"):
             table.add_column(col)
         rewards = larm.reward_table()
@@ -149,24 +163,25 @@ def larm_show(
             moves = "\n".join(f"{t.event} -> {t.target}: "
                               f"{rewards.get((s, t.event, t.target), 0)}"
                               for t in larm.outgoing(s))
-            table.add_row(s, mark.strip(), larm.instructions.get(s, "-"), moves)
+            table.add_row(s, mark.strip(), escape(larm.instructions.get(s, "-")), moves)
         out.print(table)
         diags = verify(larm)
         counts = {sev: sum(d.severity == sev for d in diags) for sev in STYLE}
         out.print(f"{len(larm.referenced_states)} states, {len(larm.events)} events, "
                   f"{len(larm.transitions)} transitions; verifier: {counts['error']} error(s), "
-                  f"{counts['warning']} warning(s) (details: harness larm check {file})")
+                  f"{counts['warning']} warning(s) (details: harness larm check "
+                  f"{escape(str(file))})", highlight=False)
         if dot:
             dot.write_text(to_dot(larm, str(file.name)))
-            out.print(f"wrote {dot}")
+            out.print(f"wrote {escape(str(dot))}", highlight=False)
         if png:
             render_png(larm, png, str(file.name))
-            out.print(f"wrote {png}")
+            out.print(f"wrote {escape(str(png))}", highlight=False)
     except Unusable as e:
-        err.print(f"[bold red]error:[/] {e}")
+        err.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         raise typer.Exit(2)
     except (RenderError, OSError) as e:
-        err.print(f"[bold red]error:[/] cannot draw: {e}")
+        err.print(f"[bold red]error:[/] cannot draw: {escape(str(e))}", highlight=False)
         raise typer.Exit(2)
 
 
@@ -287,7 +302,8 @@ def fms_list(
     table = Table("name", "backend", "family", "params (B)", "model / server", "GPUs x TP")
     for spec in registry.values():
         where = spec.base_url or spec.model or "-"
-        table.add_row(spec.name, spec.backend, spec.family, f"{spec.params_b:g}", where,
+        table.add_row(escape(spec.name), spec.backend, escape(spec.family),
+                      f"{spec.params_b:g}", escape(where),
                       f"{spec.num_gpus:g} x {spec.tensor_parallel_size}"
                       if spec.backend == "vllm" else "-")
     out.print(table)
@@ -374,7 +390,7 @@ def generate_cmd(
     table = Table("FM", "written", "skipped", "verified", "invalid", "no LARM", "lost",
                   "FM s", "harness s", "wall s")
     for s in summaries:
-        table.add_row(s.fm, str(len(s.written)), str(len(s.skipped)),
+        table.add_row(escape(s.fm), str(len(s.written)), str(len(s.skipped)),
                       str(s.statuses["verified"]), str(s.statuses["invalid"]),
                       str(s.statuses["no-larm"]), str(len(s.failed)), f"{s.fm_seconds:.1f}",
                       f"{s.harness_seconds:.1f}", f"{s.wall_seconds:.1f}")
@@ -487,7 +503,7 @@ def _eval_table(ev) -> Table:
         table.add_column(c)
     for r in ev.results:
         s = r.summary()
-        table.add_row(r.task_id, str(r.seed), str(s["episodes"]), f"{s['success']:.2f}",
+        table.add_row(escape(r.task_id), str(r.seed), str(s["episodes"]), f"{s['success']:.2f}",
                       f"{s['return_env']:.3f}", f"{s['return_rm']:.3f}", f"{s['length']:.0f}",
                       " ".join(f"{u}:{p:.2f}" for u, p in s["progress"].items()))
     return table
@@ -568,7 +584,7 @@ def correctness_cmd(
             info = fm_info(str(artifacts), name, [v.task_id for v in verdicts[name]])
             r = rates(verdicts[name])
             kappa = (agreement[name] or {}).get("fully_correct", {}).get("kappa")
-            table.add_row(name, info.family, str(len(verdicts[name])),
+            table.add_row(escape(name), escape(info.family), str(len(verdicts[name])),
                           *(f"{r[c]['rate']:.2f}" for c in ("parses", "verifies", "structure",
                                                              "labeling")),
                           f"{r['fully_correct']['rate']:.2f} [{r['fully_correct']['low']:.2f}, "
@@ -714,7 +730,8 @@ def submit_cmd(
         return
     for ev in evals.values():
         out.print(_eval_table(ev))
-    out.print(f"recorded {name!r} on policy/{taskset}: run {rid}", highlight=False)
+    out.print(f"recorded {escape(repr(name))} on policy/{escape(taskset)}: run {rid}",
+              highlight=False)
 
 
 @app.command("run")

@@ -265,5 +265,11 @@ def test_regression_cycle_that_networkx_detects_but_cannot_find():
     # networkx.find_negative_cycle raised "Negative cycle is detected but not found" here.
     larm = random_larm(np.random.default_rng(1275), 5, 4, edge_prob=0.5)
     ((states, events, total),) = positive_cycles(larm)
-    assert states == ["u0", "u4", "u1", "u3", "u0"] and total == Decimal("0.54")
+    # A real cycle of the machine (one per component; which one depends on the search order)
+    rewards = larm.reward_table()
+    assert states[0] == states[-1] == "u0" and len(set(states)) == len(states) - 1
+    assert all(any(t.event == e and t.target == b for t in larm.outgoing(a))
+               for a, e, b in zip(states, events, states[1:]))
+    assert total == sum((rewards.get(k, Decimal(0)) for k in zip(states, events, states[1:])),
+                        Decimal(0)) > 0
     assert _brute_force_positive(larm)

@@ -98,6 +98,22 @@ def diagnostic(code: str, message: str, line: int | None = None, **data: Any) ->
     return Diagnostic(code, CODES[code][0], message, line, data)
 
 
+def collapse(diagnostics: Iterable[Diagnostic], per_code: int = 10
+             ) -> tuple[list[Diagnostic], dict[str, int]]:
+    """The first ``per_code`` findings of each code, and how many of each were left out: a
+    machine with 50,000 duplicate lines gets ten lines and a count, not 50,000 lines."""
+    shown: list[Diagnostic] = []
+    omitted: dict[str, int] = {}
+    seen: dict[str, int] = {}
+    for d in diagnostics:
+        seen[d.code] = seen.get(d.code, 0) + 1
+        if seen[d.code] <= per_code:
+            shown.append(d)
+        else:
+            omitted[d.code] = omitted.get(d.code, 0) + 1
+    return shown, omitted
+
+
 def has_errors(diagnostics: Iterable[Diagnostic]) -> bool:
     return any(d.severity == ERROR for d in diagnostics)
 

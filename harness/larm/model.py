@@ -208,7 +208,15 @@ class _FrozenDict(dict):
 
 def is_absorbing(larm: LARM, state: str) -> bool:
     """True when every transition leaving ``state`` loops back to it (or none is listed)."""
-    return all(t.target == state for t in larm.transitions if t.source == state)
+    return all(t.target == state for t in _listed_from(larm).get(state, ()))
+
+
+def _listed_from(larm: LARM) -> dict[str, list[Transition]]:
+    """Every listed transition by source (shadowed ones too, unlike LARM.outgoing)."""
+    out: dict[str, list[Transition]] = {}
+    for t in larm.transitions:
+        out.setdefault(t.source, []).append(t)
+    return out
 
 
 def infer_final_states(larm: LARM) -> tuple[str, ...]:
@@ -224,28 +232,37 @@ def infer_final_states(larm: LARM) -> tuple[str, ...]:
     if larm.initial_state is None:
         return ()
     rewards = larm.reward_table()
-    edges = [(t.source, t.target, rewards.get((t.source, t.event, t.target), Decimal(0)))
-             for t in larm.transitions]
+    listed = _listed_from(larm)
+    out_edges = {s: [(t.target, rewards.get((s, t.event, t.target), Decimal(0))) for t in ts]
+                 for s, ts in listed.items()}
+    entering: dict[str, list[tuple[str, Decimal]]] = {}
+    for source, edges in out_edges.items():
+        for target, r in edges:
+            if target != source and r > 0:
+                entering.setdefault(target, []).append((source, r))
+    reached: dict[Decimal, set[str]] = {}  # bound -> states reachable under it (memo)
     final: list[str] = []
     for state in larm.referenced_states:
-        if state == larm.initial_state or not is_absorbing(larm, state):
+        if state == larm.initial_state or not all(
+                t.target == state for t in listed.get(state, ())):
             continue
-        for source, target, r in edges:
-            if target == state and source != state and r > 0 and _reachable_under(
-                    edges, larm.initial_state, source, r):
+        for source, r in entering.get(state, ()):
+            if r not in reached:
+                reached[r] = _reachable_under(out_edges, larm.initial_state, r)
+            if source in reached[r]:
                 final.append(state)
                 break
     return tuple(final)
 
 
-def _reachable_under(edges, start: str, goal: str, bound: Decimal) -> bool:
+def _reachable_under(out_edges: dict[str, list[tuple[str, Decimal]]], start: str,
+                     bound: Decimal) -> set[str]:
+    """The states reachable from ``start`` through transitions paying at most ``bound``."""
     frontier, seen = [start], {start}
     while frontier:
         node = frontier.pop()
-        if node == goal:
-            return True
-        for source, target, r in edges:
-            if source == node and r <= bound and target not in seen:
+        for target, r in out_edges.get(node, ()):
+            if r <= bound and target not in seen:
                 seen.add(target)
                 frontier.append(target)
-    return False
+    return seen

@@ -39,6 +39,9 @@ _NUMBER = re.compile(r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?")
 #: The largest reward magnitude read. Rewards are exact Decimals; a value like 1e999999999
 #: parses, but the verifier's sums overflow Decimal's context and float() makes it inf.
 MAX_REWARD = Decimal("1e9")
+#: The longest LARM text read (about 60,000 lines): the verifier is linear-ish, its report is
+#: not, and no task needs more. Callers reading files check the size before reading.
+MAX_LARM_CHARS = 2_000_000
 
 
 class LARMParseError(ValueError):
@@ -106,8 +109,15 @@ class _Line:
         return names
 
 
+def _check_size(text: str, source: str) -> None:
+    if len(text) > MAX_LARM_CHARS:
+        raise LARMParseError(f"the text is longer than {MAX_LARM_CHARS:,} characters, the "
+                             "most a LARM may have", 1, 1, source)
+
+
 def parse_larm(text: str, source: str = "<text>") -> LARM:
     """Parse the plaintext format. ``source`` names the text in error messages (a file name)."""
+    _check_size(text, source)
     states: list[str] | None = None
     initial: str | None = None
     finals: list[str] | None = None
@@ -244,10 +254,13 @@ def write_larm_json(larm: LARM) -> str:
 
 def parse_larm_json(text: str, source: str = "<json>") -> LARM:
     """Read the JSON form. Errors name the JSON path (``transitions[2].event``)."""
+    _check_size(text, source)
     try:
         data = json.loads(text, parse_float=Decimal, parse_int=Decimal)
     except json.JSONDecodeError as e:
         raise LARMParseError(f"not JSON: {e.msg}", e.lineno, e.colno, source) from None
+    except RecursionError:
+        raise LARMParseError("not a LARM: the JSON is nested too deeply", 1, 1, source) from None
     return larm_from_dict(data, source)
 
 
@@ -317,7 +330,7 @@ def load_larm(path: str) -> LARM:
     """Read a file in either form: JSON when it ends in .json or starts with '{'."""
     try:
         with open(path, encoding="utf-8") as f:
-            text = f.read()
+            text = f.read(MAX_LARM_CHARS + 1)
     except UnicodeDecodeError:
         raise LARMParseError("not UTF-8 text", 1, 1, str(path)) from None
     if str(path).endswith(".json") or text.lstrip().startswith("{"):

@@ -123,13 +123,21 @@ def _transitions(larm: LARM) -> list[Diagnostic]:
             out.append(diagnostic("conflicting-transition", f"({t.source}, {t.event}) goes to "
                                   f"{earlier.target} on line {earlier.line} and to {t.target} "
                                   "here; this one can never fire", t.line))
-    sources = {t.source for t in larm.transitions}
+    first_line = _first_lines(larm)
     with_else = {t.source for t in larm.transitions if t.is_else}
     for s in larm.referenced_states:
-        if s in sources and s not in with_else and s not in larm.final_states:
-            line = next(t.line for t in larm.transitions if t.source == s)
+        if s in first_line and s not in with_else and s not in larm.final_states:
             out.append(diagnostic("missing-else", f"state {s} has no else transition; when "
-                                  "none of its events holds it stays in place", line, state=s))
+                                  "none of its events holds it stays in place", first_line[s],
+                                  state=s))
+    return out
+
+
+def _first_lines(larm: LARM) -> dict[str, int | None]:
+    """Each source state's first transition line (one pass, not one per state)."""
+    out: dict[str, int | None] = {}
+    for t in larm.transitions:
+        out.setdefault(t.source, t.line)
     return out
 
 
@@ -226,28 +234,42 @@ def positive_cycles(larm: LARM, best: nx.DiGraph | None = None
 
 def _negative_cycle(graph: nx.DiGraph, nodes: list[str]) -> list[str] | None:
     """A cycle of negative total ``weight`` as ``[a, ..., a]``, or None. Bellman-Ford from a
-    virtual source joined to every node; a relaxation in round n means the predecessor graph
-    holds a negative cycle, which is walked back from the last relaxed node. (networkx's
+    virtual source joined to every node. After each round the predecessor graph is searched
+    for a cycle (O(nodes)): any cycle there has negative weight, and one usually shows within
+    a few rounds, where waiting for round n took minutes on a 5,000-state machine. (networkx's
     find_negative_cycle raises "detected but not found" on some machines, so it is not used.)"""
     dist = {v: Decimal(0) for v in nodes}
     pred: dict[str, str] = {}
     edges = [(u, v, d["weight"]) for u, v, d in graph.edges(data=True)]
-    last = None
     for _ in range(len(nodes)):
-        last = None
+        relaxed = False
         for u, v, w in edges:
             if dist[u] + w < dist[v]:
-                dist[v], pred[v], last = dist[u] + w, u, v
-        if last is None:
+                dist[v], pred[v], relaxed = dist[u] + w, u, True
+        if not relaxed:
             return None
-    for _ in range(len(nodes)):  # step back into the cycle itself
-        last = pred[last]
-    cycle, node = [last], pred[last]
-    while node != last:
-        cycle.append(node)
-        node = pred[node]
-    cycle.append(last)
-    return cycle[::-1]
+        cycle = _predecessor_cycle(pred, nodes)
+        if cycle is not None:
+            return cycle
+    raise AssertionError("Bellman-Ford relaxed in round n without a predecessor cycle")
+
+
+def _predecessor_cycle(pred: dict[str, str], nodes: list[str]) -> list[str] | None:
+    """A cycle of the predecessor graph as ``[a, ..., a]`` in edge order, or None."""
+    walk_of: dict[str, str] = {}
+    for start in nodes:
+        node = start
+        while node is not None and node not in walk_of:
+            walk_of[node] = start
+            node = pred.get(node)
+        if node is not None and walk_of[node] == start:  # this walk closed on itself
+            cycle, back = [node], pred[node]
+            while back != node:
+                cycle.append(back)
+                back = pred[back]
+            cycle.append(node)
+            return cycle[::-1]
+    return None
 
 
 def _rotate(cycle: list[str], order: dict[str, int]) -> list[str]:
@@ -270,8 +292,8 @@ def _graph(larm: LARM) -> list[Diagnostic]:
     graph = transition_graph(larm)
     u0 = larm.initial_state
     reachable = nx.descendants(graph, u0) | {u0}
-    first_line = {s: next((t.line for t in larm.transitions if t.source == s), None)
-                  for s in graph}
+    lines = _first_lines(larm)
+    first_line = {s: lines.get(s) for s in graph}
     for s in larm.referenced_states:
         if s not in reachable:
             out.append(diagnostic("unreachable-state", f"state {s} cannot be reached from {u0}",
