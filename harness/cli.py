@@ -654,7 +654,7 @@ def leaderboard_show(
     try:
         if fmt not in ("table", "md", "html", "csv"):
             raise Unusable(f"--format {fmt}: use table, md, html or csv")
-        cols, rows = ranked(Store(tracking_uri), board)
+        cols, rows = ranked(Store(tracking_uri, read_only=True), board)
     except _eval_errors() as e:
         _fail(e)
     text = render(cols, rows, fmt, board)
@@ -667,7 +667,7 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
     from leaderboards.store import Store
 
     try:
-        store = Store(tracking_uri)
+        store = Store(tracking_uri, read_only=True)
     except _eval_errors() as e:
         _fail(e)
     for board in store.boards():
@@ -691,7 +691,8 @@ def leaderboard_chart(
 
     match = {k: v for k, v in (("fm", fm), ("algo", algo), ("extra.budget", budget)) if v}
     try:
-        data = success_by_tasks(Store(tracking_uri), list(board) or None, **match)
+        data = success_by_tasks(Store(tracking_uri, read_only=True), list(board) or None,
+                                **match)
     except _eval_errors() as e:
         _fail(e)
     if not data:

@@ -85,17 +85,79 @@ def taskset_version(taskset) -> str:
     return h.hexdigest()[:12]
 
 
+SQLITE_MAGIC = b"SQLite format 3\x00"
+#: Tables every MLflow sqlite store has; a database without them is another application's.
+MLFLOW_TABLES = {"experiments", "runs", "alembic_version"}
+
+
+def check_store(uri: str, read_only: bool) -> None:
+    """Refuse, within seconds and before MLflow touches it, a store MLflow would fail on
+    slowly or would change: a missing store (read-only commands create nothing), a folder, a
+    file that is not sqlite (truncated, random bytes, text), another application's sqlite
+    file (MLflow would add its ~50 tables to it), a server that does not answer (MLflow
+    retries for minutes)."""
+    import sqlite3
+    from urllib.parse import urlparse
+
+    def fail(why: str) -> BoardError:
+        return BoardError(f"--tracking-uri {uri}: {why}")
+
+    if uri.startswith(("http://", "https://")):
+        import socket
+
+        parts = urlparse(uri)
+        try:
+            socket.create_connection((parts.hostname, parts.port or
+                                      (443 if parts.scheme == "https" else 80)), 5).close()
+        except (OSError, ValueError) as e:
+            raise fail(f"no tracking server answers there ({e})") from None
+        return
+    if not uri.startswith("sqlite:///"):
+        path = uri[len("file://"):] if uri.startswith("file://") else uri
+        if "://" not in uri or uri.startswith("file://"):  # a local file store (a folder)
+            if os.path.exists(path) and not os.path.isdir(path):
+                raise fail("a file store must be a folder")
+            if read_only and not os.path.isdir(path):
+                raise fail("no store there (nothing was recorded yet)")
+        return
+    path = uri[len("sqlite:///"):]  # relative, or absolute with a fourth slash
+    if os.path.isdir(path):
+        raise fail("is a folder, not an sqlite file")
+    if not os.path.exists(path):
+        if read_only:
+            raise fail("no store there (nothing was recorded yet)")
+        return
+    if os.path.getsize(path) == 0:
+        if read_only:
+            raise fail("the store is empty (nothing was recorded yet)")
+        return
+    with open(path, "rb") as f:
+        if f.read(len(SQLITE_MAGIC)) != SQLITE_MAGIC:
+            raise fail("not an sqlite database")
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5) as db:
+            tables = {row[0] for row in db.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except sqlite3.Error as e:
+        raise fail(f"a damaged sqlite database ({e})") from None
+    if not MLFLOW_TABLES <= tables:
+        raise fail(f"an sqlite database that is not an MLflow store (its tables: "
+                   f"{', '.join(sorted(tables)[:5]) or 'none'}); it is left as it is")
+
+
 class Store:
-    def __init__(self, tracking_uri: str | None = None):
+    def __init__(self, tracking_uri: str | None = None, read_only: bool = False):
+        """``read_only``: for commands that only read (show, list, chart); they never create
+        a store nor change one (no tables, no migration)."""
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-        from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
         self.uri = tracking_uri or default_uri()
+        check_store(self.uri, read_only)
         try:  # a store that cannot be opened is a message, not a traceback from MLflow
             self.client = MlflowClient(tracking_uri=self.uri)
             self.client.search_experiments(max_results=1)
-        except (MlflowException, OSError) as e:
+        except Exception as e:  # noqa: BLE001 - MLflow's, sqlalchemy's and the OS's errors
             raise BoardError(f"--tracking-uri {self.uri}: cannot open the MLflow store "
                              f"({str(e).strip().splitlines()[0][:200]})") from None
 

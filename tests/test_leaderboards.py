@@ -184,6 +184,7 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
 
 def test_an_unknown_board_names_the_boards_there(tmp_path):
     uri = f"sqlite:///{tmp_path}/m.db"
+    Store(uri)  # a store exists (made by a recording command); the board does not
     result = CliRunner().invoke(app, ["leaderboard", "show", "policy/nope",
                                       "--tracking-uri", uri])
     assert result.exit_code == 2 and "has no entries" in result.output
