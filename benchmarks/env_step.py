@@ -76,7 +76,7 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
 
     rng = np.random.default_rng(seed)
     tasks = []
-    for i, r in enumerate(read_benchmark(shipped_path("medium-2k.bz2"), range(n_envs))):
+    for i, r in enumerate(read_benchmark(shipped_path("medium-2k.npz"), range(n_envs))):
         ref = compile_ruleset(r)
         n = len(compile_larm(ref.larm).states)
         tasks.append(XLandTask(f"medium-{i}", r, ref.larm, ref.labeling_source,

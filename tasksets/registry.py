@@ -23,6 +23,7 @@ import yaml
 from harness.envs.xland_rules import (
     Ruleset,
     RulesetError,
+    benchmark_arrays,
     describe_ruleset,
     read_benchmark,
 )
@@ -179,16 +180,75 @@ def load_taskset(name_or_path: str) -> TaskSet:
     return _load(os.path.abspath(path))
 
 
-@functools.lru_cache(maxsize=32)
-def _load(path: str) -> TaskSet:
+#: A task-set file's bounds: its size, and how many aliases (``*name``) it may use. PyYAML
+#: shares an alias's node, so a 541-byte "billion laughs" file is cheap to load but explodes
+#: (47 s, 3 GB) once walked; no real task set uses more than a few aliases.
+MAX_YAML_BYTES = 1 << 20
+MAX_YAML_ALIASES = 100
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader (no Python objects) that counts aliases and refuses past the bound."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            self.aliases = getattr(self, "aliases", 0) + 1
+            if self.aliases > MAX_YAML_ALIASES:
+                raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} aliases (*name): a task "
+                                     "set needs a few, an alias bomb needs thousands")
+        return super().compose_node(parent, index)
+
+
+def _read_yaml(path: str) -> Any:
     try:
-        with open(path) as f:
-            data = yaml.safe_load(f)
+        if os.path.getsize(path) > MAX_YAML_BYTES:
+            raise TaskSetError(f"{path}: {os.path.getsize(path):,} bytes; a task-set file has "
+                               f"at most {MAX_YAML_BYTES:,}")
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
+        return yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+    except IsADirectoryError:
+        raise TaskSetError(f"{path}: is a folder, not a task-set file") from None
+    except UnicodeDecodeError as e:
+        raise TaskSetError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise TaskSetError(f"{path}: cannot read ({e.strerror})") from None
+    except RecursionError:
+        raise TaskSetError(f"{path}: not a task set: nested too deeply") from None
     except yaml.YAMLError as e:
         raise TaskSetError(f"{path}: not valid YAML: {e}") from None
+
+
+#: key -> (accepted types, what the message says): the task-set schema, checked in one place
+#: for the file's top level and for every task.
+SCHEMA: dict[str, tuple[tuple[type, ...], str]] = {
+    "name": ((str,), "a name"), "description": ((str,), "text"),
+    "family": ((str,), "a family name"), "env": ((str,), "an env id"),
+    "benchmark": ((str,), "a file name or official:NAME"), "split": ((str,), "a split name"),
+    "id_prefix": ((str,), "text"), "tasks": ((list,), "a list of tasks"),
+    "ruleset_range": ((list,), "[start, stop] (two integers)"),
+    "id": ((str, int), "a name"), "mission": ((str,), "text"), "spec": ((dict,), "a mapping"),
+    "env_kwargs": ((dict,), "a mapping"), "larm": ((str,), "a file name"),
+    "labels": ((str,), "a file name"), "ruleset": ((int,), "an index into the benchmark"),
+}
+
+
+def _check_types(data: dict, where: str) -> None:
+    for key, value in data.items():
+        if key in SCHEMA and value is not None:
+            types, what = SCHEMA[key]
+            if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+                raise TaskSetError(f"{where}: {key!r} must be {what}, not "
+                                   f"{type(value).__name__} {str(value)[:40]!r}")
+
+
+@functools.lru_cache(maxsize=32)
+def _load(path: str) -> TaskSet:
+    data = _read_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get("tasks"), list):
         raise TaskSetError(f"{path}: expected a mapping with name, description and a list of "
                            "tasks")
+    _check_types(data, path)
     name = str(data.get("name") or os.path.basename(path)[:-5])
     base = os.path.dirname(path)
     entries = _expand(data, path)
@@ -208,7 +268,13 @@ def _expand(data: dict, path: str) -> list:
     """Tasks, plus ``ruleset_range: [start, stop]`` shorthand for large XLand sets."""
     entries = list(data["tasks"])
     if "ruleset_range" in data:
-        start, stop = data["ruleset_range"]
+        bounds = data["ruleset_range"]
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(
+                isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in bounds)
+                and bounds[1] - bounds[0] <= 1_000_000):
+            raise TaskSetError(f"{path}: 'ruleset_range' must be [start, stop], two "
+                               f"integers >= 0 at most 1,000,000 apart, not {bounds!r:.60}")
+        start, stop = bounds
         prefix = data.get("id_prefix", "xland")
         entries += [{"id": f"{prefix}-{i}", "ruleset": i, "split": data.get("split", "train")}
                     for i in range(int(start), int(stop))]
@@ -223,9 +289,17 @@ def _required(entry: dict, key: str, where: str) -> Any:
     return entry[key]
 
 
-def _file(base: str, rel: str, where: str, what: str) -> str:
+def _file(base: str, rel: str, where: str, what: str, key: str) -> str:
+    """A file a task set names, confined to the task set's own folder or to the harness's
+    registered task sets (whose reference files a custom set may reuse): resolved with its
+    symlinks, so neither ``../secret``, an absolute path nor a link can leave them."""
     path = os.path.join(base, rel)
-    if not os.path.exists(path):
+    real = os.path.realpath(path)
+    if not any(os.path.commonpath([real, root]) == root
+               for root in (os.path.realpath(base), os.path.realpath(HERE))):
+        raise TaskSetError(f"{where}: {key} {rel!r} is outside the task set's folder "
+                           f"({base}); a task set may only name files beside it")
+    if not os.path.isfile(real):
         raise TaskSetError(f"{where}: {what} file {rel!r} does not exist ({path})")
     return path
 
@@ -233,6 +307,7 @@ def _file(base: str, rel: str, where: str, what: str) -> str:
 def _task(entry: Any, data: dict, base: str, where: str, benchmarks: dict) -> Task:
     if not isinstance(entry, dict):
         raise TaskSetError(f"{where}: a task must be a mapping, got {type(entry).__name__}")
+    _check_types(entry, where)
     family = entry.get("family", data.get("family"))
     if family not in FAMILIES:
         raise TaskSetError(f"{where}: family {family!r} is not one of {', '.join(FAMILIES)}")
@@ -249,8 +324,9 @@ def _task(entry: Any, data: dict, base: str, where: str, benchmarks: dict) -> Ta
                     ruleset=ruleset, where=where)
     return Task(task_id, family, str(_required({"env": env}, "env", where)), split,
                 str(_required(entry, "mission", where)), dict(entry.get("spec") or {}),
-                env_kwargs, _file(base, _required(entry, "larm", where), where, "reference LARM"),
-                _file(base, _required(entry, "labels", where), where, "labeling"),
+                env_kwargs,
+                _file(base, _required(entry, "larm", where), where, "reference LARM", "larm"),
+                _file(base, _required(entry, "labels", where), where, "labeling", "labels"),
                 where=where)
 
 
@@ -263,26 +339,24 @@ def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -
         raise TaskSetError(f"{where}: missing 'benchmark' (a file here, or official:NAME)")
     path = _benchmark_path(str(bench), base, where)
     if path not in benchmarks:
-        try:
-            from xminigrid.benchmarks import load_benchmark_from_path
-            benchmarks[path] = load_benchmark_from_path(path)
-        except Exception as e:  # noqa: BLE001 - bz2, pickle or key errors in a foreign file
-            raise TaskSetError(f"{where}: {path} is not an xminigrid benchmark file "
-                               f"({type(e).__name__}: {e})") from None
+        try:  # .npz, or an upstream pickle read by an unpickler that builds arrays only
+            benchmarks[path] = benchmark_arrays(path)
+        except RulesetError as e:
+            raise TaskSetError(f"{where}: {e}") from None
     b = benchmarks[path]
-    n = len(b.goals)
+    n = len(b["goals"])
     if not 0 <= index < n:
         raise TaskSetError(f"{where}: ruleset {index} out of range ({path} has {n})")
     try:
-        return Ruleset.decode(np.asarray(b.goals[index]), np.asarray(b.rules[index]),
-                              np.asarray(b.init_tiles[index]), f"{where} ({path}[{index}])")
-    except RulesetError as e:
-        raise TaskSetError(str(e)) from None
+        return Ruleset.decode(b["goals"][index], b["rules"][index], b["init_tiles"][index],
+                              f"{where} ({path}[{index}])")
+    except (RulesetError, IndexError, ValueError) as e:
+        raise TaskSetError(f"{where}: {path}[{index}]: {e}") from None
 
 
 def _benchmark_path(bench: str, base: str, where: str) -> str:
     if not bench.startswith("official:"):
-        return _file(base, bench, where, "benchmark")
+        return _file(base, bench, where, "benchmark", "benchmark")
     name = bench[len("official:"):]
     if name not in OFFICIAL:
         raise TaskSetError(f"{where}: unknown official benchmark {name!r}; choose from "

@@ -4,10 +4,10 @@ description: >-
   tiles); held out: task C, whose goal relates a product of A to a product of B, and 23 more
   novel compositions. Every production step of a held-out task occurs in A or B; its goal is
   a goal kind of the training distribution applied to their products, never A's or B's goal.
-  Rulesets: tasksets/xland/zeroshot.bz2 (tasksets.xland_generator.generate_zeroshot, seed 103).
+  Rulesets: tasksets/xland/zeroshot.npz (tasksets.xland_generator.generate_zeroshot, seed 103).
 family: xland
 env: XLand-MiniGrid-R1-9x9
-benchmark: xland/zeroshot.bz2
+benchmark: xland/zeroshot.npz
 tasks:
   - {id: zeroshot-A, ruleset: 0, split: train}
   - {id: zeroshot-B, ruleset: 1, split: train}

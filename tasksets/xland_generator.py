@@ -190,15 +190,15 @@ def generate_zeroshot(seed: int = 0, n_heldout: int = 24) -> tuple[list[Ruleset]
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 #: The files shipped in tasksets/xland/: name -> (level, count, seed).
-SHIPPED = {"medium-2k.bz2": ("medium", 2048, 0), "trivial-256.bz2": ("trivial", 256, 1),
-           "small-256.bz2": ("small", 256, 2), "high-256.bz2": ("high", 256, 3)}
+SHIPPED = {"medium-2k.npz": ("medium", 2048, 0), "trivial-256.npz": ("trivial", 256, 1),
+           "small-256.npz": ("small", 256, 2), "high-256.npz": ("high", 256, 3)}
 
 
 def shipped_path(name: str) -> str:
     return os.path.join(HERE, "xland", name)
 
 
-ZEROSHOT = ("zeroshot.bz2", 103)  # file name, seed
+ZEROSHOT = ("zeroshot.npz", 103)  # file name, seed
 
 
 def main() -> None:

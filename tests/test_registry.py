@@ -5,6 +5,7 @@ import itertools
 import json
 import os
 
+import numpy as np
 import pytest
 
 from harness.envs.xland_rules import read_benchmark, write_benchmark
@@ -15,7 +16,7 @@ from tasksets import registry
 from tasksets.registry import SPLITS, TaskSetError, list_tasksets, load_taskset
 
 REFERENCE = os.path.join(registry.HERE, "reference")
-MEDIUM = os.path.join(registry.HERE, "xland", "medium-2k.bz2")
+MEDIUM = os.path.join(registry.HERE, "xland", "medium-2k.npz")
 PAPER_SETS = [n for n in list_tasksets() if n.endswith("-paper")]
 LOADABLE = [n for n in list_tasksets() if not n.endswith("-paper")]
 
@@ -121,8 +122,12 @@ def test_paper_set_without_the_official_file_says_how_to_get_it(name, tmp_path, 
 def test_paper_set_loads_from_the_official_file(tmp_path, monkeypatch, fresh_cache):
     from tasksets.xland_generator import generate_benchmark
 
-    path = tmp_path / "medium_1m_v3"
-    write_benchmark(generate_benchmark("medium", 861, 5), str(path))
+    from xminigrid.benchmarks import save_bz2_pickle
+
+    path = tmp_path / "medium_1m_v3"  # upstream's format: a bz2 pickle of the arrays
+    write_benchmark(generate_benchmark("medium", 861, 5), str(tmp_path / "ours.npz"))
+    with np.load(tmp_path / "ours.npz") as z:
+        save_bz2_pickle({k: z[k] for k in z.files}, str(path))
     monkeypatch.setenv("XLAND_MINIGRID_DATA", str(tmp_path))
     ts = load_taskset("xland-10-paper")
     indices = [212, 197, 260, 859, 594, 571, 602, 751, 660, 616]
@@ -187,7 +192,7 @@ def test_benchmark_that_is_not_a_benchmark(tmp_path):
     path = _write(tmp_path, _xland(0, junk))
     with pytest.raises(TaskSetError) as e:
         load_taskset(str(path))
-    assert "is not an xminigrid benchmark file" in str(e.value)
+    assert "not an xminigrid benchmark file" in str(e.value)
     assert str(path) in str(e.value) and "task t1" in str(e.value) and str(junk) in str(e.value)
 
 

@@ -4,6 +4,7 @@ against a one-env-at-a-time reference, and solved episodes of every task set."""
 from __future__ import annotations
 
 import bz2
+import os
 import pickle
 
 import jax
@@ -92,16 +93,34 @@ def test_generated_rulesets_follow_their_level(level):
             <= set(r.init_tiles)
 
 
-def test_benchmark_files_are_read_by_xminigrid_itself(tmp_path):
-    from xminigrid.benchmarks import load_benchmark_from_path
+def test_upstream_pickles_are_read_by_an_unpickler_that_builds_arrays_only(tmp_path):
+    from xminigrid.benchmarks import save_bz2_pickle
 
     rulesets = generate_benchmark("small", 5, 3)
-    write_benchmark(rulesets, str(tmp_path / "b.bz2"))
-    bench = load_benchmark_from_path(str(tmp_path / "b.bz2"))
-    assert bench.num_rulesets() == 5
-    r = bench.get_ruleset(2)
-    assert Ruleset.decode(np.asarray(r.goal), np.asarray(r.rules),
-                          np.asarray(r.init_tiles)) == rulesets[2]
+    write_benchmark(rulesets, str(tmp_path / "b.npz"))  # ours: .npz, no pickle inside
+    with np.load(tmp_path / "b.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for protocol in (2, 4, -1):  # upstream saves with xminigrid's save_bz2_pickle
+        save_bz2_pickle(arrays, str(tmp_path / f"up{protocol}.bz2"), protocol=protocol)
+        assert read_benchmark(str(tmp_path / f"up{protocol}.bz2")) == rulesets
+    assert read_benchmark(str(tmp_path / "b.npz")) == rulesets
+
+
+def test_a_benchmark_pickle_that_would_run_code_is_refused_before_it_runs(tmp_path):
+    marker = tmp_path / "pwned"
+
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    evil = tmp_path / "evil.bz2"
+    with bz2.open(evil, "wb") as f:
+        pickle.dump({"goals": Exploit()}, f)
+    with pytest.raises(RulesetError, match="names posix.system.*only build numpy arrays"):
+        read_benchmark(str(evil))
+    assert not marker.exists()
+    with pytest.raises(RulesetError, match="write_benchmark|\\.npz"):
+        write_benchmark(generate_benchmark("small", 2, 3), str(tmp_path / "x.bz2"))
 
 
 def test_broken_benchmark_files_are_named(tmp_path):
@@ -118,7 +137,7 @@ def test_broken_benchmark_files_are_named(tmp_path):
     with pytest.raises(RulesetError, match="bad.bz2, ruleset 0.*goal encoding"):
         read_benchmark(str(bad))
     with pytest.raises(RulesetError, match="out of range"):
-        read_benchmark(shipped_path("trivial-256.bz2"), [256])
+        read_benchmark(shipped_path("trivial-256.npz"), [256])
 
 
 def test_description_names_goal_every_rule_and_object_with_spelled_out_directions():
@@ -137,7 +156,7 @@ def test_description_names_goal_every_rule_and_object_with_spelled_out_direction
 # ---------------------------------------------------------------- reference compiler
 
 def test_reference_larms_of_a_thousand_tasks_verify_clean_and_trace():
-    rulesets = read_benchmark(shipped_path("medium-2k.bz2"), range(1000))
+    rulesets = read_benchmark(shipped_path("medium-2k.npz"), range(1000))
     for i, r in enumerate(rulesets):
         ref = compile_ruleset(r)
         lab = load_labeling(ref.labeling_source, ref.larm.events, XLAND)

@@ -235,10 +235,18 @@ def describe_ruleset(ruleset: Ruleset) -> str:
 
 # ---------------------------------------------------------------- benchmark files
 
+#: The arrays a benchmark file holds (xminigrid's names).
+BENCHMARK_KEYS = ("goals", "rules", "init_tiles", "num_rules")
+#: The most a pickled benchmark may decompress to (upstream's medium-3m is about 260 MB).
+MAX_PICKLE_BYTES = 1 << 30
+
+
 def write_benchmark(rulesets: Sequence[Ruleset], path: str) -> None:
-    """A bz2 pickle that ``xminigrid.load_benchmark_from_path`` reads."""
+    """A ``.npz`` of xminigrid's four arrays: a format that cannot run code when read."""
     if not rulesets:
         raise RulesetError(f"{path}: no rulesets to write")
+    if not path.endswith(".npz"):
+        raise RulesetError(f"{path}: benchmark files are written as .npz")
     n_rules = max(1, max(len(r.rules) for r in rulesets))
     n_tiles = max(len(r.init_tiles) for r in rulesets)
     enc = [r.encode(n_rules, n_tiles) for r in rulesets]
@@ -247,23 +255,59 @@ def write_benchmark(rulesets: Sequence[Ruleset], path: str) -> None:
             "init_tiles": np.stack([e["init_tiles"] for e in enc]),
             "num_rules": np.array([e["num_rules"] for e in enc], np.int64)}
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with bz2.open(path, "wb") as f:
-        pickle.dump(data, f, protocol=4)
+    np.savez_compressed(path, **data)
+
+
+class _ArraysOnly(pickle.Unpickler):
+    """An unpickler that builds numpy arrays and nothing else: upstream's benchmark files are
+    bz2 pickles of a dict of arrays, and a pickle that names any other callable (os.system,
+    ...) is refused before anything runs."""
+
+    ALLOWED = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray",
+                                                          "_reconstruct"),
+               ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.numeric", "_frombuffer"),
+               ("numpy._core.numeric", "_frombuffer"),
+               ("_codecs", "encode")}  # protocol 2's bytes (latin-1 text back to bytes)
+
+    def find_class(self, module: str, name: str):
+        if (module, name) not in self.ALLOWED:
+            raise pickle.UnpicklingError(f"it names {module}.{name}, and a benchmark pickle "
+                                         "may only build numpy arrays (a pickle can run code)")
+        return super().find_class(module, name)
+
+
+def benchmark_arrays(path: str) -> dict[str, np.ndarray]:
+    """xminigrid's four arrays from a benchmark file: ``.npz`` (read with allow_pickle=False)
+    or an upstream bz2 pickle (through :class:`_ArraysOnly`, at most ``MAX_PICKLE_BYTES``)."""
+    if not os.path.isfile(path):
+        raise RulesetError(f"{path}: no such benchmark file")
+    try:
+        if path.endswith(".npz"):
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        else:
+            with bz2.open(path, "rb") as f:
+                raw = f.read(MAX_PICKLE_BYTES + 1)
+            if len(raw) > MAX_PICKLE_BYTES:
+                raise ValueError(f"it decompresses to more than {MAX_PICKLE_BYTES:,} bytes")
+            import io
+
+            data = _ArraysOnly(io.BytesIO(raw)).load()
+        if not isinstance(data, dict) or not set(BENCHMARK_KEYS) <= set(data):
+            raise ValueError(f"expected the arrays {', '.join(BENCHMARK_KEYS)}")
+        arrays = {k: np.asarray(data[k]) for k in BENCHMARK_KEYS}
+        if any(a.dtype.kind not in "iubf" for a in arrays.values()):
+            raise ValueError("expected numeric arrays")
+    except Exception as e:  # noqa: BLE001 - any corruption: zip, bz2, pickle, keys, dtypes
+        raise RulesetError(f"{path}: not an xminigrid benchmark file ({type(e).__name__}: "
+                           f"{e})") from None
+    return arrays
 
 
 def read_benchmark(path: str, indices: Iterable[int] | None = None) -> list[Ruleset]:
-    """Rulesets of a benchmark file (ours or upstream's), through xminigrid's own loader."""
-    from xminigrid.benchmarks import load_benchmark_from_path
-
-    if not os.path.exists(path):
-        raise RulesetError(f"{path}: no such benchmark file")
-    try:
-        bench = load_benchmark_from_path(path)
-        goals, rules, tiles = (np.asarray(bench.goals), np.asarray(bench.rules),
-                               np.asarray(bench.init_tiles))
-    except Exception as e:  # noqa: BLE001 - any corruption: bz2, pickle, missing keys
-        raise RulesetError(f"{path}: not an xminigrid benchmark file ({type(e).__name__}: "
-                           f"{e})") from None
+    """Rulesets of a benchmark file (ours or upstream's); see :func:`benchmark_arrays`."""
+    arrays = benchmark_arrays(path)
+    goals, rules, tiles = arrays["goals"], arrays["rules"], arrays["init_tiles"]
     if goals.ndim != 2 or rules.ndim != 3 or tiles.ndim != 3 or \
             not len(goals) == len(rules) == len(tiles):
         raise RulesetError(f"{path}: benchmark arrays have shapes goals {goals.shape}, rules "
