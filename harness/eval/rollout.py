@@ -196,6 +196,20 @@ def _xland_episodes(pol, env, results: list[TaskResult], seed: int,
     env.close()
 
 
+def _drain(pending) -> None:
+    """Cancel the other tasks and collect what they ended with, so that Ray prints no
+    "Unhandled error" for them after the one error the caller reports."""
+    import ray
+
+    for ref in pending:
+        ray.cancel(ref, force=True)
+    for ref in pending:
+        try:
+            ray.get(ref, timeout=30)
+        except Exception:  # noqa: BLE001 - cancelled or failed alike: nothing to report
+            pass
+
+
 def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
@@ -209,7 +223,7 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
 
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.rl.envs import TableEmbedder
-    from harness.rl.policy import read_spec
+    from harness.rl.policy import PolicyError, read_spec, read_weights
     from harness.rl.train import TrainError, task_larms
     from tasksets.registry import TaskSetError, load_taskset
 
@@ -239,6 +253,10 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
                         + (f" among {', '.join(tasks)}" if tasks else ""))
     table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
                              embedder or SentenceTransformerEmbedder(spec.embedder))
+    try:  # the driver checks the weights once (size, pickles, non-finite values), so a bad
+        read_weights(policy_dir)  # submission fails here and not in every Ray task
+    except PolicyError as e:
+        raise EvalError(str(e)) from None
     policy = _policy_bytes(policy_dir)
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
@@ -262,7 +280,8 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
             try:
                 done += ray.get(ready[0])
             except ray.exceptions.RayTaskError as e:
-                what, seed = pending[ready[0]]
+                what, seed = pending.pop(ready[0])
+                _drain(pending)
                 raise EvalError(f"task {what}, seed {seed}: {e.cause}") from None
             del pending[ready[0]]
             bar.advance(job)

@@ -68,7 +68,7 @@ class PolicySpec:
         from harness.larm.embeddings import DEFAULT_MODEL
 
         from .encoders import FUSIONS
-        from .presets import presets_of
+        from .presets import PresetError, preset, presets_of
         from .train import ALGOS
 
         if not isinstance(data, dict):
@@ -95,7 +95,12 @@ class PolicySpec:
         if data.get("preset") is not None and data["preset"] not in allowed:
             raise PolicyError(f"{where}: preset = {data['preset']!r}: expected one of "
                               f"{', '.join(allowed)} for algo {data['algo']}")
-        return cls(**{k: v for k, v in data.items() if k != "format"})
+        spec = cls(**{k: v for k, v in data.items() if k != "format"})
+        try:  # unknown, mistyped or out-of-bounds hyperparameters (atoms: 10**9) fail here,
+            preset(spec.preset_name, spec.overrides)  # before any module is built
+        except PresetError as e:
+            raise PolicyError(f"{where}: overrides: {e}") from None
+        return spec
 
 
 def _rllib_spec(spec: PolicySpec, observation_space, action_space):
@@ -160,11 +165,27 @@ def weights_file(folder: str) -> str:
                       "checkpoints are not accepted, since loading them runs pickled code")
 
 
+#: The largest weights file read (the harness's policies are a few MB).
+MAX_WEIGHTS_BYTES = 256 << 20
+
+
 def read_weights(folder: str) -> dict[str, Any]:
-    """The state dict, read without executing anything the file contains."""
+    """The state dict, read without executing anything the file contains; every floating
+    tensor finite."""
+    path = weights_file(folder)
+    if os.path.getsize(path) > MAX_WEIGHTS_BYTES:
+        raise PolicyError(f"{path}: {os.path.getsize(path):,} bytes; policy weights have at "
+                          f"most {MAX_WEIGHTS_BYTES:,}")
+    state = _read_state(path)
+    bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
+    if bad:
+        raise PolicyError(f"{folder}: non-finite weights in {bad[:3]}")
+    return state
+
+
+def _read_state(path: str) -> dict[str, Any]:
     import torch
 
-    path = weights_file(folder)
     if path.endswith(".safetensors"):
         from safetensors import SafetensorError
         from safetensors.torch import load_file
@@ -228,8 +249,6 @@ def load_policy(folder: str, observation_space, action_space,
                 greedy: bool | None = None) -> Policy:
     """Build the module from ``folder``'s spec for these spaces and load its weights; a
     mismatch (another task family, another architecture) is an error naming the tensors."""
-    import torch
-
     spec = read_spec(folder)
     state = read_weights(folder)
     try:
@@ -244,9 +263,6 @@ def load_policy(folder: str, observation_space, action_space,
         raise PolicyError(f"{folder}: the weights do not fit a {spec.algo} module for this "
                           f"task set: missing {missing[:3]}, unexpected {extra[:3]}, shapes "
                           f"differ for {sorted(shapes)[:3]}")
-    bad = [k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()]
-    if bad:
-        raise PolicyError(f"{folder}: non-finite weights in {bad[:3]}")
     module.load_state_dict(state)
     return Policy(spec, module, greedy)
 

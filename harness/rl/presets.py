@@ -69,6 +69,13 @@ UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"],
                        "intrinsic_reward RND"]}
 
 
+#: Bounds of the sizes a spec may ask for (a submission's policy.json is untrusted: 10**9
+#: atoms would build a module of tens of GB before any weight is checked).
+BOUNDS: dict[str, tuple[float, float]] = {
+    "atoms": (1, 1001), "num_envs": (1, 1 << 16), "rollout_steps": (1, 1 << 16),
+    "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000), "batch_size": (1, 1 << 16),
+    "buffer_size": (1, 1 << 27), "n_step": (1, 1000), "torch_threads": (0, 512),
+}
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
@@ -110,6 +117,10 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
             except (TypeError, ValueError):
                 raise PresetError(f"preset {name}: {key} must be a number "
                                   f"({kind.__name__}), not {value!r}") from None
+        if key in BOUNDS and not BOUNDS[key][0] <= value <= BOUNDS[key][1]:
+            low, high = BOUNDS[key]
+            raise PresetError(f"preset {name}: {key} = {value!r} is out of bounds "
+                              f"[{low:g}, {high:g}]")
         out[key] = value
     return out
 
