@@ -15,18 +15,12 @@ from typer.testing import CliRunner
 from harness.cli import app
 from harness.generation import checks
 from harness.generation.artifacts import read_artifact, task_dir
-from harness.larm.text import LARMParseError, parse_larm, write_larm
-from tasksets.registry import load_taskset
+from test_generation import GOOD_INSTRUCTIONS, GOOD_LF, GOOD_RM, RM_TEXT, STATES, TASK
+
+from harness.larm.text import LARMParseError, parse_larm
 
 #: Diagnostic codes only this file triggers (test_verifier checks every code has a trigger).
 CODES_EXERCISED = {"answer-not-text", "internal-error"}
-TASK = load_taskset("minigrid-doorkey").tasks[0]
-REF = TASK.reference()
-RM_TEXT = write_larm(REF.larm.with_instructions({}))
-GOOD_RM = f"```plaintext\n{RM_TEXT}```"
-GOOD_LF = f"```python\n{REF.labeling_source}```"
-STATES = list(REF.larm.referenced_states)
-GOOD_INSTRUCTIONS = "\n".join(f"{s}: instruction for {s}" for s in STATES)
 OK = "NO CHANGES NEEDED"
 SURROGATE = "\ud800"
 
@@ -87,7 +81,7 @@ def test_a_reward_past_decimal_range_is_a_parse_error_and_no_larm_says_why(tmp_p
 
 def test_a_state_named_like_a_section_is_written_as_json(tmp_path):
     rm = GOOD_RM.replace(STATES[-1], "FINAL_STATES")
-    assert parse_larm(rm.strip("`").removeprefix("plaintext\n")).states[-1] == "FINAL_STATES"
+    assert checks.extract_rm(rm)[0].states[-1] == "FINAL_STATES"
     instructions = GOOD_INSTRUCTIONS.replace(STATES[-1], "FINAL_STATES")
     answers = [rm, rm, GOOD_LF, OK, instructions]
     res, folder = generate(tmp_path, answers, "--workers", "0")
