@@ -52,11 +52,13 @@ def test_ppo_on_xland_takes_xland_minigrids_settings_and_the_lean_step():
                                                                         [1_000_000, 0.0]]
     assert cfg.lean_step and cfg.torch_threads == 2
     assert set(PRESETS["ppo-xland"]) == set(PRESETS["ppo"])  # one override vocabulary
-    # upstream's ActorCriticRNN shares its encoder; RLlib's PPO default builds two
-    assert cfg.model_config["vf_share_layers"] is True
-    assert rllib_config("ppo").model_config["vf_share_layers"] is False
-    assert rllib_config("ppo-xland", overrides={"share_encoder": "false"}
-                        ).model_config["vf_share_layers"] is False
+    # two encoders by default (they learned faster per step); one shared, as upstream's
+    # ActorCriticRNN, on request, with an optional hidden layer per head
+    assert cfg.model_config["vf_share_layers"] is False
+    assert cfg.model_config["head_fcnet_hiddens"] == []
+    shared = rllib_config("ppo-xland", overrides={"share_encoder": "true", "head_hidden": 256})
+    assert shared.model_config["vf_share_layers"] is True
+    assert shared.model_config["head_fcnet_hiddens"] == [256]
 
 
 def test_sac_preset():

@@ -41,21 +41,24 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 1, "share_encoder": False,
+        "torch_threads": 1, "share_encoder": False, "head_hidden": 0,
     },
     # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
     # 8,192 envs x 16 steps, 1 epoch, 16 minibatches, lr 1e-3 annealed, clip 0.2, entropy
     # 0.01, value coefficient 0.5, grad norm 0.5). One change for a CPU: 1,024 envs, not 8,192.
     # torch_threads: torch's threads in the training step (sampling's forward passes and the
     # updates; the JAX env step between them has its own pool). share_encoder: actor and
-    # critic read one encoder, as upstream's ActorCriticRNN does (RLlib's PPO default builds
-    # two, which doubles every update's cost; benchmarks/train_throughput.py --part ppo).
+    # critic read one encoder, as upstream's ActorCriticRNN does; it halves every update's
+    # cost (17-19k env steps/s against 11.4k), but learned xland-10 more slowly per env step
+    # (evaluated IQM 0.07 against 0.15 at 4M steps, 2 epochs, seed 0; with head_hidden 256
+    # also 0.07), so the default keeps RLlib's two encoders. head_hidden: units of one tanh
+    # layer in each of the policy and value heads (0: linear heads; upstream has 256).
     "ppo-xland": {
         "total_timesteps": 10_000_000, "num_envs": 1024, "rollout_steps": 16,
         "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 2, "share_encoder": True,
+        "torch_threads": 2, "share_encoder": False, "head_hidden": 0,
     },
     "sac": {  # Table: SAC hyperparameters, Meta-World
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
@@ -75,6 +78,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "atoms": (1, 1001), "num_envs": (1, 1 << 16), "rollout_steps": (1, 1 << 16),
     "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000), "batch_size": (1, 1 << 16),
     "buffer_size": (1, 1 << 27), "n_step": (1, 1000), "torch_threads": (0, 512),
+    "head_hidden": (0, 4096),
 }
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
@@ -164,7 +168,10 @@ def rllib_config(name: str, total_timesteps: int | None = None,
         return (LeanPPOConfig().lean(torch_threads=p["torch_threads"])
                 .env_runners(num_envs_per_env_runner=p["num_envs"],
                              rollout_fragment_length=p["rollout_steps"])
-                .rl_module(model_config={"vf_share_layers": bool(p["share_encoder"])})
+                .rl_module(model_config={
+                    "vf_share_layers": bool(p["share_encoder"]),
+                    "head_fcnet_hiddens": [p["head_hidden"]] if p["head_hidden"] else [],
+                    "head_fcnet_activation": "tanh"})
                 .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],
                           clip_param=p["clip_coef"], entropy_coeff=p["ent_coef"],
                           vf_loss_coeff=p["vf_coef"], grad_clip=p["max_grad_norm"],
