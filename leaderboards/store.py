@@ -112,14 +112,15 @@ def check_store(uri: str, read_only: bool) -> None:
         except (OSError, ValueError) as e:
             raise fail(f"no tracking server answers there ({e})") from None
         return
-    if not uri.startswith("sqlite:///"):
-        path = uri[len("file://"):] if uri.startswith("file://") else uri
-        if "://" not in uri or uri.startswith("file://"):  # a local file store (a folder)
-            if os.path.exists(path) and not os.path.isdir(path):
-                raise fail("a file store must be a folder")
-            if read_only and not os.path.isdir(path):
-                raise fail("no store there (nothing was recorded yet)")
+    if uri.startswith("file://") or "://" not in uri:  # MLflow's file store: a folder
+        path = uri.removeprefix("file://")
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise fail("a file store must be a folder")
+        if read_only and not os.path.isdir(path):
+            raise fail("no store there (nothing was recorded yet)")
         return
+    if not uri.startswith("sqlite:///"):
+        return  # another scheme: MLflow's own message (tested: bogus://)
     path = uri[len("sqlite:///"):]  # relative, or absolute with a fourth slash
     if os.path.isdir(path):
         raise fail("is a folder, not an sqlite file")
