@@ -18,7 +18,9 @@ stepped in the compiled vector env, R_RM paid, z_u shown) against the same run w
 (the bare XLand env, z_u a constant zero, no labeling), and against the single-file JAX PPO of
 ``benchmarks/ppo_anchor.py`` on the same tasks, LARMs, network shape and batch. Keys:
 ``xland_ppo_steps_per_s``, ``xland_ppo_anchor_steps_per_s``, ``xland_ppo_vs_anchor`` (median of
-per-repeat ratios) and ``ppo_larm_ratio``. Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
+per-repeat ratios) and ``ppo_larm_ratio``; ``xland_ppo_shared_steps_per_s`` and
+``xland_ppo_shared_vs_anchor`` for ``--hp share_encoder=true``, the anchor's own network shape
+(one encoder for actor and critic; the preset keeps RLlib's two). Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
 the anchor, LARM ratio >= 0.9.
 
 Every ratio is the median of ``--repeats`` interleaved pairs (default 5), with its spread
@@ -213,15 +215,18 @@ def main() -> None:
             out[f"{name}_ratio"] = statistics.median(h / b for h, b in pairs)
             out[f"{name}_ratio_spread"] = spread(h / b for h, b in pairs)
     if args.part in ("ppo", "all"):
-        larm_ratios, anchor_ratios = [], []
+        larm_ratios, anchor_ratios, shared_ratios = [], [], []
         for r in range(args.repeats):  # bare, full and the anchor back to back per repeat
             bare = ppo_xland(False, args.ppo_steps)
             full = ppo_xland(True, args.ppo_steps)
             anchor = ppo_anchor(args.ppo_steps)
+            shared = ppo_xland(True, args.ppo_steps, share_encoder=True)  # the anchor's network
             larm_ratios.append(full / bare)
             anchor_ratios.append(full / anchor)
+            shared_ratios.append(shared / anchor)
             print(f"repeat {r} PPO xland-10: with LARM {full:.0f} steps/s, without {bare:.0f}, "
-                  f"JAX anchor {anchor:.0f}", flush=True)
+                  f"one shared encoder {shared:.0f}, JAX anchor {anchor:.0f}", flush=True)
+            out.setdefault("ppo_shared_encoder_steps_per_s", []).append(shared)
             out.setdefault("ppo_with_larm_steps_per_s", []).append(full)
             out.setdefault("ppo_without_larm_steps_per_s", []).append(bare)
             out.setdefault("ppo_anchor_steps_per_s", []).append(anchor)
@@ -229,6 +234,9 @@ def main() -> None:
         out["xland_ppo_anchor_steps_per_s"] = statistics.median(out["ppo_anchor_steps_per_s"])
         out["xland_ppo_vs_anchor"] = statistics.median(anchor_ratios)
         out["xland_ppo_vs_anchor_spread"] = spread(anchor_ratios)
+        out["xland_ppo_shared_steps_per_s"] = statistics.median(
+            out["ppo_shared_encoder_steps_per_s"])
+        out["xland_ppo_shared_vs_anchor"] = statistics.median(shared_ratios)
         out["ppo_larm_ratio"] = statistics.median(larm_ratios)
         out["ppo_larm_ratio_spread"] = spread(larm_ratios)
     print(json.dumps(out))
