@@ -234,12 +234,16 @@ SCHEMA: dict[str, tuple[tuple[type, ...], str]] = {
 
 
 def _check_types(data: dict, where: str) -> None:
+    """Every key of one mapping against SCHEMA; all its problems in one message."""
+    problems = []
     for key, value in data.items():
         if key in SCHEMA and value is not None:
             types, what = SCHEMA[key]
             if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
-                raise TaskSetError(f"{where}: {key!r} must be {what}, not "
-                                   f"{type(value).__name__} {str(value)[:40]!r}")
+                problems.append(f"{key!r} must be {what}, not {type(value).__name__} "
+                                f"{str(value)[:40]!r}")
+    if problems:
+        raise TaskSetError(f"{where}: " + "; ".join(problems))
 
 
 @functools.lru_cache(maxsize=32)

@@ -100,6 +100,11 @@ def test_wrong_types_name_the_key(tmp_path, change, message):
     refused(doorkey_set(tmp_path, **change), message, "task t1")
 
 
+def test_every_wrong_type_of_a_task_is_in_its_one_message(tmp_path):
+    refused(doorkey_set(tmp_path, spec=["a"], env_kwargs=5, labels=7),
+            "'spec' must be a mapping", "'env_kwargs' must be a mapping", "'labels' must be")
+
+
 @pytest.mark.parametrize("bounds", [[5], "0-10", [3, "x"], [-1, 4], [0, 10**9], True])
 def test_a_malformed_ruleset_range(tmp_path, bounds):
     path = tmp_path / "range.yaml"
