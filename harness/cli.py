@@ -37,8 +37,9 @@ class Unusable(Exception):
 def _read_text(path: Path, what: str, limit: int | None = None) -> str:
     """A UTF-8 file's text; ``limit`` (characters) is checked on the size before reading."""
     try:
-        if limit is not None and path.is_file() and path.stat().st_size > 4 * limit:
-            raise Unusable(f"{path}: {path.stat().st_size:,} bytes; a {what} file has at most "
+        size = path.stat().st_size if limit is not None and path.is_file() else 0
+        if size and size > 4 * limit:  # UTF-8 takes at most 4 bytes a character
+            raise Unusable(f"{path}: {size:,} bytes; a {what} file has at most "
                            f"{limit:,} characters")
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:

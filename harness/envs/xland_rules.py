@@ -12,6 +12,7 @@ Note the paper's goal table swaps the ids of AgentOnPosition (6 in code) and Til
 from __future__ import annotations
 
 import bz2
+import io
 import os
 import pickle
 from dataclasses import dataclass
@@ -290,8 +291,6 @@ def benchmark_arrays(path: str) -> dict[str, np.ndarray]:
                 raw = f.read(MAX_PICKLE_BYTES + 1)
             if len(raw) > MAX_PICKLE_BYTES:
                 raise ValueError(f"it decompresses to more than {MAX_PICKLE_BYTES:,} bytes")
-            import io
-
             data = _ArraysOnly(io.BytesIO(raw)).load()
         if not isinstance(data, dict) or not set(BENCHMARK_KEYS) <= set(data):
             raise ValueError(f"expected the arrays {', '.join(BENCHMARK_KEYS)}")

@@ -13,8 +13,9 @@ would construct an object.
      "fusion": "concat", "overrides": {"lr": 0.0003}, "embedder": "all-MiniLM-L6-v2",
      "taskset": "xland-10", "larms": "reference", "seed": 0, "steps": 100000}
 
-``preset`` names the hyperparameter preset the module was built from (``ppo-xland`` shares
-one encoder between actor and critic, ``ppo`` does not); absent, it is the algo's own.
+``preset`` names the hyperparameter preset the module was built from (``ppo`` or
+``ppo-xland``: with the overrides it fixes the module's shape, e.g. ``share_encoder``);
+absent, it is the algo's own.
 """
 
 from __future__ import annotations
