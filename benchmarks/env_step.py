@@ -70,7 +70,7 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
 
     from harness.envs.xland import XLandTask, XLandVectorEnv
     from harness.envs.xland_rules import read_benchmark
-    from harness.generation.reference import compile_ruleset
+    from harness.envs.xland_reference import compile_ruleset
     from harness.larm.runtime import compile_larm
     from tasksets.xland_generator import shipped_path
 

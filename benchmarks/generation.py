@@ -106,17 +106,15 @@ def main() -> None:
 
 
 def _probe_costs(task) -> tuple[float, float]:
-    from harness.envs.samples import task_samples
-    from harness.generation.checks import POLICIES
     from harness.larm import labeling
 
     ref = task.reference()
-    samples = task_samples(task, 16)
+    samples = task.samples(16)
     labeling._close_spares()  # the first probe starts from nothing
     times = []
     for _ in range(2):
         t0 = time.perf_counter()
-        labeling.load_labeling(ref.labeling_source, ref.larm.events, POLICIES[task.family],
+        labeling.load_labeling(ref.labeling_source, ref.larm.events, task.kind.policy,
                                samples=samples)
         times.append(round(time.perf_counter() - t0, 3))
         time.sleep(5)  # the model's turn: the spare child imports meanwhile

@@ -16,20 +16,25 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Sequence
+
+from rich.markup import escape
 
 from harness.envs.product import MODES
+from harness.errors import HarnessError
 
 
 @dataclass(frozen=True)
 class Budget:
-    steps: dict[str, int]  # env steps per family
+    """What a budget fixes for every family; its env steps and algorithm per family are the
+    family's (``Family.budget_steps``, ``Family.budget_algo``)."""
+
     variants: tuple[str, ...]
     seeds: tuple[int, ...]
     eval_seeds: tuple[int, ...]
     episodes: int
-    algo: dict[str, str]  # per family
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
 
@@ -41,22 +46,17 @@ _FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
             "ppo-xland": {"update_epochs": 2}}
 BUDGETS = {
     # A few thousand steps: checks that every stage runs and joins up (CI's end-to-end run).
-    "smoke": Budget({"xland": 4096, "minigrid": 2048, "metaworld": 600}, ("full",), (0,), (0,),
-                    4, {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"},
+    "smoke": Budget(("full",), (0,), (0,), 4,
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
                      "ppo-xland": {"num_envs": 64}}, (8, 1)),
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
-    "small": Budget({"xland": 2_300_000, "minigrid": 60_000, "metaworld": 5_000},
-                    ("full", "baseline"), (0,), (0, 1, 2), 16,
-                    {"xland": "ppo", "minigrid": "ppo", "metaworld": "sac"}, _FAST_HP),
+    "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
-    "paper": Budget({"xland": 5_000_000, "minigrid": 10_000_000, "metaworld": 1_000_000},
-                    MODES, (0, 1, 2), (0, 1, 2, 3, 4), 32,
-                    {"xland": "rainbow", "minigrid": "dqn", "metaworld": "sac"}, {}, (64, 4)),
+    "paper": Budget(MODES, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4)),
 }
 
 
-class PipelineError(ValueError):
+class PipelineError(HarnessError, ValueError):
     pass
 
 
@@ -78,169 +78,323 @@ def _merge(evals: list) -> Any:
                       results)
 
 
+@dataclass
+class Generated:
+    """Stages 1-2: the FM's artifacts for the task set, and which of them verified."""
+
+    folder: str  # harness generate's --out
+    info: Any  # harness.eval.correctness.FMInfo
+    statuses: dict[str, str]
+
+    @property
+    def verified(self) -> list[str]:
+        return [t for t, s in self.statuses.items() if s == "verified"]
+
+
+@dataclass
+class Correctness:
+    """Stage 3: execution verdicts per FM, the judge's agreement, and the board entries."""
+
+    taskset: Any
+    verdicts: dict[str, list]
+    infos: dict[str, Any]
+    agreement: dict[str, dict | None]
+    recorded: dict[str, Any]  # fm -> leaderboards.store.Recorded (when recorded)
+
+    def rates(self, fm: str) -> dict[str, dict[str, float]]:
+        from harness.eval.correctness import rates
+
+        return rates(self.verdicts[fm])
+
+
+@dataclass
+class SplitResult:
+    """One split's evaluation of a variant, as the summary shows it."""
+
+    success: dict[str, float]  # the board entry's IQM and 95% interval: point, low, high
+    return_env: float
+    return_rm: float
+    progress: dict[str, float]  # task -> mean share of its LARM's states reached
+
+
+@dataclass
+class VariantResult:
+    """Stages 4-6 for one variant: trained, evaluated, recorded."""
+
+    entry: str
+    run_id: str
+    train_seconds: float
+    splits: dict[str, SplitResult]
+    train_return_rm: tuple[float | None, float | None]  # first and last tenth of the curve
+    train_success: tuple[float | None, float | None]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"entry": self.entry, "run_id": self.run_id, "train_seconds": self.train_seconds,
+                **{split: asdict(r) for split, r in self.splits.items()},
+                **{name: {"first_tenth": first, "last_tenth": last} for name, (first, last) in
+                   (("train_return_rm", self.train_return_rm),
+                    ("train_success", self.train_success))}}
+
+
+@dataclass
+class RunResult:
+    """What ``harness run`` did; :meth:`to_json` is ``summary.json``."""
+
+    taskset: str
+    fm: str
+    budget: str
+    algo: str
+    out: str
+    tracking_uri: str
+    verified: str  # "k/n"
+    correctness: dict[str, float]  # check -> share of tasks passing it
+    boards: list[str]
+    variants: dict[str, VariantResult] = field(default_factory=dict)
+    plots: list[str] = field(default_factory=list)
+    stopped: str | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in ("taskset", "fm", "budget", "algo", "out",
+                                               "tracking_uri", "verified", "correctness",
+                                               "boards")}
+        out.update(variants={v: r.to_json() for v, r in self.variants.items()},
+                   plots=self.plots)
+        if self.stopped:
+            out["stopped"] = self.stopped
+        out["seconds"] = self.seconds
+        return out
+
+
+def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=None
+                   ) -> Generated:
+    from harness.eval.correctness import fm_info
+    from harness.generation.artifacts import ArtifactError, read_artifact
+    from harness.generation.runner import generate
+
+    generate(ts, [fm], out, models=list(models), progress=True)
+    statuses = {}
+    for t in ts.tasks:
+        try:
+            statuses[t.id] = read_artifact(out, fm, t.id).status
+        except ArtifactError as e:
+            if console is not None:
+                console.print(f"[red]{escape(str(e))}[/]", highlight=False)
+    return Generated(out, fm_info(out, fm, [t.id for t in ts.tasks]), statuses)
+
+
+def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str] = (),
+                      samples: int = 48, solved: int = 3, judge: str | None = None,
+                      models: Sequence[str] = (), store=None, rename: bool = False
+                      ) -> Correctness:
+    """Verdicts of every FM's artifacts against the reference LARMs, the judge's agreement
+    with them (``judge``: a registered FM of another family), and, with a ``store``, one
+    ``larm-correctness/<taskset>`` entry per FM."""
+    from harness.eval.correctness import assess, fm_info
+    from harness.eval.judge import judge_fms
+    from leaderboards.records import record_correctness
+
+    verdicts = assess(ts, fms, artifacts_out, tasks, samples, solved)
+    agreement: dict[str, dict | None] = {name: None for name in fms}
+    if judge:
+        agreement.update(judge_fms(ts, fms, artifacts_out, verdicts, judge, models))
+    infos = {name: fm_info(artifacts_out, name, [v.task_id for v in verdicts[name]])
+             for name in fms}
+    recorded = {}
+    if store is not None:
+        for name in fms:
+            recorded[name] = record_correctness(store, ts, name, infos[name].family,
+                                                infos[name].params_b, verdicts[name],
+                                                agreement[name], judge or "", rename=rename)
+    return Correctness(ts, verdicts, infos, agreement, recorded)
+
+
+def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
+                hp: dict, out: str, tasks: Sequence[str], uri: str) -> list[dict]:
+    """One run per training seed of the budget; a finished run is resumed, not redone."""
+    from harness.rl.train import TrainConfig, train
+
+    runs = []
+    for seed in budget.seeds:
+        cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
+                          steps=steps, seed=seed, out=os.path.join(out, "train"),
+                          tasks=list(tasks), overrides=hp, tracking_uri=uri,
+                          checkpoint_every=50)
+        cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
+        runs.append(train(cfg))
+    return runs
+
+
+def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
+                   splits: dict[str, list[str]]) -> dict[str, Any]:
+    """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed)."""
+    from harness.eval.rollout import evaluate
+
+    return {split: _merge([evaluate(r["policy"], taskset, split, larms, budget.eval_seeds,
+                                    budget.episodes, tasks=ids) for r in runs])
+            for split, ids in splits.items() if ids}
+
+
+def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any], info,
+                 budget_name: str):
+    """The variant's ``policy/<taskset>`` entry (the same policies again: the entry there)."""
+    from harness.rl.policy import digest, read_spec
+    from leaderboards.records import record_policy
+
+    ident = _digest(*(digest(r["policy"]) for r in runs))
+    return record_policy(store, ts, entry, evals, read_spec(runs[0]["policy"]), ident,
+                         fm=info.name, family=info.family, size_b=info.params_b, rename=True,
+                         extra={"budget": budget_name})
+
+
+def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> VariantResult:
+    import numpy as np
+
+    from leaderboards import metrics as names
+
+    curves = [r["curve"] for r in runs]
+    splits = {}
+    for split, ev in evals.items():
+        # The entry's own interval: the bootstrap ran once, when it was recorded.
+        point, low, high = names.success_interval(recorded.metrics, split)
+        splits[split] = SplitResult({"point": point, "low": low, "high": high},
+                                    float(np.mean(ev.matrix("return_env"))),
+                                    float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev))
+    return VariantResult(recorded.entry, recorded.run_id, sum(r["seconds"] for r in runs),
+                         splits, _ends(curves, "return_rm"), _ends(curves, "success"))
+
+
 def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
-        console=None) -> dict[str, Any]:
-    """Run every stage; returns the summary (also written to ``<out>/summary.json``)."""
-    import numpy as np
+        console=None) -> RunResult:
+    """Run every stage; returns the result (also written to ``<out>/summary.json``).
+    Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`)."""
     from rich.console import Console
 
-    from harness.eval import plots
-    from harness.eval.correctness import assess, fm_info
-    from harness.eval.rollout import evaluate
-    from harness.generation.artifacts import ArtifactError, read_artifact
-    from harness.generation.runner import generate
-    from harness.larm.embeddings import SentenceTransformerEmbedder
-    from harness.rl.policy import digest
-    from harness.rl.presets import preset_name
-    from harness.rl.train import TrainConfig, task_larms, train
-    from leaderboards.records import record_correctness, record_policy, success_by_tasks
-    from leaderboards.store import Store, board_name, default_uri
+    from harness.quiet import quiet
     from tasksets.registry import load_taskset
 
     if budget not in BUDGETS:
         raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
-    b = BUDGETS[budget]
-    console = console or Console()
     ts = load_taskset(taskset)
-    family = ts.tasks[0].family
-    algo = algo or b.algo[family]
-    variants = tuple(variants or b.variants)
+    variants = tuple(variants or BUDGETS[budget].variants)
     bad = [v for v in variants if v not in MODES]
     if bad:
         raise PipelineError(f"--variant {', '.join(bad)}: use {', '.join(MODES)}")
     out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
     os.makedirs(out, exist_ok=True)
+    with quiet(out):
+        return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
+                    console or Console())
+
+
+def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,
+         variants: tuple[str, ...], steps: int | None, algo: str | None,
+         models: tuple[str, ...], console) -> RunResult:
+    from harness.rl.train import task_larms
+    from leaderboards.store import Store, board_name, default_uri
+
+    b = BUDGETS[budget]
+    family = ts.tasks[0].kind
+    algo = algo or family.budget_algo[budget]
     uri = tracking_uri or default_uri()
     store = Store(uri)
-    started = time.perf_counter()
-    timings: dict[str, float] = {}
+    timer = _Timer(console)
 
-    def stage(name: str):
-        console.rule(f"[bold]{name}")
-        timings[name] = time.perf_counter()
-
-    def done(name: str):
-        timings[name] = time.perf_counter() - timings[name]
-
-    # 1-2. generate and verify
-    stage("generate + verify")
-    gen_out = os.path.join(out, "generation")
-    generate(ts, [fm], gen_out, models=list(models), progress=True)
-    info = fm_info(gen_out, fm, [t.id for t in ts.tasks])
-    statuses = {}
-    for t in ts.tasks:
-        try:
-            statuses[t.id] = read_artifact(gen_out, fm, t.id).status
-        except ArtifactError as e:
-            console.print(f"[red]{e}[/]", highlight=False)
-    verified = [t for t, s in statuses.items() if s == "verified"]
-    console.print(f"{len(verified)}/{len(ts.tasks)} LARMs verified", highlight=False)
-    done("generate + verify")
-
-    # 3. correctness against the reference
-    stage("correctness")
-    verdicts = assess(ts, [fm], gen_out, n_random=b.samples[0], solved=b.samples[1])[fm]
-    corr_id, corr_new = record_correctness(store, ts, fm, info.family, info.params_b,
-                                           verdicts, rename=True)
-    new_entries = [corr_id] if corr_new else []  # plots go to these: entries never change
-    done("correctness")
-
-    larms = os.path.join(gen_out, fm)
-    train_ids = [t.id for t in ts.split("train") if t.id in verified]
-    held_ids = [t.id for t in ts.split("held-out") if t.id in verified]
-    summary: dict[str, Any] = {
-        "taskset": ts.name, "fm": fm, "budget": budget, "algo": algo, "out": out,
-        "tracking_uri": uri, "verified": f"{len(verified)}/{len(ts.tasks)}",
-        "correctness": {c: sum(bool(getattr(v, c)) for v in verdicts) / len(verdicts)
-                        for c in ("parses", "verifies", "structure", "labeling",
-                                  "fully_correct")},
-        "boards": [board_name("larm-correctness", ts.name)], "variants": {}, "plots": []}
+    with timer("generate + verify"):
+        gen = generate_stage(ts, fm, os.path.join(out, "generation"), models, console)
+        console.print(f"{len(gen.verified)}/{len(ts.tasks)} LARMs verified", highlight=False)
+    with timer("correctness"):
+        corr = correctness_stage(ts, [fm], gen.folder, samples=b.samples[0],
+                                 solved=b.samples[1], store=store, rename=True)
+    verdicts = corr.verdicts[fm]
+    # plots go to the entries this run made: entries never change
+    new_entries = [corr.recorded[fm].run_id] if corr.recorded[fm].created else []
+    larms = os.path.join(gen.folder, fm)
+    train_ids = [t.id for t in ts.split("train") if t.id in gen.verified]
+    held_ids = [t.id for t in ts.split("held-out") if t.id in gen.verified]
+    result = RunResult(
+        ts.name, fm, budget, algo, out, uri, f"{len(gen.verified)}/{len(ts.tasks)}",
+        {c: sum(bool(getattr(v, c)) for v in verdicts) / len(verdicts)
+         for c in ("parses", "verifies", "structure", "labeling", "fully_correct")},
+        [board_name("larm-correctness", ts.name)])
     if not train_ids:
-        summary["stopped"] = f"no train task of {ts.name} has a verified LARM from {fm}"
-        _write_summary(out, summary, timings, started)
-        return summary
+        result.stopped = f"no train task of {ts.name} has a verified LARM from {fm}"
+        return _finish(result, timer)
 
-    # 4-6. train, evaluate, record
-    n_steps = steps or b.steps[family]
-    hp = dict(b.hp.get(preset_name(algo, family), {}))
+    n_steps = steps or family.budget_steps[budget]
+    hp = dict(b.hp.get(family.preset(algo), {}))
     curves: dict[str, list] = {}
     for variant in variants:
-        stage(f"train {algo}/{variant}")
-        runs = []
-        for seed in b.seeds:
-            cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
-                              steps=n_steps, seed=seed, out=os.path.join(out, "train"),
-                              tasks=train_ids, overrides=hp, tracking_uri=uri,
-                              checkpoint_every=50)
-            cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
-            runs.append(train(cfg))
+        with timer(f"train {algo}/{variant}"):
+            runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri)
         curves[variant] = [r["curve"] for r in runs]
-        done(f"train {algo}/{variant}")
-        stage(f"evaluate {algo}/{variant}")
-        evals = {}
-        for split, ids in (("train", train_ids), ("held-out", held_ids)):
-            if ids:
-                evals[split] = _merge([evaluate(r["policy"], taskset, split, larms,
-                                                b.eval_seeds, b.episodes, tasks=ids)
-                                       for r in runs])
-        ident = _digest(*(digest(r["policy"]) for r in runs))
-        rid, created = record_policy(store, ts, f"{fm}/{algo}/{variant}/{budget}", evals,
-                               _spec(runs[0]), ident, fm=fm, family=info.family,
-                               size_b=info.params_b, rename=True,
-                               extra={"budget": budget})
-        recorded = store.client.get_run(rid).data
-        if created:
-            new_entries.append(rid)
-        row = {"entry": recorded.tags["entry"], "run_id": rid,
-               "train_seconds": sum(r["seconds"] for r in runs)}
-        for split, ev in evals.items():
-            # The entry's own interval: the bootstrap ran once, when it was recorded.
-            m = recorded.metrics
-            row[split] = {"success": {k: m[f"{split}.success.{key}"] for k, key in
-                                      (("point", "iqm"), ("low", "low"), ("high", "high"))},
-                          "return_env": float(np.mean(ev.matrix("return_env"))),
-                          "return_rm": float(np.mean(ev.matrix("return_rm"))),
-                          "progress": _mean_progress(ev)}
-        first, last = _ends(curves[variant], "return_rm")
-        row["train_return_rm"] = {"first_tenth": first, "last_tenth": last}
-        first, last = _ends(curves[variant], "success")
-        row["train_success"] = {"first_tenth": first, "last_tenth": last}
-        summary["variants"][variant] = row
-        done(f"evaluate {algo}/{variant}")
-    summary["boards"].append(board_name("policy", ts.name))
+        with timer(f"evaluate {algo}/{variant}"):
+            evals = evaluate_stage(taskset, runs, larms, b,
+                                   {"train": train_ids, "held-out": held_ids})
+            recorded = record_stage(store, ts, f"{fm}/{algo}/{variant}/{budget}", runs, evals,
+                                    gen.info, budget)
+            if recorded.created:
+                new_entries.append(recorded.run_id)
+            result.variants[variant] = variant_result(recorded, runs, evals)
+    result.boards.append(board_name("policy", ts.name))
 
-    # 7. plots
-    stage("plots")
-    plot_dir = os.path.join(out, "plots")
-    os.makedirs(plot_dir, exist_ok=True)
-    for metric in ("success", "return_rm", "return_env"):
-        summary["plots"].append(plots.learning_curves(
-            curves, os.path.join(plot_dir, f"learning-{metric}.png"), metric,
-            f"{ts.name}, {algo}, LARMs from {fm}"))
-    # The paper's bar chart, over every task set this store has run with this FM, algo, budget.
+    with timer("plots"):
+        triples = task_larms(ts, larms, train_ids) + (
+            task_larms(ts, larms, held_ids, "held-out") if held_ids else [])
+        result.plots = plots_stage(store, ts, fm, algo, budget, curves,
+                                   [larm for _, larm, _ in triples], os.path.join(out, "plots"))
+        for rid in new_entries:
+            for path in result.plots:
+                store.client.log_artifact(rid, path, "plots")
+    return _finish(result, timer)
+
+
+def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, list],
+                larms: list, folder: str) -> list[str]:
+    """Learning curves per metric, the paper's success-against-tasks bars (over every task
+    set this store has run with this FM, algorithm and budget), the instructions' PCA."""
+    from harness.eval import plots
+    from harness.larm.embeddings import SentenceTransformerEmbedder
+    from leaderboards.records import success_by_tasks
+
+    os.makedirs(folder, exist_ok=True)
+    out = [plots.learning_curves(curves, os.path.join(folder, f"learning-{metric}.png"), metric,
+                                 f"{ts.name}, {algo}, LARMs from {fm}")
+           for metric in ("success", "return_rm", "return_env")]
     by_tasks = success_by_tasks(store, fm=fm, algo=algo, **{"extra.budget": budget})
-    summary["plots"].append(plots.success_vs_tasks(
-        by_tasks, os.path.join(plot_dir, "success-vs-tasks.png"),
+    out.append(plots.success_vs_tasks(
+        by_tasks, os.path.join(folder, "success-vs-tasks.png"),
         f"{fm}, {algo}, budget {budget}: success against training tasks"))
-    triples = task_larms(ts, larms, train_ids) + (task_larms(ts, larms, held_ids, "held-out")
-                                                  if held_ids else [])
-    summary["plots"].append(plots.embedding_pca(
-        [larm for _, larm, _ in triples], SentenceTransformerEmbedder(),
-        os.path.join(plot_dir, "instruction-pca.png"), f"{ts.name}: state instructions"))
-    for rid in new_entries:
-        for path in summary["plots"]:
-            store.client.log_artifact(rid, path, "plots")
-    done("plots")
-    _write_summary(out, summary, timings, started)
-    return summary
+    out.append(plots.embedding_pca(larms, SentenceTransformerEmbedder(),
+                                   os.path.join(folder, "instruction-pca.png"),
+                                   f"{ts.name}: state instructions"))
+    return out
 
 
-def _spec(run: dict):
-    from harness.rl.policy import read_spec
+class _Timer:
+    """``with timer(stage):`` prints the stage's rule and keeps its wall time."""
 
-    return read_spec(run["policy"])
+    def __init__(self, console):
+        self.console, self.started, self.seconds = console, time.perf_counter(), {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        self.console.rule(f"[bold]{name}")
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = time.perf_counter() - t0
+
+
+def _finish(result: RunResult, timer: _Timer) -> RunResult:
+    result.seconds = {**{k: round(v, 1) for k, v in timer.seconds.items()},
+                      "total": round(time.perf_counter() - timer.started, 1)}
+    with open(os.path.join(result.out, "summary.json"), "w") as f:
+        json.dump(result.to_json(), f, indent=1, default=str)
+    return result
 
 
 def _mean_progress(ev) -> dict[str, float]:
@@ -269,11 +423,5 @@ def _ends(curves: list, metric: str) -> tuple[float | None, float | None]:
             float(np.mean(lasts)) if lasts else None)
 
 
-def _write_summary(out: str, summary: dict, timings: dict, started: float) -> None:
-    summary["seconds"] = {**{k: round(v, 1) for k, v in timings.items()},
-                          "total": round(time.perf_counter() - started, 1)}
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1, default=str)
-
-
-__all__ = ["BUDGETS", "Budget", "PipelineError", "run"]
+__all__ = ["BUDGETS", "Budget", "Correctness", "Generated", "PipelineError", "RunResult",
+           "VariantResult", "correctness_stage", "run"]

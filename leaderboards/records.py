@@ -6,7 +6,8 @@ import hashlib
 import os
 from typing import Any, Sequence
 
-from .store import BoardError, Record, Store, board_name, taskset_version
+from . import metrics as names
+from .store import BoardError, Record, Recorded, Store, board_name, taskset_version
 
 
 def _sha() -> str:
@@ -30,11 +31,10 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
             per[metric] = m.tolist()
             if metric in ("success", "return_env"):
                 est = iqm(m, reps=reps or REPS)
-                metrics.update({f"{split}.{metric}.iqm": est.point,
-                                f"{split}.{metric}.low": est.low,
-                                f"{split}.{metric}.high": est.high})
-        metrics[f"{split}.length.mean"] = float(np.mean(per["length"]))
-        metrics[f"{split}.episodes"] = float(sum(len(r.success) for r in ev.results))
+                metrics.update({names.policy(split, metric, stat): value for stat, value in
+                                zip(names.INTERVAL, (est.point, est.low, est.high))})
+        metrics[names.length(split)] = float(np.mean(per["length"]))
+        metrics[names.episodes(split)] = float(sum(len(r.success) for r in ev.results))
         scores[split] = {**per, "tasks": ev.tasks, "seeds": ev.seeds,
                          "progress": {r.task_id: r.progress() for r in ev.results
                                       if r.seed == ev.seeds[0]}}
@@ -44,8 +44,7 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
 def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec, digest: str,
                   source: str = "harness", fm: str = "", family: str = "",
                   size_b: float | None = None, files: dict[str, str] | None = None,
-                  rename: bool = False, extra: dict[str, str] | None = None
-                  ) -> tuple[str, bool]:
+                  rename: bool = False, extra: dict[str, str] | None = None) -> Recorded:
     metrics, scores = policy_metrics(evals)
     seeds = sorted({s for ev in evals.values() for s in ev.seeds})
     record = Record(entry=entry, board=board_name("policy", taskset.name),
@@ -68,17 +67,16 @@ def correctness_digest(verdicts: Sequence) -> str:
 
 def record_correctness(store: Store, taskset, fm: str, family: str, size_b: float | None,
                        verdicts: Sequence, judge: dict | None = None,
-                       judge_fm: str = "", rename: bool = False) -> tuple[str, bool]:
+                       judge_fm: str = "", rename: bool = False) -> Recorded:
     from harness.eval.correctness import rates
 
     metrics = {"tasks": float(len(verdicts))}
     for check, r in rates(verdicts).items():
-        metrics.update({f"{check}.rate": r["rate"], f"{check}.low": r["low"],
-                        f"{check}.high": r["high"]})
+        metrics.update({names.check(check, stat): r[stat] for stat in ("rate", "low", "high")})
     for check, a in (judge or {}).items():
         for k in ("kappa", "agreement"):
             if a.get(k) is not None:
-                metrics[f"judge.{check}.{k}"] = a[k]
+                metrics[names.judge(check, k)] = a[k]
     record = Record(entry=fm, board=board_name("larm-correctness", taskset.name),
                     taskset=taskset.name, taskset_version=taskset_version(taskset),
                     digest=correctness_digest(verdicts), fm=fm, family=family, size_b=size_b,
@@ -95,29 +93,29 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
     loaded without executing anything (see :mod:`harness.rl.policy`). Returns (run id,
     created, {split: EvalResult})."""
     from harness.eval.rollout import evaluate
-    from harness.rl.policy import digest, read_spec, read_weights
+    from harness.rl.policy import read_policy
     from tasksets.registry import load_taskset
 
     folder = checkpoint
     if os.path.isdir(os.path.join(checkpoint, "policy")):
         folder = os.path.join(checkpoint, "policy")  # a `harness train` run folder
-    spec = read_spec(folder)
-    read_weights(folder)  # refuse a hostile file before anything else
+    files = read_policy(folder)  # the folder, read once: everything below uses these bytes
+    files.state()  # refuse a hostile file before anything else
     taskset = load_taskset(taskset_name)
     store = Store(tracking_uri)
     board = board_name("policy", taskset.name)
-    ident = digest(folder)
+    ident = files.digest
     existing = store.find(board, digest=ident)
     if existing is not None:
         return existing.info.run_id, False, {}
     if store.find(board, entry=name) is not None:
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
     splits = [s for s in ("train", "held-out") if taskset.split(s)]
-    evals = {s: evaluate(folder, taskset_name, s, larms, seeds, episodes, progress=progress)
+    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress)
              for s in splits}
-    rid, created = record_policy(store, taskset, name, evals, spec, ident, source="submission",
-                                 fm=larms)
-    return rid, created, evals
+    recorded = record_policy(store, taskset, name, evals, files.spec, ident, source="submission",
+                             fm=larms)
+    return recorded.run_id, recorded.created, evals
 
 
 def success_by_tasks(store: Store, boards: Sequence[str] | None = None, **match: str
@@ -138,9 +136,7 @@ def success_by_tasks(store: Store, boards: Sequence[str] | None = None, **match:
             tags, m = run.data.tags, run.data.metrics
             if run.info.status != "FINISHED" or any(tags.get(k) != v for k, v in match.items()):
                 continue
-            split = "held-out" if "held-out.success.iqm" in m else "train"
-            est = Estimate(m[f"{split}.success.iqm"], m[f"{split}.success.low"],
-                           m[f"{split}.success.high"])
+            est = Estimate(*names.success_interval(m, names.board_split([m])))
             best = out.setdefault(tags.get("variant", "?"), {}).get(n)
             if best is None or est.point > best.point:  # several entries: the best one
                 out[tags.get("variant", "?")][n] = est

@@ -24,13 +24,28 @@ import tempfile
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
+from harness.errors import HarnessError
+
+from . import metrics as names
+
 SCHEMA_VERSION = "1"
 KINDS = ("larm-correctness", "policy")
 DEFAULT_STORE = "runs"
 
 
-class BoardError(ValueError):
+class BoardError(HarnessError, ValueError):
     """A board request that cannot be met; the message says which entry or board, and why."""
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """What :meth:`Store.record` left on the board: the new entry, or (``created`` False) the
+    one with the same digest, which is never rewritten; its name and its metrics as stored."""
+
+    run_id: str
+    created: bool
+    entry: str
+    metrics: dict[str, float]
 
 
 @dataclass(frozen=True)
@@ -196,13 +211,14 @@ class Store:
 
     def record(self, record: Record, metrics: dict[str, float], params: dict[str, Any],
                scores: dict[str, Any], files: dict[str, str] = (),
-               rename: bool = False) -> tuple[str, bool]:
-        """Add an entry; returns (run id, created). The same digest again returns the entry
-        already there. A name taken by another digest is a :class:`BoardError`, or, with
-        ``rename`` (the harness's own runs), the first free ``name-2``, ``name-3``, ..."""
+               rename: bool = False) -> Recorded:
+        """Add an entry. The same digest again returns the entry already there. A name taken
+        by another digest is a :class:`BoardError`, or, with ``rename`` (the harness's own
+        runs), the first free ``name-2``, ``name-3``, ..."""
         same = self.find(record.board, digest=record.digest)
         if same is not None:
-            return same.info.run_id, False
+            return Recorded(same.info.run_id, False, same.data.tags.get("entry", ""),
+                            dict(same.data.metrics))
         base, k = record.entry, 1
         while (taken := self.find(record.board, entry=record.entry)) is not None:
             if not rename:
@@ -236,7 +252,8 @@ class Store:
             self.client.set_terminated(rid, "FAILED")
             self.client.delete_run(rid)  # a half entry never ranks
             raise
-        return rid, True
+        return Recorded(rid, True, record.entry,
+                        {k: float(v) for k, v in metrics.items() if v is not None})
 
     def scores(self, run) -> dict[str, Any]:
         path = self.client.download_artifacts(run.info.run_id, "scores.json",
@@ -269,15 +286,15 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
     each entry beats the next one down; correctness boards by the fully-correct rate."""
     from harness.eval.stats import StatsError, probability_of_improvement
 
+    nan = float("nan")
     runs = [r for r in store.entries(board) if r.info.status == "FINISHED"]
     if not runs:
         raise BoardError(f"board {board!r} has no entries at {store.uri} (boards there: "
                          f"{', '.join(store.boards()) or 'none'})")
     kind = board.split("/")[0]
     if kind == "policy":
-        split = "held-out" if any("held-out.success.iqm" in r.data.metrics for r in runs) \
-            else "train"
-        key = f"{split}.success.iqm"
+        split = names.board_split(r.data.metrics for r in runs)
+        key = names.policy(split, "success")
         matrices = {r.info.run_id: store.scores(r).get(split, {}) for r in runs}
         order = {rid: policy_order_key(m.get(key), matrices[rid]) for rid, m in
                  ((r.info.run_id, r.data.metrics) for r in runs)}
@@ -301,25 +318,25 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                 else i + 1
             rows.append([rank, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
-                         f"[{m.get(f'{split}.success.low', float('nan')):.3f}, "
-                         f"{m.get(f'{split}.success.high', float('nan')):.3f}]",
-                         f"{m.get(f'{split}.return_env.iqm', float('nan')):.3f}",
-                         int(m.get(f"{split}.episodes", 0)), poi])
+                         f"[{m.get(names.policy(split, 'success', 'low'), nan):.3f}, "
+                         f"{m.get(names.policy(split, 'success', 'high'), nan):.3f}]",
+                         f"{m.get(names.policy(split, 'return_env'), nan):.3f}",
+                         int(m.get(names.episodes(split), 0)), poi])
         return cols, rows
-    runs.sort(key=lambda r: (-r.data.metrics.get("fully_correct.rate", -1),
-                             -r.data.metrics.get("structure.rate", -1)))
+    runs.sort(key=lambda r: (-r.data.metrics.get(names.check("fully_correct"), -1),
+                             -r.data.metrics.get(names.check("structure"), -1)))
     cols = ["rank", "fm", "family", "size (B)", "tasks", "parses", "verifies", "structure",
             "labeling", "fully correct", "95% CI", "judge kappa"]
     rows = []
     for i, r in enumerate(runs):
         m, t = r.data.metrics, r.data.tags
-        kappa = m.get("judge.fully_correct.kappa")
+        kappa = m.get(names.judge("fully_correct", "kappa"))
         rows.append([i + 1, t.get("entry"), t.get("family"), t.get("size_b"),
                      int(m.get("tasks", 0)),
-                     *(f"{m.get(f'{c}.rate', float('nan')):.2f}" for c in
+                     *(f"{m.get(names.check(c), nan):.2f}" for c in
                        ("parses", "verifies", "structure", "labeling", "fully_correct")),
-                     f"[{m.get('fully_correct.low', float('nan')):.2f}, "
-                     f"{m.get('fully_correct.high', float('nan')):.2f}]",
+                     f"[{m.get(names.check('fully_correct', 'low'), nan):.2f}, "
+                     f"{m.get(names.check('fully_correct', 'high'), nan):.2f}]",
                      "" if kappa is None else f"{kappa:.2f}"])
     return cols, rows
 

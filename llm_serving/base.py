@@ -13,10 +13,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, Sequence, runtime_checkable
 
+from harness.errors import HarnessError
+
 ConstraintKind = Literal["grammar", "regex", "json_schema"]
 
 
-class FMError(RuntimeError):
+class FMError(HarnessError, RuntimeError):
     """A backend that cannot answer (server down, model missing, bad settings); the message
     names the backend and the model."""
 

@@ -17,21 +17,16 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
-import numpy as np
 import yaml
 
-from harness.envs.xland_rules import (
-    Ruleset,
-    RulesetError,
-    benchmark_arrays,
-    describe_ruleset,
-    read_benchmark,
-)
+from harness import families
+from harness.envs.xland_rules import Ruleset, RulesetError, benchmark_arrays, read_benchmark
+from harness.errors import HarnessError
+from harness.families import Family, TaskReader
 from harness.larm.model import LARM
-from harness.larm.text import LARMParseError, load_larm
+from harness.larm.text import LARMParseError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FAMILIES = ("minigrid", "xland", "metaworld")
 SPLITS = ("train", "held-out")
 #: Official upstream files: name -> file name in $XLAND_MINIGRID_DATA (as xminigrid stores it).
 OFFICIAL = {"trivial-21k": "trivial_21k", "small-1m": "small_1m_v3",
@@ -39,7 +34,7 @@ OFFICIAL = {"trivial-21k": "trivial_21k", "small-1m": "small_1m_v3",
             "high-3m": "high_3m_v3"}
 
 
-class TaskSetError(ValueError):
+class TaskSetError(HarnessError, ValueError):
     """A task set that cannot be loaded; the message names the file and the task."""
 
 
@@ -64,57 +59,43 @@ class Task:
     where: str = ""  # "file, task id" for messages
 
     @property
+    def kind(self) -> Family:
+        """The task's :class:`harness.families.Family` (``family`` is its name)."""
+        return families.get(self.family)
+
+    @property
     def api(self) -> str:
         """The env-API text a labeling-function prompt needs for this family."""
-        if self.family == "minigrid":
-            from harness.envs.minigrid import MINIGRID_API
-            return MINIGRID_API
-        if self.family == "metaworld":
-            from harness.envs.metaworld import METAWORLD_API
-            return METAWORLD_API
-        from harness.envs.xland import XLAND_API
-        return XLAND_API
+        return self.kind.api()
 
     def reference(self) -> Reference:
         """The reference LARM and its labeling source (compiled for XLand)."""
-        if self.family == "xland":
-            from harness.generation.reference import compile_ruleset
-            ref = compile_ruleset(self.ruleset)
-            return Reference(ref.larm, ref.labeling_source)
         try:
-            larm = load_larm(self.larm_path)
-            with open(self.labels_path) as f:
-                source = f.read()
+            return Reference(*self.kind.reference(self))
         except (OSError, LARMParseError) as e:
             raise TaskSetError(f"{self.where}: reference LARM: {e}") from None
-        return Reference(larm, source)
 
     def make_env(self, **overrides: Any):
         """The bare environment (no LARM): gymnasium Env for MiniGrid, Meta-World and one
         XLand task (use :class:`harness.envs.xland.XLandVectorEnv` for many)."""
-        kwargs = {**self.env_kwargs, **overrides}
-        if self.family == "minigrid":
-            from harness.envs.minigrid import make_minigrid
-            return make_minigrid(self.env, **kwargs)
-        if self.family == "metaworld":
-            from harness.envs.metaworld import make_metaworld
-            return make_metaworld(kwargs.pop("env_name"), **kwargs)
-        from harness.envs.xland import XLandEnv
-        return XLandEnv(self.ruleset, self.env)
+        return self.kind.make_env(self, **{**self.env_kwargs, **overrides})
 
+    def samples(self, n: int = 16, seed: int = 0) -> list[tuple]:
+        """Labeling inputs from the task's own env along random walks, as the product MDP
+        passes them (``(env,)``, ``(obs, info)``, ``(state,)``: the family says)."""
+        return self.kind.samples(self, n, seed)
 
     def labeling(self, source: str | None = None, events: Sequence[str] | None = None):
         """Admitted labeling functions (the reference ones by default) under this family's
         sandbox policy; any error is a :class:`TaskSetError` naming the task and function."""
         from harness.larm.diagnostics import has_errors
-        from harness.larm.labeling import METAWORLD, MINIGRID, XLAND, load_labeling
+        from harness.larm.labeling import load_labeling
 
         if source is None or events is None:
             ref = self.reference()
             source = ref.labeling_source if source is None else source
             events = ref.larm.events if events is None else events
-        policy = {"minigrid": MINIGRID, "metaworld": METAWORLD, "xland": XLAND}[self.family]
-        lab = load_labeling(source, events, policy)
+        lab = load_labeling(source, events, self.kind.policy)
         if has_errors(lab.diagnostics):
             raise TaskSetError(f"{self.where}: labeling functions: " + "; ".join(
                 f"{d.code}: {d.message}" for d in lab.diagnostics if d.severity == "error"))
@@ -133,16 +114,10 @@ class Task:
         if set(larm.events) - set(lab.names):
             raise TaskSetError(f"{self.where}: no labeling function for "
                                f"{', '.join(sorted(set(larm.events) - set(lab.names)))}")
-        if self.family == "xland":  # imported only here: MiniGrid users need no JAX import
-            from harness.envs.xland import xland_state
-            args, success = xland_state, product.positive_reward_on_termination
-        else:
-            args, success = {
-                "minigrid": (product.unwrapped_env, product.positive_reward_on_termination),
-                "metaworld": (product.obs_and_info, product.info_success)}[self.family]
         return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
                                    instruction_embeddings(larm, embedder), task_id=self.id,
-                                   mode=mode, label_args=args, success=success)
+                                   mode=mode, label_args=self.kind.label_args(),
+                                   success=self.kind.success())
 
 
 @dataclass(frozen=True)
@@ -308,30 +283,42 @@ def _file(base: str, rel: str, where: str, what: str, key: str) -> str:
     return path
 
 
+class _Entry(TaskReader):
+    """One task-set entry as its family reads it; every error names file, task and key."""
+
+    def __init__(self, entry: dict, data: dict, base: str, where: str, benchmarks: dict):
+        self.entry, self.data, self.base, self.where = entry, data, base, where
+        self.benchmarks = benchmarks
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return self.entry.get(key, self.data.get(key, default))
+
+    def required(self, key: str, inherit: bool = False) -> Any:
+        return _required({key: self.get(key)} if inherit else self.entry, key, self.where)
+
+    def file(self, key: str, what: str) -> str:
+        return _file(self.base, _required(self.entry, key, self.where), self.where, what, key)
+
+    def ruleset(self) -> Ruleset:
+        return _ruleset(self.entry, self.data, self.base, self.where, self.benchmarks)
+
+
 def _task(entry: Any, data: dict, base: str, where: str, benchmarks: dict) -> Task:
     if not isinstance(entry, dict):
         raise TaskSetError(f"{where}: a task must be a mapping, got {type(entry).__name__}")
     _check_types(entry, where)
     family = entry.get("family", data.get("family"))
-    if family not in FAMILIES:
-        raise TaskSetError(f"{where}: family {family!r} is not one of {', '.join(FAMILIES)}")
+    if family not in families.names():
+        raise TaskSetError(f"{where}: family {family!r} is not one of "
+                           f"{', '.join(families.names())}")
     task_id = str(_required(entry, "id", where))
     split = entry.get("split", "train")
     if split not in SPLITS:
         raise TaskSetError(f"{where}: split {split!r} is not one of {', '.join(SPLITS)}")
-    env = entry.get("env", data.get("env"))
-    env_kwargs = dict(entry.get("env_kwargs") or {})
-    if family == "xland":
-        ruleset = _ruleset(entry, data, base, where, benchmarks)
-        return Task(task_id, family, env or "XLand-MiniGrid-R1-9x9", split,
-                    describe_ruleset(ruleset), _ruleset_spec(ruleset), env_kwargs,
-                    ruleset=ruleset, where=where)
-    return Task(task_id, family, str(_required({"env": env}, "env", where)), split,
-                str(_required(entry, "mission", where)), dict(entry.get("spec") or {}),
-                env_kwargs,
-                _file(base, _required(entry, "larm", where), where, "reference LARM", "larm"),
-                _file(base, _required(entry, "labels", where), where, "labeling", "labels"),
-                where=where)
+    fields = families.get(family).task_fields(entry, _Entry(entry, data, base, where,
+                                                            benchmarks))
+    return Task(task_id, family, split=split, env_kwargs=dict(entry.get("env_kwargs") or {}),
+                where=where, **fields)
 
 
 def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -> Ruleset:
@@ -377,12 +364,6 @@ def _benchmark_path(bench: str, base: str, where: str) -> str:
             f"{data_dir} or set XLAND_MINIGRID_DATA to its folder. The generated sets "
             "(xland-1 ... xland-10) need no download.")
     return path
-
-
-def _ruleset_spec(ruleset: Ruleset) -> dict[str, Any]:
-    enc = ruleset.encode()
-    return {"goal": enc["goal"].tolist(), "rules": enc["rules"][:len(ruleset.rules)].tolist(),
-            "init_tiles": enc["init_tiles"][:len(ruleset.init_tiles)].tolist()}
 
 
 __all__ = ["Task", "TaskSet", "TaskSetError", "Reference", "load_taskset", "list_tasksets",

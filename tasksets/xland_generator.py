@@ -154,7 +154,7 @@ def generate_zeroshot(seed: int = 0, n_heldout: int = 24) -> tuple[list[Ruleset]
     of A and B, never one of A's or B's goals. Task C's goal relates a product of A to a
     product of B, so it needs skills from both.
     """
-    from harness.generation.reference import production_chain
+    from harness.envs.xland_rules import production_chain
 
     rng = np.random.default_rng(seed)
     tiles = _Tiles(rng)

@@ -87,7 +87,6 @@ def test_extract_python_joins_blocks_and_rejects_prose():
 
 
 def test_xland_functions_that_run_eagerly_but_cannot_be_traced_are_reported():
-    from harness.envs.samples import task_samples
     from harness.generation.checks import check_labeling
 
     task = load_taskset("xland-1").tasks[0]
@@ -95,10 +94,10 @@ def test_xland_functions_that_run_eagerly_but_cannot_be_traced_are_reported():
     event = ref.larm.events[0]
     python_if = ref.labeling_source + f"\n\ndef {event}(state):\n    if state.step_num > 3:\n" \
         "        return jnp.array(True)\n    return jnp.array(False)\n"
-    clean = check_labeling(task, ref.larm, ref.labeling_source, task_samples(task, 4))
+    clean = check_labeling(task, ref.larm, ref.labeling_source, task.samples(4))
     assert [d for d in clean if d.severity == "error"] == []
     diags = check_labeling(task, ref.larm, python_if.replace(
-        f"def {event}(state):", f"def old_{event}(state):", 1), task_samples(task, 4))
+        f"def {event}(state):", f"def old_{event}(state):", 1), task.samples(4))
     trace = [d for d in diags if d.code == "labeling-trace-error"]
     assert trace and event in trace[0].message
 

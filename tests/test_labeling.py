@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from conftest import PAPER
 
-from harness.envs.samples import label_samples
+from harness.families import label_samples
 from harness.larm import load_larm
 from harness.larm.labeling import (
     METAWORLD,

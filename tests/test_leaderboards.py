@@ -234,17 +234,18 @@ def test_correctness_boards_on_a_real_mlflow_server(tmp_path):
                 time.sleep(1)
         ts = load_taskset("xland-1")
         store = Store(uri)
-        small, _ = record_correctness(store, ts, "small-fm", "fam", 0.1, _verdicts(1, 4))
-        big, created = record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4))
-        assert created
+        record_correctness(store, ts, "small-fm", "fam", 0.1, _verdicts(1, 4))
+        rec = record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4))
+        big = rec.run_id
+        assert rec.created and rec.entry == "big-fm" and rec.metrics["fully_correct.rate"] == 0.75
         cols, rows = ranked(store, "larm-correctness/xland-1")
         assert [r[1] for r in rows] == ["big-fm", "small-fm"]
         assert rows[0][cols.index("fully correct")] == "0.75"
         scores = store.scores(store.client.get_run(big))
         assert len(scores["verdicts"]) == 4 and scores["verdicts"][0]["fully_correct"]
         # The same verdicts again are the same entry; other verdicts under the name: refused.
-        assert record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4)) == \
-            (big, False)
+        again = record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(3, 4))
+        assert (again.run_id, again.created, again.metrics) == (big, False, rec.metrics)
         with pytest.raises(BoardError, match="taken"):
             record_correctness(store, ts, "big-fm", "fam", 7.0, _verdicts(2, 4))
     finally:
@@ -257,10 +258,10 @@ def test_the_harness_own_runs_take_the_next_free_name(tmp_path):
 
     store = Store(f"sqlite:///{tmp_path}/m.db")
     ts = load_taskset("xland-1")
-    first, _ = record_correctness(store, ts, "fm", "fam", None, _verdicts(1, 2), rename=True)
-    second, created = record_correctness(store, ts, "fm", "fam", None, _verdicts(2, 2),
-                                         rename=True)
-    assert created and second != first
+    first = record_correctness(store, ts, "fm", "fam", None, _verdicts(1, 2), rename=True).run_id
+    rec = record_correctness(store, ts, "fm", "fam", None, _verdicts(2, 2), rename=True)
+    second = rec.run_id
+    assert rec.created and second != first and rec.entry == "fm-2"
     assert store.client.get_run(second).data.tags["entry"] == "fm-2"
     assert store.client.get_run(first).data.metrics["fully_correct.rate"] == 0.5  # untouched
 

@@ -20,7 +20,7 @@ from harness.envs.metaworld import (
     scripted_policy,
 )
 from harness.envs.product import LARMWrapper, info_success, obs_and_info
-from harness.envs.samples import label_samples
+from harness.families import label_samples
 from harness.larm.labeling import METAWORLD, load_labeling
 from harness.larm.runtime import compile_larm
 from harness.larm.text import load_larm

@@ -13,7 +13,7 @@ import pytest
 from harness.envs.minigrid import MINIGRID_API, FixedLayout, make_minigrid
 from harness.envs.minigrid_solver import NoSolutionError, solve
 from harness.envs.product import LARMWrapper
-from harness.envs.samples import label_samples
+from harness.families import label_samples
 from harness.larm.diagnostics import ERROR, WARNING
 from harness.larm.labeling import load_labeling
 from harness.larm.runtime import compile_larm

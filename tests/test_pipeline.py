@@ -14,8 +14,11 @@ from leaderboards.store import Store
 def smoke(tmp_path_factory):
     root = tmp_path_factory.mktemp("run")
     uri = f"sqlite:///{root}/mlflow.db"
-    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--budget", "smoke",
-                                      "--out", str(root / "out"), "--tracking-uri", uri])
+    # Options from a --config file, the command line's own on top (its --budget wins).
+    config = root / "run.yaml"
+    config.write_text(f"taskset: xland-1\nbudget: paper\nout_dir: {root / 'out'}\n")
+    result = CliRunner().invoke(app, ["run", "--config", str(config), "--budget", "smoke",
+                                      "--tracking-uri", uri])
     return root, uri, result
 
 
@@ -84,6 +87,22 @@ def test_harness_evaluate_refuses_a_split_the_set_lacks(smoke):
     policy = next((root / "out" / "train").rglob("policy"))
     result = CliRunner().invoke(app, ["evaluate", str(policy), "--split", "held-out"])
     assert result.exit_code == 2 and "no held-out task" in result.output
+
+
+def test_harness_run_keeps_third_party_chatter_out_of_the_console(smoke):
+    root, _, result = smoke
+    assert "Overriding environment" not in result.output
+    assert "new API stack" not in result.output and "Loading weights" not in result.output
+    log = (root / "out" / "third-party.log").read_text()
+    assert "already in registry" in log
+
+
+def test_harness_run_config_names_an_unknown_option(tmp_path):
+    config = tmp_path / "run.yaml"
+    config.write_text("taskset: xland-1\nbudjet: smoke\n")
+    result = CliRunner().invoke(app, ["run", "--config", str(config)])
+    assert result.exit_code == 2 and "budjet: not an option of harness run" in result.output
+    assert not (tmp_path / "runs").exists()
 
 
 def test_harness_run_names_a_bad_budget(tmp_path):

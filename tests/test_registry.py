@@ -8,6 +8,7 @@ import os
 import numpy as np
 import pytest
 
+from harness import families
 from harness.envs.xland_rules import read_benchmark, write_benchmark
 from harness.larm.diagnostics import has_errors
 from harness.larm.labeling import METAWORLD, MINIGRID, check_source
@@ -50,7 +51,7 @@ def test_registered_set_loads_with_unique_ids_and_known_splits(name):
     assert len(ts.split("train")) + len(ts.split("held-out")) == len(ts.tasks)
     assert ts.task(ids[-1]).id == ids[-1]
     for t in ts.tasks:
-        assert t.mission and t.env and t.family in registry.FAMILIES and t.api
+        assert t.mission and t.env and t.family in families.names() and t.api
 
 
 def test_unknown_split_and_task_id_are_task_set_errors():

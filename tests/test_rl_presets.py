@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from harness.rl.presets import PRESETS, PresetError, preset, preset_name, rllib_config
+from harness import families
+from harness.rl.presets import PRESETS, PresetError, preset, rllib_config
 
 
 def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
@@ -42,8 +43,9 @@ def test_ppo_preset_batches_and_anneals_as_the_table_says():
 
 
 def test_ppo_on_xland_takes_xland_minigrids_settings_and_the_lean_step():
-    assert preset_name("ppo", "xland") == "ppo-xland"
-    assert preset_name("ppo", "minigrid") == "ppo" and preset_name("rainbow", "xland") == "rainbow"
+    assert families.get("xland").preset("ppo") == "ppo-xland"
+    assert families.get("minigrid").preset("ppo") == "ppo"
+    assert families.get("xland").preset("rainbow") == "rainbow"
     cfg = rllib_config("ppo-xland", total_timesteps=1_000_000)
     # upstream's train_single_task.py: 16 steps, 1 epoch of 16 minibatches, lr 1e-3, clip 0.2
     assert cfg.rollout_fragment_length == 16 and cfg.num_envs_per_env_runner == 1024

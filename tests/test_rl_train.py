@@ -115,8 +115,11 @@ def test_sac_trains_on_meta_world_and_only_there(local_ray, tmp_path):
     train(cfg, progress=False, on_iteration=seen.append)
     assert seen[-1]["env_steps"] >= 150
     assert any("learner.qf_loss" in m and math.isfinite(m["learner.qf_loss"]) for m in seen), seen
-    with pytest.raises(TrainError, match="SAC is for Meta-World"):
+    with pytest.raises(TrainError, match="MiniGrid trains with dqn or rainbow or ppo"):
         train(TrainConfig(taskset="minigrid-doorkey", algo="sac", steps=10, out=str(tmp_path)),
+              progress=False)
+    with pytest.raises(TrainError, match="Meta-World trains with sac"):
+        train(TrainConfig(taskset="metaworld-5", algo="ppo", steps=10, out=str(tmp_path)),
               progress=False)
 
 

@@ -26,11 +26,12 @@ from harness.envs.xland_rules import (
     RulesetError,
     Tile,
     describe_ruleset,
+    production_chain,
     read_benchmark,
     write_benchmark,
 )
+from harness.envs.xland_reference import compile_ruleset
 from harness.envs.xland_solver import SolverError, solve
-from harness.generation.reference import compile_ruleset, production_chain
 from harness.larm.labeling import XLAND, load_labeling
 from harness.larm.runtime import compile_larm
 from harness.larm.verifier import verify

@@ -1,1 +1,7 @@
 """Environments: product-MDP wrappers and the families (MiniGrid, XLand-MiniGrid, Meta-World)."""
+
+from harness.errors import HarnessError
+
+
+class UnsupportedEnvError(HarnessError, ValueError):
+    """An env id or task no family here can build; the message names it."""

@@ -12,6 +12,8 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 
+from harness.envs import UnsupportedEnvError
+
 METAWORLD_TASKS: tuple[str, ...] = (
     "assembly-v3", "bin-picking-v3", "pick-place-v3", "shelf-place-v3", "stick-push-v3")
 
@@ -88,8 +90,8 @@ def _check_task(env_name: str) -> None:
     import metaworld
 
     if env_name not in metaworld.ALL_V3_ENVIRONMENTS:
-        raise ValueError(f"unknown Meta-World task {env_name!r}: expected a v3 task name such "
-                         f"as {', '.join(METAWORLD_TASKS)}")
+        raise UnsupportedEnvError(f"unknown Meta-World task {env_name!r}: expected a v3 task "
+                                  f"name such as {', '.join(METAWORLD_TASKS)}")
 
 
 def make_metaworld(env_name: str, seed: int = 0, sparse: bool = True, **kwargs: Any) -> gym.Env:

@@ -7,6 +7,8 @@ from typing import Any
 
 import gymnasium as gym
 
+from harness.envs import UnsupportedEnvError
+
 PREFIXES = ("MiniGrid-", "BabyAI-")
 
 MINIGRID_API = """\
@@ -56,18 +58,31 @@ class FixedLayout(gym.Wrapper):
         return self.env.reset(seed=self.layout_seed, options=options)
 
 
+class ImageOnly(gym.ObservationWrapper):
+    """``Dict(obs=Dict(image, ...), larm)`` -> ``Dict(obs=image, larm)`` (MiniGrid)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        self.observation_space = gym.spaces.Dict(obs=space["obs"]["image"], larm=space["larm"])
+
+    def observation(self, observation: dict) -> dict:
+        return {"obs": observation["obs"]["image"], "larm": observation["larm"]}
+
+
 def make_minigrid(env_id: str, layout_seed: int | None = None, **kwargs: Any) -> gym.Env:
     """``gym.make(env_id)`` for a ``MiniGrid-*`` or ``BabyAI-*`` id (no env checker), wrapped in
     :class:`FixedLayout` when ``layout_seed`` is given; ``kwargs`` go to ``gym.make``."""
     import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
 
     if not env_id.startswith(PREFIXES) or env_id not in gym.registry:
-        raise ValueError(f"unknown MiniGrid/BabyAI environment id {env_id!r}: expected a "
-                         "registered MiniGrid-* or BabyAI-* id, e.g. MiniGrid-DoorKey-8x8-v0")
+        raise UnsupportedEnvError(f"unknown MiniGrid/BabyAI environment id {env_id!r}: "
+                                  "expected a registered MiniGrid-* or BabyAI-* id, e.g. "
+                                  "MiniGrid-DoorKey-8x8-v0")
     env = gym.make(env_id, disable_env_checker=True, **kwargs)
     if layout_seed is not None:
         env = FixedLayout(env, layout_seed)
     return env
 
 
-__all__ = ["MINIGRID_API", "FixedLayout", "make_minigrid"]
+__all__ = ["MINIGRID_API", "FixedLayout", "ImageOnly", "make_minigrid"]

@@ -13,6 +13,7 @@ from typing import Any, Callable, Literal
 import gymnasium as gym
 import numpy as np
 
+from harness.errors import HarnessError
 from harness.larm.labeling import LabelingFunctions, LabelingRuntimeError
 from harness.larm.model import LARM
 from harness.larm.runtime import compile_larm
@@ -46,7 +47,7 @@ def info_success(reward: float, terminated: bool, info: dict) -> bool:
     return bool(info.get("success", 0.0) > 0)
 
 
-class LARMLabelingError(RuntimeError):
+class LARMLabelingError(HarnessError, RuntimeError):
     """A labeling function failed while stepping a task; names the task and the function."""
 
 

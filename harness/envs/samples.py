@@ -1,7 +1,8 @@
 """Sample inputs for probing labeling functions, taken from real environments.
 
 Env ids: any ``MiniGrid-*`` / ``BabyAI-*`` id (functions take the unwrapped env), and
-``Meta-World/<task>-v3`` (functions take ``(obs, info)``, info from a real step).
+``Meta-World/<task>-v3`` (functions take ``(obs, info)``, info from a real step). Which id is
+which family's is the family's to say (:func:`harness.families.label_samples`).
 """
 
 from __future__ import annotations
@@ -11,36 +12,11 @@ import pickle
 import gymnasium as gym
 import numpy as np
 
-from harness.larm.labeling import METAWORLD, MINIGRID, SandboxPolicy
-
-METAWORLD_PREFIX = "Meta-World/"
+from harness.envs import UnsupportedEnvError
 
 
-class UnsupportedEnvError(ValueError):
-    pass
-
-
-def policy_for(env_id: str) -> SandboxPolicy:
-    if env_id.startswith(("MiniGrid-", "BabyAI-")):
-        return MINIGRID
-    if env_id.startswith(METAWORLD_PREFIX):
-        return METAWORLD
-    raise UnsupportedEnvError(f"--env {env_id}: labeling probes support MiniGrid-*, BabyAI-* and "
-                              f"{METAWORLD_PREFIX}<task>-v3 ids (XLand-MiniGrid comes with its "
-                              "task sets)")
-
-
-def label_samples(env_id: str, n: int = 16, seed: int = 0) -> list[tuple]:
-    """``n`` argument tuples for the labeling functions of ``env_id``, as the hot path would see
-    them, along random episodes (fresh resets included)."""
-    policy_for(env_id)
-    if env_id.startswith(METAWORLD_PREFIX):
-        return _metaworld_samples(env_id[len(METAWORLD_PREFIX):], n, seed)
-    return _minigrid_samples(env_id, n, seed)
-
-
-def _random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
-                 include_reset: bool = True) -> list[tuple]:
+def random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
+                include_reset: bool = True) -> list[tuple]:
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
     obs, info = env.reset(seed=seed)
@@ -57,18 +33,18 @@ def _random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
     return samples
 
 
-def _minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
+def minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
     import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
 
     try:
         env = gym.make(env_id, disable_env_checker=True)
     except gym.error.Error as e:
         raise UnsupportedEnvError(f"--env {env_id}: {e}") from None
-    return _minigrid_walk(env, n, seed)
+    return minigrid_walk(env, n, seed)
 
 
-def _minigrid_walk(env, n: int, seed: int) -> list[tuple]:
-    walk = _random_walk(env, n - n // 4, seed, lambda env, obs, info: (env.unwrapped,))
+def minigrid_walk(env, n: int, seed: int) -> list[tuple]:
+    walk = random_walk(env, n - n // 4, seed, lambda env, obs, info: (env.unwrapped,))
     return walk + _minigrid_variants(walk, n // 4)
 
 
@@ -93,31 +69,17 @@ def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:
     return variants
 
 
-def _metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
+def metaworld_samples(task: str, n: int, seed: int) -> list[tuple]:
     import metaworld  # noqa: F401 - registers the Meta-World ids
 
     try:
         env = gym.make("Meta-World/MT1", env_name=task, seed=seed, disable_env_checker=True)
     except (gym.error.Error, ValueError, KeyError) as e:
-        raise UnsupportedEnvError(f"--env {METAWORLD_PREFIX}{task}: {e}") from None
-    return _metaworld_walk(env, n, seed)
+        raise UnsupportedEnvError(f"--env Meta-World/{task}: {e}") from None
+    return metaworld_walk(env, n, seed)
 
 
-def _metaworld_walk(env, n: int, seed: int) -> list[tuple]:
+def metaworld_walk(env, n: int, seed: int) -> list[tuple]:
     # Step infos carry success, near_object, grasp_success, obj_to_target, ...; reset's is empty.
-    return _random_walk(env, n, seed, lambda env, obs, info: (obs, dict(info)), max_gap=20,
+    return random_walk(env, n, seed, lambda env, obs, info: (obs, dict(info)), max_gap=20,
                         include_reset=False)
-
-
-def task_samples(task, n: int = 16, seed: int = 0) -> list[tuple]:
-    """Labeling inputs for ``task`` (a :class:`tasksets.registry.Task`) from its own env, as
-    the product MDP passes them: ``(env,)`` for MiniGrid, ``(obs, info)`` for Meta-World,
-    ``(state,)`` for XLand (its arrays as numpy, so that the probe child needs no device)."""
-    if task.family == "minigrid":
-        return _minigrid_walk(task.make_env(), n, seed)
-    if task.family == "metaworld":
-        return _metaworld_walk(task.make_env(seed=seed), n, seed)
-    import jax
-
-    return _random_walk(task.make_env(), n, seed,
-                        lambda env, obs, info: (jax.device_get(env.unwrapped.state),))

@@ -25,13 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from harness.envs.xland_rules import Ruleset
+from harness.envs.xland_rules import DEFAULT_ENV, Ruleset
+from harness.errors import HarnessError
 from harness.larm.diagnostics import has_errors
 from harness.larm.labeling import XLAND, check_source
 from harness.larm.model import LARM
 from harness.larm.runtime import batch_step, compile_larm, stack_tables
 
-DEFAULT_ENV = "XLand-MiniGrid-R1-9x9"
 ACTIONS = ("forward", "turn right", "turn left", "pick up", "put down", "toggle")
 
 XLAND_API = """\
@@ -53,7 +53,7 @@ while the agent carries the blue key.
 """
 
 
-class XLandTaskError(ValueError):
+class XLandTaskError(HarnessError, ValueError):
     """A task the XLand env cannot run; the message names the task."""
 
 
@@ -235,7 +235,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
 
     Example:
         >>> from harness.envs.xland_rules import Goal, Ruleset, Tile
-        >>> from harness.generation.reference import compile_ruleset
+        >>> from harness.envs.xland_reference import compile_ruleset
         >>> rs = Ruleset(Goal("hold", (Tile(3, 1),)), (), (Tile(3, 1),))
         >>> ref = compile_ruleset(rs)
         >>> task = XLandTask("hold-red-ball", rs, ref.larm, ref.labeling_source,

@@ -20,6 +20,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 TILE_NAMES = {0: "empty", 1: "floor", 2: "wall", 3: "ball", 4: "square", 5: "pyramid",
               6: "goal", 7: "key", 8: "locked door", 9: "closed door", 10: "open door",
               11: "hex", 12: "star"}
@@ -43,7 +45,11 @@ _GOAL_CODES = {v: k for k, v in GOAL_IDS.items()}
 _RULE_CODES = {v: k for k, v in RULE_IDS.items()}
 
 
-class RulesetError(ValueError):
+#: The grid a task runs on unless its task set names another.
+DEFAULT_ENV = "XLand-MiniGrid-R1-9x9"
+
+
+class RulesetError(HarnessError, ValueError):
     """A ruleset or benchmark file that cannot be read; the message names where."""
 
 
@@ -171,6 +177,30 @@ def decode_rule(enc: Sequence[int], where: str = "rule") -> Rule | None:
 
 
 # ---------------------------------------------------------------- plain English
+
+def production_chain(ruleset: Ruleset) -> list[tuple[Tile, Rule]]:
+    """The products the goal needs, each after the tiles it is made from."""
+    producer: dict[Tile, Rule] = {}
+    for rule in ruleset.rules:
+        producer.setdefault(rule.product, rule)
+    chain: list[tuple[Tile, Rule]] = []
+    seen: set[Tile] = set()
+
+    def visit(tile: Tile) -> None:
+        if tile in seen:
+            return  # a cycle or a shared tile in a foreign file: each product once
+        seen.add(tile)
+        rule = producer.get(tile)
+        if rule is None:
+            return
+        for source in rule.inputs:
+            visit(source)
+        chain.append((tile, rule))
+
+    for tile in ruleset.goal.tiles:
+        visit(tile)
+    return chain
+
 
 def _relation(a: str, b: str, direction: str | None) -> str:
     """'b is directly above a' style, for tile_near(a, b, direction)."""

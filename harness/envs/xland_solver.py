@@ -14,8 +14,7 @@ from collections import deque
 import numpy as np
 
 from harness.envs.xland import XLandEnv
-from harness.envs.xland_rules import OFFSETS, Goal, Rule, Tile
-from harness.generation.reference import production_chain
+from harness.envs.xland_rules import OFFSETS, Goal, Rule, Tile, production_chain
 
 FORWARD, RIGHT, LEFT, PICK_UP, PUT_DOWN = 0, 1, 2, 3, 4
 # xminigrid directions: 0 up, 1 right, 2 down, 3 left

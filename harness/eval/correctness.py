@@ -20,18 +20,19 @@ For one generated artifact (an FM's ``larm.rm`` and ``labeling.py`` for one task
 
 from __future__ import annotations
 
-import pickle
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 MAP_AGREEMENT = 0.9
 CHECKS = ("parses", "verifies", "structure", "labeling", "fully_correct")
 
 
-class CorrectnessError(ValueError):
+class CorrectnessError(HarnessError, ValueError):
     """A correctness request that cannot run (an unknown task, say); the message names it."""
 
 
@@ -140,49 +141,13 @@ def map_events(fm_values: dict[str, np.ndarray], ref_values: dict[str, np.ndarra
 def rollout_samples(task, n_random: int = 48, solved: int = 3, seed: int = 0) -> list[tuple]:
     """Labeling inputs along solved episodes of ``task`` (every state of the solution) and
     along random walks, as the product MDP passes them."""
-    from harness.envs.samples import task_samples
-
-    samples = list(task_samples(task, n_random, seed))
+    samples = list(task.samples(n_random, seed))
     for k in range(solved):
         try:
-            samples += _solved_episode(task, seed + 1 + k)
+            samples += task.kind.solved_episode(task, seed + 1 + k)
         except Exception:  # noqa: BLE001 - a layout the solver gives up on: take the next
             continue
     return samples
-
-
-def _solved_episode(task, seed: int) -> list[tuple]:
-    if task.family == "minigrid":
-        from harness.envs.minigrid_solver import solve
-
-        env = task.make_env()
-        env.reset(seed=seed)
-        out = []
-        for action in solve(env):
-            env.step(action)
-            out.append((pickle.loads(pickle.dumps(env.unwrapped)),))
-        return out
-    if task.family == "xland":
-        import jax
-
-        from harness.envs.xland_solver import solve
-
-        env = task.make_env()
-        env.reset(seed=seed)
-        actions = solve(env)
-        env.reset(seed=seed)
-        out = []
-        for action in actions:
-            env.step(action)
-            out.append((jax.device_get(env.state),))
-        return out
-    return []  # Meta-World: no solver; random walks only
-
-
-def _policy(task):
-    from harness.larm.labeling import METAWORLD, MINIGRID, XLAND
-
-    return {"minigrid": MINIGRID, "metaworld": METAWORLD, "xland": XLAND}[task.family]
 
 
 def predicate_values(task, source: str, names: Sequence[str], samples: Sequence[tuple]
@@ -192,7 +157,7 @@ def predicate_values(task, source: str, names: Sequence[str], samples: Sequence[
     from harness.larm.labeling import probe
 
     values: dict[str, list[bool]] = {}
-    failed, diags = probe(source, list(names), samples, _policy(task), values=values)
+    failed, diags = probe(source, list(names), samples, task.kind.policy, values=values)
     why = {d.data["function"]: f"{d.code}: {d.message}" for d in diags
            if d.data.get("function") in failed}
     return {n: np.array(v, bool) for n, v in values.items() if n not in failed}, why
@@ -226,7 +191,7 @@ def judge_artifact(fm: str, family: str, task, larm, labeling_source: str | None
     if labeling_source is None:
         problems.append("no labeling functions")
     else:
-        lab = load_labeling(labeling_source, larm.events, _policy(task))
+        lab = load_labeling(labeling_source, larm.events, task.kind.policy)
         names = list(lab.names)
         problems += [f"{d.code}: {d.message}" for d in lab.diagnostics if d.severity == "error"]
     problems += [f"{d.code}: {d.message}" for d in verify(larm, names or None)
@@ -318,7 +283,7 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
     """Verdicts for every (FM, task) artifact under ``artifacts_out`` (``harness generate``'s
     ``--out``); the sampled states are drawn once per task and shared by all FMs. A task
     without a finished artifact is a verdict that fails at ``parses``, with the reason."""
-    from rich.progress import Progress
+    from harness.progress import progress_bar
 
     from harness.generation.artifacts import ArtifactError, read_artifact
 
@@ -328,8 +293,7 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
         raise CorrectnessError(f"--task {', '.join(sorted(unknown))}: not in {taskset.name}")
     infos = {fm: fm_info(artifacts_out, fm, [t.id for t in chosen]) for fm in fms}
     out: dict[str, list[Verdict]] = {fm: [] for fm in fms}
-    with Progress(disable=not progress) as bar:
-        job = bar.add_task("correctness", total=len(chosen))
+    with progress_bar("correctness", len(chosen), progress) as bar:
         for task in chosen:
             samples = rollout_samples(task, n_random, solved)
             ref_values = reference_values(task, samples)
@@ -343,7 +307,7 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
                     continue
                 out[fm].append(judge_artifact(fm, infos[fm].family, task, art.larm,
                                               art.labeling_source, samples, ref_values))
-            bar.advance(job)
+            bar.advance()
     return out
 
 

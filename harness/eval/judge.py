@@ -13,6 +13,8 @@ import re
 from dataclasses import dataclass
 from typing import Sequence
 
+from harness.errors import HarnessError
+
 JUDGE_CHECKS = ("structure", "labeling", "fully_correct")
 GRAMMAR = ('root ::= "STRUCTURE: " v "\\nLABELING: " v\n'
            'v ::= "CORRECT" | "INCORRECT"\n')
@@ -42,7 +44,7 @@ STRUCTURE: CORRECT or INCORRECT
 LABELING: CORRECT or INCORRECT"""
 
 
-class JudgeError(ValueError):
+class JudgeError(HarnessError, ValueError):
     pass
 
 
@@ -77,11 +79,7 @@ def parse_answer(text: str) -> tuple[bool | None, bool | None]:
 
 
 def judge_prompt(task, larm_text: str, labeling: str) -> str:
-    spec = ""
-    if task.family == "xland":
-        from harness.envs.xland_rules import describe_ruleset
-        spec = describe_ruleset(task.ruleset)
-    return PROMPT.format(mission=task.mission, spec=spec, api=task.api.strip(),
+    return PROMPT.format(mission=task.mission, spec=task.kind.spec_text(task), api=task.api.strip(),
                          larm=larm_text.strip(), labeling=(labeling or "").strip()[:6000])
 
 
@@ -133,3 +131,36 @@ def agreement(execution: Sequence, judged: Sequence[JudgeVerdict]) -> dict[str, 
         out[check] = {"kappa": kappa, "agreement": float(np.mean(a == b)) if read else None,
                       "judged": len(read), "unreadable": len(pairs) - len(read)}
     return out
+
+
+def judge_fms(taskset, fms: Sequence[str], artifacts_out: str, verdicts: dict, judge: str,
+              models: Sequence[str] = ()) -> dict[str, dict]:
+    """The LLM-as-judge ``judge`` on every artifact of ``fms`` (``harness generate``'s
+    ``--out``), and per FM its agreement with the execution ``verdicts``; the judge must be of
+    another family than every FM it judges."""
+    from harness.generation.artifacts import ArtifactError, read_artifact
+    from harness.larm.text import write_larm
+    from llm_serving.registry import get_model, make_backend
+
+    from .correctness import fm_info
+
+    spec = get_model(judge, models)
+    check_families(spec.family, [fm_info(artifacts_out, n, [t.id for t in taskset.tasks]).family
+                                 for n in fms])
+    backend = make_backend(spec)
+    try:
+        result = {}
+        for name in fms:
+            items = []
+            for v in verdicts[name]:
+                try:
+                    art = read_artifact(artifacts_out, name, v.task_id)
+                except ArtifactError:
+                    continue
+                if art.larm is not None:
+                    items.append((taskset.task(v.task_id), name, write_larm(art.larm),
+                                  art.labeling_source or ""))
+            result[name] = agreement(verdicts[name], run_judge(backend, items))
+        return result
+    finally:
+        backend.close()

@@ -11,16 +11,17 @@ episodes that reach each state.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 SPLITS = ("train", "held-out", "all")
 
 
-class EvalError(ValueError):
+class EvalError(HarnessError, ValueError):
     """An evaluation that cannot run; the message names the task, folder or setting."""
 
 
@@ -85,29 +86,7 @@ class EvalResult:
                 "results": [asdict(r) for r in self.results]}
 
 
-def _policy_bytes(folder: str) -> tuple[bytes, str, bytes]:
-    from harness.rl.policy import SPEC_FILE, read_spec, weights_file
-
-    read_spec(folder)  # fail in the driver, with the file named
-    weights = weights_file(folder)
-    with open(os.path.join(folder, SPEC_FILE), "rb") as f:
-        spec = f.read()
-    with open(weights, "rb") as f:
-        return spec, os.path.basename(weights), f.read()
-
-
-def _rebuild_folder(policy: tuple[bytes, str, bytes], root: str) -> str:
-    from harness.rl.policy import SPEC_FILE
-
-    spec, weights_name, weights = policy
-    with open(os.path.join(root, SPEC_FILE), "wb") as f:
-        f.write(spec)
-    with open(os.path.join(root, weights_name), "wb") as f:
-        f.write(weights)
-    return root
-
-
-def rollout(policy: tuple[bytes, str, bytes], pairs, table, seed: int, episodes: int,
+def rollout(policy, pairs, table, seed: int, episodes: int,
             max_steps: int | None = None) -> list[TaskResult]:
     """``episodes`` episodes of every (split, task, LARM, labeling source) in ``pairs`` with
     one seed; the body of one Ray task. XLand runs all of them in one compiled vector env
@@ -115,23 +94,22 @@ def rollout(policy: tuple[bytes, str, bytes], pairs, table, seed: int, episodes:
     import torch
 
     from harness.rl.envs import product_env, xland_train_env
-    from harness.rl.policy import load_policy, read_spec
+    from harness.rl.policy import load_policy
 
     torch.set_num_threads(1)
     results = [TaskResult(task.id, split, seed, states=_states(larm))
                for split, task, larm, _ in pairs]
-    with tempfile.TemporaryDirectory() as root:
-        mode = read_spec(_rebuild_folder(policy, root)).variant
-        if pairs[0][1].family == "xland":
-            triples = [(task, larm, src) for _, task, larm, src in pairs]
-            env = xland_train_env(triples, table, mode, episodes * len(pairs))
-            pol = load_policy(root, env.single_observation_space, env.single_action_space)
-            _xland_episodes(pol, env, results, seed, max_steps)
-            return results
-        for (_, task, larm, src), result in zip(pairs, results):
-            env = product_env(task, table, mode, larm, src)
-            pol = load_policy(root, env.observation_space, env.action_space)
-            _episodes(pol, env, result, seed, episodes, max_steps)
+    mode = policy.spec.variant
+    if pairs[0][1].kind.vectorized:
+        triples = [(task, larm, src) for _, task, larm, src in pairs]
+        env = xland_train_env(triples, table, mode, episodes * len(pairs))
+        pol = load_policy(policy, env.single_observation_space, env.single_action_space)
+        _xland_episodes(pol, env, results, seed, max_steps)
+        return results
+    for (_, task, larm, src), result in zip(pairs, results):
+        env = product_env(task, table, mode, larm, src)
+        pol = load_policy(policy, env.observation_space, env.action_space)
+        _episodes(pol, env, result, seed, episodes, max_steps)
     return results
 
 
@@ -210,20 +188,21 @@ def _drain(pending) -> None:
             pass
 
 
-def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out",
+def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
              progress: bool = True, embedder=None) -> EvalResult:
-    """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``) on
+    """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
+    :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
     ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
     ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
     (task, seed)."""
     import ray
-    from rich.progress import Progress
 
     from harness.larm.embeddings import SentenceTransformerEmbedder
+    from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
-    from harness.rl.policy import PolicyError, read_spec, read_weights
+    from harness.rl.policy import PolicyError, PolicyFiles, read_policy
     from harness.rl.train import TrainError, task_larms
     from tasksets.registry import TaskSetError, load_taskset
 
@@ -231,10 +210,11 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
     if episodes < 1 or not seeds:
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
-    spec = read_spec(policy_dir)
+    files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
+    spec = files.spec
     taskset = taskset or spec.taskset
     if not taskset:
-        raise EvalError(f"{policy_dir}: the policy names no task set; pass --taskset")
+        raise EvalError(f"{files.folder}: the policy names no task set; pass --taskset")
     try:
         ts = load_taskset(taskset)
         splits = ["train", "held-out"] if split == "all" else [split]
@@ -254,27 +234,25 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
     table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
                              embedder or SentenceTransformerEmbedder(spec.embedder))
     try:  # the driver checks the weights once (size, pickles, non-finite values), so a bad
-        read_weights(policy_dir)  # submission fails here and not in every Ray task
+        files.state()  # submission fails here and not in every Ray task
     except PolicyError as e:
         raise EvalError(str(e)) from None
-    policy = _policy_bytes(policy_dir)
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  ignore_reinit_error=True, logging_level="ERROR")
     remote = ray.remote(num_cpus=1)(rollout)
-    policy_ref, table_ref = ray.put(policy), ray.put(table)
+    policy_ref, table_ref = ray.put(files), ray.put(table)
     flat = [(s, task, larm, src) for s, (task, larm, src) in pairs]
-    # XLand: one Ray task per seed (one compiled vector env for every task); else per
-    # (task, seed).
-    groups = [flat] if ts.tasks[0].family == "xland" else [[p] for p in flat]
+    # A vectorized family (XLand): one Ray task per seed (one compiled vector env for every
+    # task); else per (task, seed).
+    groups = [flat] if ts.tasks[0].kind.vectorized else [[p] for p in flat]
     pending = {remote.remote(policy_ref, group, table_ref, seed, episodes, max_steps):
                (", ".join(p[1].id for p in group[:3]), seed)
                for group in groups for seed in seeds}
     order = {(p[1].id, seed): i for i, (p, seed) in
              enumerate((p, seed) for p in flat for seed in seeds)}
     done: list[TaskResult] = []
-    with Progress(disable=not progress) as bar:
-        job = bar.add_task(f"evaluate {ts.name}/{split}", total=len(pending))
+    with progress_bar(f"evaluate {ts.name}/{split}", len(pending), progress) as bar:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             try:
@@ -284,6 +262,6 @@ def evaluate(policy_dir: str, taskset: str | None = None, split: str = "held-out
                 _drain(pending)
                 raise EvalError(f"task {what}, seed {seed}: {e.cause}") from None
             del pending[ready[0]]
-            bar.advance(job)
+            bar.advance()
     done.sort(key=lambda r: order[(r.task_id, r.seed)])
-    return EvalResult(os.path.abspath(policy_dir), ts.name, split, done)
+    return EvalResult(os.path.abspath(files.folder), ts.name, split, done)

@@ -19,10 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 REPS = 2000  # bootstrap resamples (rliable's papers use 50k; 2k keeps a board fast)
 
 
-class StatsError(ValueError):
+class StatsError(HarnessError, ValueError):
     pass
 
 

@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from harness.errors import HarnessError
 from harness.larm.model import LARM
 from harness.larm.text import (LARMParseError, parse_larm, parse_larm_json, write_larm,
                                write_larm_json)
@@ -41,7 +42,7 @@ MANIFEST = "manifest.json"
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
-class ArtifactError(ValueError):
+class ArtifactError(HarnessError, ValueError):
     """An artifact folder that cannot be read; the message names the file."""
 
 

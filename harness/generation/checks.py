@@ -13,14 +13,13 @@ from dataclasses import replace
 from typing import Sequence
 
 from harness.larm.diagnostics import Diagnostic, diagnostic, has_errors
-from harness.larm.labeling import METAWORLD, MINIGRID, XLAND, load_labeling
+from harness.larm.labeling import load_labeling
 from harness.larm.model import LARM
 from harness.larm.text import LARMParseError, parse_larm
 from harness.larm.verifier import verify
 
 #: Longer answers are not parsed (a runaway model; the transcript still keeps the answer).
 MAX_ANSWER_CHARS = 64_000
-POLICIES = {"minigrid": MINIGRID, "metaworld": METAWORLD, "xland": XLAND}
 _FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\n(.*?)(?:```|\Z)", re.S)
 _RM_START = re.compile(r"^\s*(REWARD_MACHINE|STATES)\s*:", re.M)
 
@@ -100,29 +99,13 @@ def function_names(source: str) -> list[str]:
 
 def check_labeling(task, larm: LARM, source: str, samples: Sequence[tuple]) -> list[Diagnostic]:
     """Sandbox check, coverage against the machine's events, a probe on ``samples`` in a child
-    process (limits on time and memory), and for XLand the JAX tracing the vector env does."""
-    policy = POLICIES[task.family]
-    lab = load_labeling(source, larm.events, policy, samples=list(samples))
+    process (limits on time and memory), then the family's own checks (XLand: the JAX tracing
+    the vector env does)."""
+    lab = load_labeling(source, larm.events, task.kind.policy, samples=list(samples))
     out = list(lab.diagnostics)
-    if task.family == "xland" and not has_errors(out) and larm.events:
-        out += _trace_xland(task, larm, source)
+    if not has_errors(out):
+        out += task.kind.extra_checks(task, larm, source)
     return out
-
-
-def _trace_xland(task, larm: LARM, source: str) -> list[Diagnostic]:
-    import numpy as np
-
-    from harness.envs.xland import XLandTask, XLandTaskError, XLandVectorEnv
-
-    n = len(larm.referenced_states) or 1
-    try:
-        XLandVectorEnv([XLandTask(task.id, task.ruleset, larm, source,
-                                  np.zeros((n, 1), np.float32))], task.env)
-    except XLandTaskError as e:
-        return [diagnostic("labeling-trace-error", str(e))]
-    except Exception as e:  # noqa: BLE001 - model code reached JAX: report, never crash
-        return [diagnostic("labeling-trace-error", f"{type(e).__name__}: {e}")]
-    return []
 
 
 _INSTRUCTION = re.compile(r"^[\s*\-#>`]*([A-Za-z_][A-Za-z0-9_]*)[\s*`]*[:=\-\u2013]\s*(.+?)\s*$")

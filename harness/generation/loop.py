@@ -108,8 +108,7 @@ class _Context:
 
     def samples(self) -> list[tuple]:
         if self._samples is None:
-            from harness.envs.samples import task_samples
-            self._samples = task_samples(self.task, self.cfg.samples, self.cfg.seed)
+            self._samples = self.task.samples(self.cfg.samples, self.cfg.seed)
         return self._samples
 
     def request(self, phase: str, round: int, messages: list[dict], max_tokens: int,
@@ -240,9 +239,7 @@ def task_program(task, cfg: GenerationConfig = GenerationConfig(), human: bool =
 
 def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, TaskResult]:
     task, cfg = ctx.task, ctx.cfg
-    fam = task.family
-    family_name = {"minigrid": "MiniGrid", "xland": "XLand-MiniGrid",
-                   "metaworld": "Meta-World"}[fam]
+    fam = task.kind
 
     def check_rm(answer: str):
         larm, text, diags = extract_rm(answer)
@@ -250,11 +247,11 @@ def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, TaskResul
 
     rm, rm_diags, rm_ok = yield from _refine(
         ctx, "rm", prompts.RM_GENERATOR.format(
-            environment=prompts.ENVIRONMENT[fam], mission=task.mission,
-            actions=prompts.ACTIONS[fam], rm_format=prompts.RM_FORMAT),
+            environment=fam.environment, mission=task.mission,
+            actions=fam.actions, rm_format=prompts.RM_FORMAT),
         check_rm,
         lambda cand, diags: _with_findings(prompts.RM_CRITIC.format(
-            family=family_name, mission=task.mission, candidate=cand.strip(),
+            family=fam.title, mission=task.mission, candidate=cand.strip(),
             rm_format=prompts.RM_FORMAT), diags),
         cfg.max_tokens_rm, Constraint("grammar", prompts.rm_grammar(*cfg.rm_grammar_limits)))
     if rm is None:

@@ -1,7 +1,8 @@
 """The generation prompts, adapted from the paper's appendix (Prompts): the reward-machine
 generator and critic, the labeling-function generator and critic, and (not printed in the paper)
 the state-instruction writer. What varies per task is data: the family's environment section
-and action set, the mission, and the family's labeling API (``Task.api``).
+and action set (``Family.environment``, ``Family.actions``), the mission, and the family's
+labeling API (``Task.api``).
 
 ``PROMPTS_VERSION`` is a hash of every template here, so a manifest says exactly which prompts
 produced an artifact, and a change of wording is a new version without anyone remembering to
@@ -12,34 +13,7 @@ from __future__ import annotations
 
 import hashlib
 
-ENVIRONMENT = {
-    "minigrid": """\
-- Agent: a colored triangle on a grid of cells; it sees the cells in front of it.
-- Key: unlocks a door of the same color. Ball, box: objects that can be picked up.
-- Door: a color-outlined square within a wall; locked doors need the key of their color.
-- Goal: a green square.
-- Episode ends: upon reaching the goal or completing the mission (+1 reward) or at the step
-  limit (0 reward).""",
-    "xland": """\
-- Agent: moves on a grid of cells in a room with walls; it can carry one object at a time
-  (its pocket).
-- Objects: tiles of a type (ball, square, pyramid, key, hex, star, goal, door) and a color.
-- Rules: transform objects when a condition holds (picking an object up, putting one down
-  next to another, standing next to one); a rule can make the object the goal needs.
-- Episode ends: when the goal condition holds (+1 reward) or at the step limit (0 reward).""",
-    "metaworld": """\
-- Agent: a Sawyer robot arm with a two-finger gripper above a table, controlled by end-effector
-  displacements and a gripper command.
-- Objects: the task's object (a puck, a nut, a stick, a box) and a goal position.
-- Episode ends: at the step limit; success is reported at every step by the environment
-  (+1 reward on a successful step).""",
-}
-
-ACTIONS = {
-    "minigrid": "turn_left, turn_right, move_forward, pickup, drop, toggle",
-    "xland": "move_forward, turn_right, turn_left, pick_up, put_down, toggle",
-    "metaworld": "continuous: hand displacement (dx, dy, dz) and gripper effort, each in [-1, 1]",
-}
+from harness.families import all_families
 
 RM_FORMAT = """\
 REWARD_MACHINE:
@@ -198,9 +172,10 @@ A reviewer gave this feedback on your answer:
 Revise your answer accordingly and answer again in the same format."""
 
 _TEMPLATES = (SYSTEM, RM_GENERATOR, RM_CRITIC, LF_GENERATOR, LF_CRITIC, INSTRUCTIONS,
-              AUTOMATIC_FEEDBACK, CRITIC_FEEDBACK, RM_FORMAT, *ENVIRONMENT.values(),
-              *ACTIONS.values())
+              AUTOMATIC_FEEDBACK, CRITIC_FEEDBACK, RM_FORMAT,
+              *(f.environment for f in all_families()), *(f.actions for f in all_families()))
 PROMPTS_VERSION = hashlib.sha256("\x00".join(_TEMPLATES).encode()).hexdigest()[:12]
+
 
 def rm_grammar(states: int = 12, transitions: int = 32, rewards: int = 24,
                name_length: int = 40) -> str:

@@ -147,8 +147,7 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
              models: Sequence[str] = (), progress: bool = True,
              on_start: Callable[[list], None] | None = None) -> list[RunSummary]:
     """Generate artifacts for ``tasks`` (default: all tasks of ``taskset``) with each FM."""
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn)
+    from harness.progress import progress_bar
 
     tasks = list(taskset.tasks if tasks is None else tasks)
     summaries = []
@@ -163,10 +162,7 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
         manifest = {"taskset": taskset.name, "taskset_path": taskset.path, "fm": spec.record(),
                     "config": cfg.record(), "seed": cfg.seed,
                     "mode": "human" if human else "fm"}
-        with Progress(TextColumn(f"[bold]{fm}[/]"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("{task.fields[last]}"), TimeElapsedColumn(),
-                      disable=not progress, transient=False) as bar:
-            job = bar.add_task(fm, total=len(todo_tasks), last="")
+        with progress_bar(fm, len(todo_tasks), progress) as bar:
 
             def on_done(result: TaskResult) -> None:
                 write_result(out, fm, result, manifest)
@@ -174,7 +170,7 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
                 summary.statuses[result.status] += 1
                 summary.fm_seconds += result.fm_seconds
                 summary.harness_seconds += result.harness_seconds
-                bar.update(job, advance=1, last=f"{result.task_id}: {result.status}")
+                bar.advance(note=f"{result.task_id}: {result.status}")
 
             if spec.backend == "reference":
                 for t in todo_tasks:

@@ -12,6 +12,8 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 from .model import LARM
 
 DEFAULT_MODEL = "all-MiniLM-L6-v2"
@@ -26,7 +28,7 @@ class Embedder(Protocol):
         ...
 
 
-class EmbedderError(ValueError):
+class EmbedderError(HarnessError, ValueError):
     pass
 
 

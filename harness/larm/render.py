@@ -18,6 +18,8 @@ from pathlib import Path
 
 import graphviz
 
+from harness.errors import HarnessError
+
 from .model import ELSE, LARM
 
 
@@ -49,7 +51,7 @@ def to_dot(larm: LARM, title: str | None = None) -> str:
     return g.source
 
 
-class RenderError(RuntimeError):
+class RenderError(HarnessError, RuntimeError):
     pass
 
 

@@ -19,6 +19,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 from .model import ELSE, LARM
 
 NOT_LISTED = np.iinfo(np.int32).max
@@ -51,7 +53,7 @@ class LARMTables:
         return int(self.next_state[u, e]), float(self.reward[u, e]), e
 
 
-class LARMCompileError(ValueError):
+class LARMCompileError(HarnessError, ValueError):
     pass
 
 

@@ -27,6 +27,8 @@ import re
 from decimal import Decimal
 from typing import Any
 
+from harness.errors import HarnessError
+
 from .model import ELSE, LARM, RewardEntry, Transition, infer_final_states
 
 SECTIONS = ("REWARD_MACHINE", "STATES", "INITIAL_STATE", "FINAL_STATES", "TRANSITION_FUNCTION",
@@ -44,7 +46,7 @@ MAX_REWARD = Decimal("1e9")
 MAX_LARM_CHARS = 2_000_000
 
 
-class LARMParseError(ValueError):
+class LARMParseError(HarnessError, ValueError):
     """A text that is not a LARM; ``line`` and ``column`` are 1-based."""
 
     def __init__(self, message: str, line: int, column: int, source: str = "<text>"):
@@ -326,17 +328,24 @@ def larm_from_dict(data: Any, source: str = "<json>") -> LARM:
     return larm.with_final_states(finals)
 
 
-def load_larm(path: str) -> LARM:
-    """Read a file in either form: JSON when it ends in .json or starts with '{'."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            text = f.read(MAX_LARM_CHARS + 1)
-    except UnicodeDecodeError:
-        raise LARMParseError("not UTF-8 text", 1, 1, str(path)) from None
+def parse_larm_file_text(text: str, path: str) -> LARM:
+    """A file's text in either form: JSON when ``path`` ends in .json or the text starts
+    with '{', else plaintext."""
     if str(path).endswith(".json") or text.lstrip().startswith("{"):
         return parse_larm_json(text, str(path))
     return parse_larm(text, str(path))
 
 
-__all__ = ["ELSE", "LARMParseError", "load_larm", "parse_larm", "parse_larm_json", "write_larm",
+def load_larm(path: str) -> LARM:
+    """Read a file in either form (:func:`parse_larm_file_text`)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read(MAX_LARM_CHARS + 1)
+    except UnicodeDecodeError:
+        raise LARMParseError("not UTF-8 text", 1, 1, str(path)) from None
+    return parse_larm_file_text(text, str(path))
+
+
+__all__ = ["ELSE", "LARMParseError", "load_larm", "parse_larm", "parse_larm_file_text",
+           "parse_larm_json", "write_larm",
            "write_larm_json", "larm_to_dict", "larm_from_dict"]

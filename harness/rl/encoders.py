@@ -25,8 +25,14 @@ from ray.rllib.core.models.configs import ModelConfig
 from ray.rllib.core.models.torch.base import TorchModel
 from torch import nn
 
+from harness.errors import HarnessError
+
 FUSIONS = ("concat", "film")
 N_TILES, N_COLOURS = 13, 12  # xminigrid's tile and colour vocabularies
+
+
+class EncoderError(HarnessError, ValueError):
+    """An observation space, fusion or framework no encoder here reads."""
 
 
 def obs_kind(space: gym.Space) -> str:
@@ -39,8 +45,8 @@ def obs_kind(space: gym.Space) -> str:
             return "tiles"
         if len(shape) == 1:
             return "vector"
-    raise ValueError(f"no encoder for the env observation space {space}: expected a MiniGrid "
-                     "image (H, W, 3), an XLand view (H, W, 2) or a vector (D,)")
+    raise EncoderError(f"no encoder for the env observation space {space}: expected a MiniGrid "
+                       "image (H, W, 3), an XLand view (H, W, 2) or a vector (D,)")
 
 
 def is_product_space(space: gym.Space) -> bool:
@@ -61,9 +67,9 @@ class ProductEncoderConfig(ModelConfig):
 
     def build(self, framework: str = "torch") -> "ProductEncoder":
         if framework != "torch":
-            raise ValueError(f"the product encoder is torch only, not {framework}")
+            raise EncoderError(f"the product encoder is torch only, not {framework}")
         if self.fusion not in FUSIONS:
-            raise ValueError(f"fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
+            raise EncoderError(f"fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
         return ProductEncoder(self)
 
     @classmethod

@@ -1,7 +1,7 @@
 """Training envs: the product MDP in the form RLlib's env runners take.
 
-- MiniGrid's observation is ``Dict(image, direction, mission)``; the policy sees the image
-  (the paper's DQN input), so :class:`ImageOnly` keeps ``Dict(obs=image, larm=z_u)``.
+- Each family gives the observation its encoder reads (``Family.rl_observation``: MiniGrid's
+  policy sees the image only, the paper's DQN input).
 - :class:`MultiTaskEnv` runs one task per episode, drawn from the train split with the env's
   own RNG: every task keeps its own LARM and labeling functions, one policy sees them all.
 - XLand trains on :class:`harness.envs.xland.XLandVectorEnv` (one compiled call steps every
@@ -18,7 +18,13 @@ from typing import Any, Mapping, Sequence
 import gymnasium as gym
 import numpy as np
 
+from harness import families
+from harness.errors import HarnessError
 from harness.envs.product import MODES
+
+
+class TrainEnvError(HarnessError, ValueError):
+    """Tasks that cannot be trained together (no tasks, other spaces, other grids)."""
 
 
 class TableEmbedder:
@@ -43,18 +49,6 @@ class TableEmbedder:
         return np.stack([self.table[t] for t in texts])
 
 
-class ImageOnly(gym.ObservationWrapper):
-    """``Dict(obs=Dict(image, ...), larm)`` -> ``Dict(obs=image, larm)`` (MiniGrid)."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        space = env.observation_space
-        self.observation_space = gym.spaces.Dict(obs=space["obs"]["image"], larm=space["larm"])
-
-    def observation(self, observation: dict) -> dict:
-        return {"obs": observation["obs"]["image"], "larm": observation["larm"]}
-
-
 def product_env(task, embedder, mode: str = "full", larm=None, labeling_source=None,
                 **env_overrides: Any) -> gym.Env:
     """``task``'s product MDP with the observation the encoders read."""
@@ -62,7 +56,7 @@ def product_env(task, embedder, mode: str = "full", larm=None, labeling_source=N
         raise ValueError(f"variant {mode!r}: use one of {', '.join(MODES)}")
     env = task.make_product_env(embedder, mode=mode, larm=larm,
                                 labeling_source=labeling_source, **env_overrides)
-    return ImageOnly(env) if task.family == "minigrid" else env
+    return families.get(task.family).rl_observation(env)
 
 
 class MultiTaskEnv(gym.Env):
@@ -71,11 +65,11 @@ class MultiTaskEnv(gym.Env):
 
     def __init__(self, envs: Sequence[gym.Env], task_ids: Sequence[str]):
         if not envs:
-            raise ValueError("a multi-task env needs at least one task")
+            raise TrainEnvError("a multi-task env needs at least one task")
         spaces = {(repr(e.observation_space), repr(e.action_space)) for e in envs}
         if len(spaces) != 1:
-            raise ValueError("the tasks' observation or action spaces differ: "
-                             f"{sorted(spaces)[:2]}")
+            raise TrainEnvError("the tasks' observation or action spaces differ: "
+                                f"{sorted(spaces)[:2]}")
         self.envs, self.task_ids = list(envs), list(task_ids)
         self.observation_space = envs[0].observation_space
         self.action_space = envs[0].action_space
@@ -151,8 +145,8 @@ def xland_train_env(triples, embedder, mode: str, num_envs: int,
 
     env_ids = {task.env for task, _, _ in triples}
     if len(env_ids) != 1:
-        raise ValueError(f"XLand tasks on different grids cannot share a vector env: "
-                         f"{sorted(env_ids)}")
+        raise TrainEnvError(f"XLand tasks on different grids cannot share a vector env: "
+                            f"{sorted(env_ids)}")
     tasks = [XLandTask(task.id, task.ruleset, larm, source,
                        instruction_embeddings(larm, embedder)) for task, larm, source in triples]
     return XLandTrainEnv(XLandVectorEnv([tasks[b % len(tasks)] for b in range(num_envs)],

@@ -28,12 +28,14 @@ from typing import Any
 
 import numpy as np
 
+from harness.errors import HarnessError
+
 FORMAT = "armfm-policy/1"
 SPEC_FILE, SAFETENSORS, TORCH_FILE = "policy.json", "weights.safetensors", "weights.pt"
 _SCALAR = (str, int, float, bool, type(None))
 
 
-class PolicyError(ValueError):
+class PolicyError(HarnessError, ValueError):
     """A policy folder that cannot be loaded; the message names the file and the problem."""
 
 
@@ -48,13 +50,11 @@ class PolicySpec:
     larms: str = "reference"
     seed: int | None = None
     steps: int | None = None
-    preset: str | None = None  # None: the algo's own (ALGOS[algo])
+    preset: str | None = None  # None: the algo's own
 
     @property
     def preset_name(self) -> str:
-        from .train import ALGOS
-
-        return self.preset or ALGOS[self.algo]
+        return self.preset or self.algo
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,
@@ -69,8 +69,7 @@ class PolicySpec:
         from harness.larm.embeddings import DEFAULT_MODEL
 
         from .encoders import FUSIONS
-        from .presets import PresetError, preset, presets_of
-        from .train import ALGOS
+        from .presets import ALGOS, PresetError, preset, presets_of
 
         if not isinstance(data, dict):
             raise PolicyError(f"{where}: expected a JSON object, got {type(data).__name__}")
@@ -92,7 +91,7 @@ class PolicySpec:
         for key, (ok, what) in checks.items():
             if key in data and not ok(data[key]):
                 raise PolicyError(f"{where}: {key} = {data[key]!r}: expected {what}")
-        allowed = presets_of(ALGOS[data["algo"]])
+        allowed = presets_of(data["algo"])
         if data.get("preset") is not None and data["preset"] not in allowed:
             raise PolicyError(f"{where}: preset = {data['preset']!r}: expected one of "
                               f"{', '.join(allowed)} for algo {data['algo']}")
@@ -143,19 +142,75 @@ def export_policy(module, spec: PolicySpec, folder: str) -> str:
     return folder
 
 
-def read_spec(folder: str) -> PolicySpec:
-    path = os.path.join(folder, SPEC_FILE)
+#: The largest files read (the harness's policies are a few MB; a spec is a few hundred bytes).
+MAX_WEIGHTS_BYTES = 256 << 20
+MAX_SPEC_BYTES = 1 << 20
+
+
+@dataclass(frozen=True)
+class PolicyFiles:
+    """A policy folder read once: its checked spec and the bytes of both files. A command
+    reads a folder through :func:`read_policy` once; Ray tasks receive these bytes."""
+
+    folder: str
+    spec: PolicySpec
+    spec_bytes: bytes
+    weights_name: str
+    weights_bytes: bytes
+
+    @property
+    def digest(self) -> str:
+        """sha256 over the spec and the weights: the identity of a submission."""
+        return hashlib.sha256(self.spec_bytes + self.weights_bytes).hexdigest()
+
+    def state(self) -> dict[str, Any]:
+        """The state dict, read without executing anything the bytes contain; every floating
+        tensor finite."""
+        where = os.path.join(self.folder, self.weights_name)
+        state = _read_state(self.weights_bytes, where)
+        bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
+        if bad:
+            raise PolicyError(f"{self.folder}: non-finite weights in {bad[:3]}")
+        return state
+
+
+def _read_bounded(path: str, limit: int) -> bytes:
+    try:
+        size = os.path.getsize(path)
+        if size > limit:
+            raise PolicyError(f"{path}: {size:,} bytes; a policy file has at most {limit:,}")
+        with open(path, "rb") as f:
+            return f.read(limit + 1)
+    except OSError as e:
+        raise PolicyError(f"{path}: {e.strerror}") from None
+
+
+def _parse_spec(data: bytes, path: str) -> PolicySpec:
+    try:
+        return PolicySpec.from_json(json.loads(data.decode("utf-8")), path)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PolicyError(f"{path}: not JSON ({e})") from None
+
+
+def read_policy(folder: str) -> PolicyFiles:
+    """The folder's spec (checked key by key) and the bytes of its spec and weights."""
     if not os.path.isdir(folder):
         raise PolicyError(f"{folder}: not a policy folder (expected {SPEC_FILE} and "
                           f"{SAFETENSORS} or {TORCH_FILE})")
-    try:
-        with open(path) as f:
-            data = json.load(f)
-    except OSError as e:
-        raise PolicyError(f"{path}: {e.strerror}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PolicyError(f"{path}: not JSON ({e})") from None
-    return PolicySpec.from_json(data, path)
+    spec_path = os.path.join(folder, SPEC_FILE)
+    spec_bytes = _read_bounded(spec_path, MAX_SPEC_BYTES)
+    spec = _parse_spec(spec_bytes, spec_path)
+    weights = weights_file(folder)
+    return PolicyFiles(folder, spec, spec_bytes, os.path.basename(weights),
+                       _read_bounded(weights, MAX_WEIGHTS_BYTES))
+
+
+def read_spec(folder: str) -> PolicySpec:
+    if not os.path.isdir(folder):
+        raise PolicyError(f"{folder}: not a policy folder (expected {SPEC_FILE} and "
+                          f"{SAFETENSORS} or {TORCH_FILE})")
+    path = os.path.join(folder, SPEC_FILE)
+    return _parse_spec(_read_bounded(path, MAX_SPEC_BYTES), path)
 
 
 def weights_file(folder: str) -> str:
@@ -166,54 +221,38 @@ def weights_file(folder: str) -> str:
                       "checkpoints are not accepted, since loading them runs pickled code")
 
 
-#: The largest weights file read (the harness's policies are a few MB).
-MAX_WEIGHTS_BYTES = 256 << 20
-
-
 def read_weights(folder: str) -> dict[str, Any]:
-    """The state dict, read without executing anything the file contains; every floating
-    tensor finite."""
-    path = weights_file(folder)
-    if os.path.getsize(path) > MAX_WEIGHTS_BYTES:
-        raise PolicyError(f"{path}: {os.path.getsize(path):,} bytes; policy weights have at "
-                          f"most {MAX_WEIGHTS_BYTES:,}")
-    state = _read_state(path)
-    bad = [k for k, v in state.items() if v.is_floating_point() and not v.isfinite().all()]
-    if bad:
-        raise PolicyError(f"{folder}: non-finite weights in {bad[:3]}")
-    return state
+    """The folder's checked state dict (:meth:`PolicyFiles.state`)."""
+    return read_policy(folder).state()
 
 
-def _read_state(path: str) -> dict[str, Any]:
+def _read_state(data: bytes, where: str) -> dict[str, Any]:
+    import io
+
     import torch
 
-    if path.endswith(".safetensors"):
+    if where.endswith(".safetensors"):
         from safetensors import SafetensorError
-        from safetensors.torch import load_file
+        from safetensors.torch import load
         try:
-            return load_file(path)
+            return load(data)
         except (SafetensorError, OSError, ValueError) as e:
-            raise PolicyError(f"{path}: not a safetensors file ({e})") from None
+            raise PolicyError(f"{where}: not a safetensors file ({e})") from None
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many kinds; all mean "refused"
-        raise PolicyError(f"{path}: refused: torch.load(weights_only=True) failed, so the "
+        raise PolicyError(f"{where}: refused: torch.load(weights_only=True) failed, so the "
                           f"file holds more than tensors ({type(e).__name__}: "
                           f"{str(e).splitlines()[0][:200]})") from None
     if not isinstance(state, dict) or not all(
             isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
-        raise PolicyError(f"{path}: expected a dict of name -> tensor")
+        raise PolicyError(f"{where}: expected a dict of name -> tensor")
     return state
 
 
 def digest(folder: str) -> str:
     """sha256 over the spec and the weights: the identity of a submission."""
-    h = hashlib.sha256()
-    for path in (os.path.join(folder, SPEC_FILE), weights_file(folder)):
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
+    return read_policy(folder).digest
 
 
 class Policy:
@@ -246,12 +285,12 @@ class Policy:
             return dist.sample().cpu().numpy()
 
 
-def load_policy(folder: str, observation_space, action_space,
+def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
                 greedy: bool | None = None) -> Policy:
     """Build the module from ``folder``'s spec for these spaces and load its weights; a
     mismatch (another task family, another architecture) is an error naming the tensors."""
-    spec = read_spec(folder)
-    state = read_weights(folder)
+    files = folder if isinstance(folder, PolicyFiles) else read_policy(folder)
+    spec, state, folder = files.spec, files.state(), files.folder
     try:
         module = _rllib_spec(spec, observation_space, action_space).build()
     except Exception as e:  # noqa: BLE001 - RLlib's build errors are of many types
@@ -268,5 +307,5 @@ def load_policy(folder: str, observation_space, action_space,
     return Policy(spec, module, greedy)
 
 
-__all__ = ["PolicyError", "PolicySpec", "Policy", "export_policy", "load_policy", "read_spec",
-           "read_weights", "digest"]
+__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "export_policy", "load_policy",
+           "read_policy", "read_spec", "read_weights", "digest"]

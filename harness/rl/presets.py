@@ -12,7 +12,7 @@ translation into RLlib 2.61 (new API stack) configs.
   double Q) are RLlib's.
 - PPO's learning-rate annealing becomes a linear ``lr`` schedule to 0 over the run, and its
   value-loss clipping RLlib's ``vf_clip_param``. ``ppo-xland`` is not the paper's: PPO on
-  XLand takes xland-minigrid's own baseline settings (:func:`preset_name`), with the same keys.
+  XLand takes xland-minigrid's own baseline settings (``Family.presets``), with the same keys.
   Both run the lean PPO step (:mod:`harness.rl.lean_ppo`).
 - SAC's delayed policy updates (policy every 2 critic updates) and its RND intrinsic reward
   have no RLlib counterpart: listed in ``UNSUPPORTED``, not applied.
@@ -21,6 +21,12 @@ translation into RLlib 2.61 (new API stack) configs.
 from __future__ import annotations
 
 from typing import Any, Mapping
+
+from harness import families
+from harness.errors import HarnessError
+
+#: The algorithms ``--algo`` takes; each is also the name of its paper preset.
+ALGOS = ("dqn", "rainbow", "ppo", "sac")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments
@@ -83,19 +89,13 @@ BOUNDS: dict[str, tuple[float, float]] = {
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
-class PresetError(ValueError):
+class PresetError(HarnessError, ValueError):
     pass
 
 
 def presets_of(algo: str) -> tuple[str, ...]:
     """The presets an algo's modules may be built from (its own, and per-family ones)."""
-    return tuple(dict.fromkeys(preset_name(algo, f) for f in ("minigrid", "xland", "metaworld")))
-
-
-def preset_name(algo: str, family: str) -> str:
-    """The preset ``--algo`` means on a family: PPO on XLand takes xland-minigrid's own
-    settings (thousands of envs, one epoch), elsewhere the paper's table."""
-    return "ppo-xland" if (algo, family) == ("ppo", "xland") else algo
+    return tuple(dict.fromkeys(f.preset(algo) for f in families.all_families()))
 
 
 def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:

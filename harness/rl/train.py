@@ -13,19 +13,13 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Any, Callable, Sequence
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from .presets import PresetError, preset, preset_name, rllib_config
-
-ALGOS = {"dqn": "dqn", "rainbow": "rainbow", "ppo": "ppo", "sac": "sac"}
-
-
-class TrainError(ValueError):
-    """A training request that cannot run; the message names the task, file or setting."""
-
+from .config import TrainConfig, TrainError
+from .presets import PresetError, preset, rllib_config
 
 class EpisodeMetrics(RLlibCallback):
     """Reads :class:`MultiTaskEnv`'s episode summary into RLlib's metrics."""
@@ -39,35 +33,6 @@ class EpisodeMetrics(RLlibCallback):
         for key in ("return_env", "return_rm", "success"):
             metrics_logger.log_value(key, summary[key], window=100)
             metrics_logger.log_value(f"{key}/{task}", summary[key], window=100)
-
-
-@dataclass
-class TrainConfig:
-    taskset: str
-    larms: str = "reference"  # or an artifact folder OUT/<fm> from `harness generate`
-    algo: str = "dqn"
-    variant: str = "full"
-    steps: int = 100_000
-    seed: int = 0
-    num_env_runners: int | None = None  # None: 1 for DQN/Rainbow on 2+ cores, else 0
-    num_envs_per_env_runner: int | None = None
-    num_gpus: float = 0
-    address: str | None = None
-    out: str = "runs/train"
-    checkpoint_every: int = 20
-    resume: bool = False
-    fusion: str = "concat"
-    tasks: list[str] = field(default_factory=list)  # a subset of the train split (default all)
-    overrides: dict[str, Any] = field(default_factory=dict)
-    tracking_uri: str | None = None
-    with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
-
-    @property
-    def run_dir(self) -> str:
-        name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
-            else "reference"
-        taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
-        return os.path.join(self.out, taskset, name, self.algo, self.variant, f"seed{self.seed}")
 
 
 def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"):
@@ -119,28 +84,27 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
     from .envs import MultiTaskEnv, TableEmbedder, product_env, xland_train_env
 
-    if cfg.algo not in ALGOS:
-        raise TrainError(f"--algo {cfg.algo}: use one of {', '.join(ALGOS)}")
     taskset = load_taskset(cfg.taskset)
     triples = task_larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
     mode = cfg.variant
-    family = triples[0][0].family
-    xland = family == "xland"
-    if not cfg.with_larm and not xland:
-        raise TrainError("with_larm=False (the bare env) exists for XLand task sets only")
-    if (cfg.algo == "sac") != (family == "metaworld"):
-        raise TrainError(f"--algo {cfg.algo} on {taskset.name}: SAC is for Meta-World's "
-                         "continuous actions, and Meta-World needs SAC")
+    family = triples[0][0].kind
+    vectorized = family.vectorized  # one compiled vector env for every task (XLand)
+    if not cfg.with_larm and not vectorized:
+        raise TrainError("with_larm=False (the bare env) exists for vectorized (XLand) task "
+                         "sets only")
+    if cfg.algo not in family.algos:
+        raise TrainError(f"--algo {cfg.algo} on {taskset.name}: {family.title} trains with "
+                         f"{' or '.join(family.algos)}")
     try:
-        config = rllib_config(preset_name(ALGOS[cfg.algo], family), cfg.steps, cfg.overrides)
+        config = rllib_config(family.preset(cfg.algo), cfg.steps, cfg.overrides)
     except PresetError as e:
         raise TrainError(str(e)) from None
     runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo)
                      if cfg.num_env_runners is None else cfg.num_env_runners}
     num_envs = cfg.num_envs_per_env_runner or config.num_envs_per_env_runner
-    if xland:  # one compiled vector env; every task gets the same number of sub-envs
+    if vectorized:  # every task gets the same number of sub-envs
         num_envs = -(-num_envs // len(triples)) * len(triples)
         runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"
     runner_kwargs["num_envs_per_env_runner"] = num_envs
@@ -151,7 +115,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
         config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
 
     def make_env(env_config=None):
-        if xland:
+        if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
             return xland_train_env(triples, table, mode, n, with_larm=cfg.with_larm)
         return MultiTaskEnv([product_env(t, table, mode, larm, src) for t, larm, src in triples],
@@ -171,6 +135,11 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
               .debugging(seed=cfg.seed))
     if config_hook is not None:
         config = config_hook(config)
+    try:  # RLlib's own checks of the settings (--hp minibatches past the batch, ...)
+        config.validate()
+    except ValueError as e:
+        raise TrainError(f"{taskset.name}, --algo {cfg.algo}: RLlib refuses the settings: "
+                         f"{e}") from None
     return config.build_algo(), taskset
 
 
@@ -190,11 +159,19 @@ def _scalar_metrics(result: dict) -> dict[str, float]:
 
 def train(cfg: TrainConfig, progress: bool = True,
           on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
-    """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), seconds}."""
+    """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), seconds}.
+    Third-party chatter goes to ``<run_dir>/third-party.log`` (:mod:`harness.quiet`)."""
+    from harness.quiet import quiet
+
+    with quiet(os.path.abspath(cfg.run_dir)):
+        return _train(cfg, progress, on_iteration)
+
+
+def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
     import mlflow
     import ray
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from harness.progress import progress_bar
     from harness.provenance import provenance
 
     from .policy import PolicySpec, export_policy
@@ -229,7 +206,7 @@ def train(cfg: TrainConfig, progress: bool = True,
                                if k not in ("overrides", "resume")})
             # The preset as applied (overrides typed and merged), not the raw override text.
             mlflow.log_params({f"hp.{k}": v for k, v in
-                               preset(preset_name(ALGOS[cfg.algo], taskset.tasks[0].family),
+                               preset(taskset.tasks[0].kind.preset(cfg.algo),
                                       cfg.overrides).items()})
             mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
                              "taskset": taskset.name, "algo": cfg.algo,
@@ -237,11 +214,8 @@ def train(cfg: TrainConfig, progress: bool = True,
         steps = curve[-1]["env_steps"] if curve else 0.0
         iteration = len(curve)
         checkpoint = state.get("checkpoint")
-        with Progress(TextColumn(f"[bold]{cfg.algo}/{cfg.variant}[/]"), BarColumn(),
-                      TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps "
-                                 "{task.fields[rate]}"), TimeElapsedColumn(),
-                      disable=not progress) as bar:
-            job = bar.add_task("train", total=cfg.steps, completed=steps, rate="")
+        with progress_bar(f"{cfg.algo}/{cfg.variant}", cfg.steps, progress, steps,
+                          "steps") as bar:
             while steps < cfg.steps:
                 t0 = time.perf_counter()
                 metrics = _scalar_metrics(algo.train())
@@ -251,7 +225,7 @@ def train(cfg: TrainConfig, progress: bool = True,
                 metrics["env_steps_per_s"] = rate
                 curve.append(metrics)
                 mlflow.log_metrics(metrics, step=int(steps))
-                bar.update(job, completed=steps, rate=f"{rate:,.0f}/s")
+                bar.update(steps, note=f"{rate:,.0f}/s")
                 if on_iteration:
                     on_iteration(metrics)
                 if iteration % cfg.checkpoint_every == 0 or steps >= cfg.steps:
@@ -264,7 +238,7 @@ def train(cfg: TrainConfig, progress: bool = True,
                         json.dump(state, f)
                     os.replace(tmp, state_path)
         policy_dir = export_policy(trained_module(algo), PolicySpec(
-            algo=cfg.algo, preset=preset_name(ALGOS[cfg.algo], taskset.tasks[0].family),
+            algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
             variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
             seed=cfg.seed, steps=int(steps)), os.path.join(run_dir, "policy"))

@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from decimal import ROUND_DOWN, Decimal
 
-from harness.envs.xland_rules import Goal, Rule, Ruleset, Tile
+from harness.envs.xland_rules import Goal, Ruleset, Tile, production_chain
 from harness.larm.model import ELSE, LARM, RewardEntry, Transition
 
 _PREP = {"up": "above", "down": "below", "left": "left_of", "right": "right_of"}
@@ -122,30 +122,6 @@ def goal_event(goal: Goal) -> str:
         return f"on_{t[0]}"
     r, c = goal.position
     return f"{t[0]}_at_{r}_{c}" if t else f"agent_at_{r}_{c}"
-
-
-def production_chain(ruleset: Ruleset) -> list[tuple[Tile, Rule]]:
-    """The products the goal needs, each after the tiles it is made from."""
-    producer: dict[Tile, Rule] = {}
-    for rule in ruleset.rules:
-        producer.setdefault(rule.product, rule)
-    chain: list[tuple[Tile, Rule]] = []
-    seen: set[Tile] = set()
-
-    def visit(tile: Tile) -> None:
-        if tile in seen:
-            return  # a cycle or a shared tile in a foreign file: each product once
-        seen.add(tile)
-        rule = producer.get(tile)
-        if rule is None:
-            return
-        for source in rule.inputs:
-            visit(source)
-        chain.append((tile, rule))
-
-    for tile in ruleset.goal.tiles:
-        visit(tile)
-    return chain
 
 
 def compile_ruleset(ruleset: Ruleset) -> ReferenceLARM:

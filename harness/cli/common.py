@@ -1,0 +1,113 @@
+"""What every command shares: the app, its consoles, the one place errors are caught, and
+small readers. Bad input ends as a message and an exit code, never a traceback: 0 = no error
+found, 1 = errors found, 2 = unusable input. Any exception that is not a
+:class:`~harness.errors.HarnessError` is a bug and keeps its traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+from typer.core import TyperGroup
+
+from harness.errors import HarnessError
+
+# Long paths and messages stay on one line in logs. No emoji codes: ":warning:" in a user's
+# text is text. User text (names, paths, messages) goes through escape() or markup=False.
+out = Console(soft_wrap=True, emoji=False)
+err = Console(stderr=True, soft_wrap=True, emoji=False)
+STYLE = {"error": "bold red", "warning": "yellow", "info": "dim"}
+
+
+class UsageError(HarnessError):
+    """Input a command cannot work with at all (exit 2)."""
+
+
+class HarnessGroup(TyperGroup):
+    """Runs a command; a :class:`HarnessError` from any command below becomes one line on
+    stderr and its exit code (this is the only place the CLI catches errors)."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except HarnessError as e:
+            err.print(f"[bold red]error:[/] [red]{escape(str(e))}[/]", highlight=False)
+            raise typer.Exit(e.exit_code) from None
+
+
+def group(help: str) -> typer.Typer:
+    return typer.Typer(help=help, no_args_is_help=True)
+
+
+app = typer.Typer(cls=HarnessGroup,
+                  help="ARM-FM benchmark harness: Language-Aligned Reward Machines written by "
+                       "foundation models, policies trained with RLlib, MLflow leaderboards.",
+                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+
+
+def read_text(path: Path, what: str, limit: int | None = None) -> str:
+    """A UTF-8 file's text; ``limit`` (characters) is checked on the size before reading."""
+    try:
+        size = path.stat().st_size if limit is not None and path.is_file() else 0
+        if size and size > 4 * limit:  # UTF-8 takes at most 4 bytes a character
+            raise UsageError(f"{path}: {size:,} bytes; a {what} file has at most "
+                             f"{limit:,} characters")
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such {what} file") from None
+    except IsADirectoryError:
+        raise UsageError(f"{path}: is a folder, not a {what} file") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{path}: not UTF-8 text") from None
+    except OSError as e:
+        raise UsageError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def read_options(path: Path | None, allowed, where: str) -> dict:
+    """``--config FILE.yaml``: a mapping of a command's options (their names with ``_``);
+    an unknown name or a file that is not a mapping is an error naming it."""
+    import yaml
+
+    if path is None:
+        return {}
+    try:
+        data = yaml.safe_load(read_text(path, "YAML")) or {}
+    except yaml.YAMLError as e:
+        raise UsageError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: expected a mapping of {where} options")
+    unknown = sorted(str(k) for k in data if str(k).replace("-", "_") not in allowed)
+    if unknown:
+        raise UsageError(f"{path}: {', '.join(unknown)}: not an option of {where} (it has "
+                         f"{', '.join(sorted(allowed))})")
+    return {str(k).replace("-", "_"): v for k, v in data.items()}
+
+
+def seeds(text: str) -> list[int]:
+    try:
+        out_ = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--seeds {text}: expected integers separated by commas") from None
+    if not out_:
+        raise UsageError("--seeds: give at least one seed")
+    return out_
+
+
+def indent(text: str, n: int = 2) -> str:
+    return "\n".join(" " * n + line if line else line for line in text.splitlines())
+
+
+def eval_table(ev) -> Table:
+    table = Table(title=f"{ev.taskset} / {ev.split}")
+    for c in ("task", "seed", "episodes", "success", "return", "RM return", "length",
+              "LARM progress (share reaching each state)"):
+        table.add_column(c)
+    for r in ev.results:
+        s = r.summary()
+        table.add_row(escape(r.task_id), str(r.seed), str(s["episodes"]), f"{s['success']:.2f}",
+                      f"{s['return_env']:.3f}", f"{s['return_rm']:.3f}", f"{s['length']:.0f}",
+                      " ".join(f"{u}:{p:.2f}" for u, p in s["progress"].items()))
+    return table

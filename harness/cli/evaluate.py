@@ -1,0 +1,127 @@
+"""``harness evaluate | correctness | submit``: roll policies out, judge LARMs against the
+reference, and put a policy on the board."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from .common import UsageError, app, eval_table, out, seeds
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    policy: Path = typer.Argument(..., help="A policy folder (<run>/policy from `harness "
+                                  "train`) or a training run folder."),
+    taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
+    split: str = typer.Option("held-out", "--split", help="train | held-out (zero-shot) | all"),
+    larms: Optional[str] = typer.Option(None, "--larms", help="'reference' or an FM's "
+                                        "artifact folder (default: the policy's)."),
+    seeds_: str = typer.Option("0,1,2", "--seeds", help="Evaluation seeds, comma-separated."),
+    episodes: int = typer.Option(10, "--episodes", min=1, help="Episodes per task and seed."),
+    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
+    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every episode here."),
+) -> None:
+    """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
+    success, return, length and LARM progress, with the IQM of success and its 95% CI."""
+    from harness.eval.rollout import evaluate
+    from harness.eval.stats import iqm
+
+    folder = policy / "policy" if (policy / "policy").is_dir() else policy
+    ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
+                  address=address)
+    est = iqm(ev.matrix("success"))
+    out.print(eval_table(ev))
+    out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks",
+              highlight=False)
+    if as_json:
+        as_json.write_text(json.dumps(ev.to_json(), indent=1))
+
+
+@app.command("correctness")
+def correctness_cmd(
+    taskset: str = typer.Option(..., "--taskset"),
+    fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
+    artifacts: Path = typer.Option(Path("runs/generation"), "--artifacts",
+                                   help="`harness generate`'s --out."),
+    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
+    judge: Optional[str] = typer.Option(None, "--judge", help="A registered FM of another "
+                                        "family: the LLM-as-judge, compared by Cohen's kappa."),
+    samples: int = typer.Option(48, "--samples", min=1, help="Random-walk states per task."),
+    solved: int = typer.Option(3, "--solved", min=0, help="Solved episodes per task."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    record: bool = typer.Option(True, "--record/--no-record",
+                                help="Record on the larm-correctness board."),
+    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every verdict here."),
+    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+) -> None:
+    """LARM correctness per FM against the reference LARMs: parses, verifies, structure
+    (product construction, with a counterexample), labeling (on rollout states), fully
+    correct; optionally the LLM judge and its agreement with these verdicts."""
+    from harness.pipeline import correctness_stage
+    from leaderboards.store import Store
+    from tasksets.registry import load_taskset
+
+    ts = load_taskset(taskset)
+    if not artifacts.is_dir():
+        raise UsageError(f"--artifacts {artifacts}: no such folder")
+    corr = correctness_stage(ts, fm, str(artifacts), task, samples, solved, judge, models,
+                             Store(tracking_uri) if record else None)
+    table = Table(title=f"LARM correctness on {ts.name}")
+    for c in ("fm", "family", "tasks", "parses", "verifies", "structure", "labeling",
+              "fully correct [95% CI]", "judge kappa (fully correct)"):
+        table.add_column(c)
+    for name in fm:
+        r = corr.rates(name)
+        kappa = (corr.agreement[name] or {}).get("fully_correct", {}).get("kappa")
+        table.add_row(escape(name), escape(corr.infos[name].family),
+                      str(len(corr.verdicts[name])),
+                      *(f"{r[c]['rate']:.2f}" for c in ("parses", "verifies", "structure",
+                                                         "labeling")),
+                      f"{r['fully_correct']['rate']:.2f} [{r['fully_correct']['low']:.2f}, "
+                      f"{r['fully_correct']['high']:.2f}]",
+                      "-" if kappa is None else f"{kappa:.2f}")
+    out.print(table)
+    for name in fm:
+        for v in corr.verdicts[name]:
+            if not v.fully_correct:
+                first = next(iter(v.reasons.items()), ("?", ""))
+                out.print(f"{escape(name)}/{escape(v.task_id)}: {first[0]}: "
+                          f"{escape(first[1])}", highlight=False)
+    if as_json:
+        as_json.write_text(json.dumps({n: [v.to_json() for v in vs] for n, vs in
+                                       corr.verdicts.items()}, indent=1))
+
+
+@app.command("submit")
+def submit_cmd(
+    checkpoint: Path = typer.Argument(..., help="A policy folder: policy.json and "
+                                      "weights.safetensors (or weights.pt, tensors only)."),
+    taskset: str = typer.Option(..., "--taskset"),
+    name: str = typer.Option(..., "--name", help="The entry's name on policy/<taskset>."),
+    larms: str = typer.Option("reference", "--larms", help="The LARMs it is evaluated with."),
+    seeds_: str = typer.Option("0,1,2", "--seeds"),
+    episodes: int = typer.Option(10, "--episodes", min=1),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+) -> None:
+    """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
+    read without running code; an entry is never overwritten; the same checkpoint twice is
+    one entry."""
+    from leaderboards.records import submit
+
+    rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
+                                 seeds(seeds_), episodes)
+    if not created:
+        out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
+                  highlight=False)
+        return
+    for ev in evals.values():
+        out.print(eval_table(ev))
+    out.print(f"recorded {escape(repr(name))} on policy/{escape(taskset)}: run {rid}",
+              highlight=False)

@@ -1,0 +1,126 @@
+"""``harness fms list`` and ``harness generate``: the FM registry, and LARMs written by FMs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from harness.generation.loop import GenerationConfig
+
+from .common import STYLE, app, err, group, indent, out
+
+fms_app = group("The foundation-model registry (llm_serving/models.yaml and yours).")
+app.add_typer(fms_app, name="fms")
+_DEFAULT = GenerationConfig()
+
+
+@fms_app.command("list")
+def fms_list(
+    models: List[Path] = typer.Option([], "--models", help="Extra registry YAML files."),
+) -> None:
+    """Every registered FM: backend, family, size, where its weights or server are."""
+    from llm_serving.registry import load_registry
+
+    registry = load_registry([str(m) for m in models])
+    table = Table("name", "backend", "family", "params (B)", "model / server", "GPUs x TP")
+    for spec in registry.values():
+        where = spec.base_url or spec.model or "-"
+        table.add_row(escape(spec.name), spec.backend, escape(spec.family),
+                      f"{spec.params_b:g}", escape(where),
+                      f"{spec.num_gpus:g} x {spec.tensor_parallel_size}"
+                      if spec.backend == "vllm" else "-")
+    out.print(table)
+
+
+def _human_critic(review) -> str:
+    """--human: show the task's history and the candidate, read one line of feedback."""
+    out.rule(f"[bold]{escape(review.task_id)}[/]: {review.phase}, round {review.round}")
+    for record in review.history:
+        kind = record["kind"]
+        if kind == "answer":
+            out.print(f"[dim]{record['phase']} r{record['round']} answer "
+                      f"({record.get('completion_tokens', 0)} tokens)[/]", highlight=False)
+        elif kind == "diagnostics" and record["items"]:
+            for item in record["items"][:6]:
+                out.print(f"  [{STYLE.get(item['severity'], '')}]{escape(item['message'])}"
+                          f" [{escape(item['code'])}][/]", highlight=False)
+        elif kind in ("verdict", "human"):
+            out.print(f"[dim]{record['phase']} r{record['round']} {kind}: "
+                      f"{escape(str(record.get('text', record.get('approved'))))}[/]",
+                      highlight=False)
+    out.print("[bold]candidate:[/]")
+    out.print(indent(review.candidate.strip()), markup=False, highlight=False)
+    try:
+        answer = input("feedback for the generator (empty = NO CHANGES NEEDED): ")
+    except EOFError:
+        answer = ""
+    return answer.strip() or "NO CHANGES NEEDED"
+
+
+@app.command("generate")
+def generate_cmd(
+    taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
+    fm: List[str] = typer.Option(..., "--fm", help="An FM of the registry (`harness fms "
+                                 "list`); repeat for several; 'reference' = the reference "
+                                 "compiler."),
+    rounds: int = typer.Option(_DEFAULT.rounds, "--rounds", min=1,
+                               help="Generator-critic rounds per phase."),
+    repairs: int = typer.Option(_DEFAULT.repairs, "--repairs", min=0, help="Automatic-feedback "
+                                "retries per round (verifier and sandbox errors), before the "
+                                "critic."),
+    out_dir: Path = typer.Option(Path("runs/generation"), "--out", help="Artifact folder."),
+    human: bool = typer.Option(False, "--human", help="Take the critic's place at this "
+                               "terminal (runs in this process)."),
+    split: Optional[str] = typer.Option(None, "--split", help="Only this split "
+                                        "(train / held-out)."),
+    task: List[str] = typer.Option([], "--task", help="Only these task ids."),
+    limit: Optional[int] = typer.Option(None, "--limit", min=1, help="At most this many tasks."),
+    workers: int = typer.Option(1, "--workers", min=0, help="Ray actors (model replicas); 0 = "
+                                "in this process."),
+    batch: int = typer.Option(4, "--batch", min=1, help="Tasks an actor runs in lockstep "
+                              "(their requests reach the backend as one batch)."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address "
+                                          "(default: a local Ray)."),
+    seed: int = typer.Option(_DEFAULT.seed, "--seed"),
+    temperature: float = typer.Option(_DEFAULT.temperature, "--temperature", min=0.0),
+    no_grammar: bool = typer.Option(not _DEFAULT.constrain, "--no-grammar",
+                                    help="Do not constrain decoding."),
+    max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every "
+                                             "answer at this many tokens."),
+    models: List[Path] = typer.Option([], "--models", help="Extra registry YAML files."),
+) -> None:
+    """Write LARMs (machine, labeling functions, instructions) for a task set's tasks with one
+    or more FMs; finished tasks are skipped, so re-running resumes."""
+    from harness.generation.runner import generate
+    from tasksets.registry import load_taskset
+
+    caps = {} if max_tokens is None else {k: max_tokens for k in (
+        "max_tokens_rm", "max_tokens_critic", "max_tokens_labeling", "max_tokens_instructions")}
+    cfg = GenerationConfig(rounds=rounds, repairs=repairs, seed=seed, temperature=temperature,
+                           constrain=not no_grammar, **caps)
+    ts = load_taskset(taskset)
+    tasks = list(ts.split(split) if split else ts.tasks)
+    if task:
+        tasks = [ts.task(t) for t in task]
+    tasks = tasks[:limit]
+    summaries = generate(ts, fm, str(out_dir), cfg, workers=workers, address=address,
+                         batch_size=batch, human=_human_critic if human else None,
+                         tasks=tasks, models=[str(m) for m in models])
+    table = Table("FM", "written", "skipped", "verified", "invalid", "no LARM", "lost",
+                  "FM s", "harness s", "wall s")
+    for s in summaries:
+        table.add_row(escape(s.fm), str(len(s.written)), str(len(s.skipped)),
+                      str(s.statuses["verified"]), str(s.statuses["invalid"]),
+                      str(s.statuses["no-larm"]), str(len(s.failed)), f"{s.fm_seconds:.1f}",
+                      f"{s.harness_seconds:.1f}", f"{s.wall_seconds:.1f}")
+    out.print(table)
+    out.print(f"artifacts: {escape(str(out_dir))}", highlight=False)
+    for s in summaries:
+        for task_id, why in s.failed.items():
+            err.print(f"[red]{escape(s.fm)}/{escape(task_id)}: not written: {escape(why)}[/]",
+                      highlight=False)
+    raise typer.Exit(1 if any(s.failed for s in summaries) else 0)

@@ -1,0 +1,68 @@
+"""``harness leaderboard show | list | chart``: the MLflow boards, read-only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.markup import escape
+
+from .common import UsageError, app, group, out
+
+leaderboard_app = group("The MLflow leaderboards: larm-correctness/<taskset>, policy/<taskset>.")
+app.add_typer(leaderboard_app, name="leaderboard")
+FORMATS = ("table", "md", "html", "csv")
+
+
+@leaderboard_app.command("show")
+def leaderboard_show(
+    board: str = typer.Argument(..., help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
+    fmt: str = typer.Option("table", "--format", help="table | md | html | csv"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri",
+                                               help="Default: sqlite in runs/."),
+) -> None:
+    """Rank a board's entries with their 95% intervals."""
+    from leaderboards.store import Store, ranked, render
+
+    if fmt not in FORMATS:
+        raise UsageError(f"--format {fmt}: use table, md, html or csv")
+    cols, rows = ranked(Store(tracking_uri, read_only=True), board)
+    text = render(cols, rows, fmt, board)
+    typer.echo(text, nl=not text.endswith("\n"))
+
+
+@leaderboard_app.command("list")
+def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri")) -> None:
+    """The boards in the store, with their entry counts."""
+    from leaderboards.store import Store
+
+    store = Store(tracking_uri, read_only=True)
+    for board in store.boards():
+        out.print(f"{board}: {len(store.entries(board))} entries", highlight=False)
+
+
+@leaderboard_app.command("chart")
+def leaderboard_chart(
+    png: Path = typer.Option(Path("success-vs-tasks.png"), "--png"),
+    board: List[str] = typer.Option([], "--board", help="Policy boards (default: all)."),
+    fm: Optional[str] = typer.Option(None, "--fm"),
+    algo: Optional[str] = typer.Option(None, "--algo"),
+    budget: Optional[str] = typer.Option(None, "--budget", help="Entries of `harness run`."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+) -> None:
+    """The paper's bar chart: success (IQM, 95% CI) against the number of training tasks,
+    one bar per variant, from the policy boards (e.g. xland-1, -3, -5, -10)."""
+    from harness.eval.plots import success_vs_tasks
+    from leaderboards.records import success_by_tasks
+    from leaderboards.store import Store
+
+    match = {k: v for k, v in (("fm", fm), ("algo", algo), ("extra.budget", budget)) if v}
+    data = success_by_tasks(Store(tracking_uri, read_only=True), list(board) or None, **match)
+    if not data:
+        raise UsageError("no policy entries match (see `harness leaderboard list`)")
+    success_vs_tasks(data, str(png))
+    for variant, per in data.items():
+        out.print(f"{variant}: " + ", ".join(f"{n} tasks {e}" for n, e in sorted(per.items())),
+                  highlight=False)
+    out.print(f"wrote {escape(str(png))}", highlight=False)

@@ -1,0 +1,93 @@
+"""``harness run``: every stage in one command (harness.pipeline), and its summary table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from .common import app, out, read_options
+
+_OPTIONS = ("taskset", "fm", "budget", "out_dir", "variant", "steps", "algo", "tracking_uri",
+            "models")
+
+
+@app.command("run")
+def run_cmd(
+    ctx: typer.Context,
+    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
+                                          "YAML file (required, here or in --config)."),
+    fm: str = typer.Option("reference", "--fm", help="Who writes the LARMs: 'reference' (the "
+                           "reference compiler) or a registered FM (harness fms list)."),
+    budget: str = typer.Option("small", "--budget", help="smoke | small | paper"),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Default: runs/run/<taskset>/"
+                                           "<fm>/<budget>."),
+    variant: List[str] = typer.Option([], "--variant", help="Override the budget's variants."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Override env steps."),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Override the budget's algorithm."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+    config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
+                                          "options (taskset, fm, budget, out_dir, variant, "
+                                          "steps, algo, tracking_uri, models); the command "
+                                          "line's own options win."),
+) -> None:
+    """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
+    from harness.pipeline import PipelineError, run
+
+    given = read_options(config, _OPTIONS, "harness run")
+    opts = {name: value for name, value in (
+        ("taskset", taskset), ("fm", fm), ("budget", budget), ("out_dir", out_dir),
+        ("variant", variant), ("steps", steps), ("algo", algo), ("tracking_uri", tracking_uri),
+        ("models", models))}
+    for name, value in given.items():  # the file fills what the command line left default
+        source = ctx.get_parameter_source(name)
+        if source is None or source.name == "DEFAULT":
+            opts[name] = value
+    if not opts["taskset"]:
+        raise PipelineError("--taskset: give a task set (here or in --config)")
+    as_list = {k: [opts[k]] if isinstance(opts[k], str) else list(opts[k] or [])
+               for k in ("variant", "models")}
+    result = run(str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
+                 str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
+                 tuple(as_list["variant"]) or None, opts["steps"], opts["algo"],
+                 tuple(as_list["models"]), console=out)
+    print_summary(result)
+
+
+def print_summary(s) -> None:
+    """The run's table: per variant and split, success IQM with its interval, returns, the
+    LARM states reached and the training RM return's rise."""
+    out.rule("[bold]summary")
+    table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}")
+    for c in ("variant", "split", "success IQM [95% CI]", "env return", "RM return",
+              "LARM states reached", "train RM return (first -> last tenth)"):
+        table.add_column(c)
+    for variant, row in s.variants.items():
+        first, last = row.train_return_rm
+        rise = "-" if first is None else f"{first:.3f} -> {last:.3f}"
+        for split in ("train", "held-out"):
+            if split in row.splits:
+                r = row.splits[split]
+                e = r.success
+                table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
+                              f"{e['high']:.3f}]", f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
+                              f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise)
+    out.print(table)
+    c = s.correctness
+    out.print(f"LARMs: {s.verified} verified; fully correct {c['fully_correct']:.2f} "
+              f"(structure {c['structure']:.2f}, labeling {c['labeling']:.2f})",
+              highlight=False)
+    if s.stopped:
+        out.print(f"[yellow]stopped: {escape(s.stopped)}[/]", highlight=False)
+    out.print(f"run folder: {escape(s.out)} (summary.json, generation/, train/, plots/)",
+              highlight=False)
+    for p in s.plots:
+        out.print(f"plot: {escape(p)}", highlight=False)
+    out.print("boards: " + ", ".join(s.boards) + "  (harness leaderboard show BOARD)",
+              highlight=False)
+    out.print(f"MLflow UI: mlflow ui --backend-store-uri {s.tracking_uri}", highlight=False)
+    out.print(f"wall time: {s.seconds['total']:.0f} s", highlight=False)

@@ -1,0 +1,95 @@
+"""``harness train``: one embedding-conditioned policy over a task set's train split.
+
+Every option's default is :class:`~harness.rl.config.TrainConfig`'s, which also checks the
+values; ``--config`` takes preset overrides as YAML, ``--hp`` one at a time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.markup import escape
+
+from harness.rl.config import TrainConfig
+
+from .common import UsageError, app, out, read_text
+
+_D = TrainConfig.__dataclass_fields__
+
+
+def _default(name: str):
+    return _D[name].default
+
+
+def overrides_of(config: Path | None, hp: List[str]) -> dict:
+    """Preset overrides from ``--config FILE.yaml`` then ``--hp NAME=VALUE`` (YAML values)."""
+    import yaml
+
+    overrides: dict = {}
+    try:
+        if config is not None:
+            loaded = yaml.safe_load(read_text(config, "YAML")) or {}
+            if not isinstance(loaded, dict):
+                raise UsageError(f"{config}: expected a mapping of hyperparameters")
+            overrides.update(loaded)
+        for item in hp:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise UsageError(f"--hp {item}: expected NAME=VALUE")
+            overrides[key.strip()] = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        raise UsageError(f"{config if config is not None else '--hp'}: not valid YAML: "
+                         f"{e}") from None
+    return overrides
+
+
+@app.command("train")
+def train_cmd(
+    taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
+    larms: str = typer.Option(_default("larms"), "--larms", help="'reference', or an FM's "
+                              "artifact folder from `harness generate` (OUT/<fm>)."),
+    algo: str = typer.Option(_default("algo"), "--algo", help="dqn | rainbow | ppo | sac (the "
+                             "paper's presets; sac is for Meta-World)."),
+    variant: str = typer.Option(_default("variant"), "--variant", help="full | no-rm-reward | "
+                                "no-embedding | baseline."),
+    steps: int = typer.Option(_default("steps"), "--steps", min=1,
+                              help="Env steps to train for."),
+    seed: int = typer.Option(_default("seed"), "--seed"),
+    task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
+    num_env_runners: Optional[int] = typer.Option(
+        _default("num_env_runners"), "--num-env-runners", min=0,
+        help="remote env runners (default: 1 for dqn/rainbow on 2+ cores, 0 for ppo/sac)"),
+    num_envs: Optional[int] = typer.Option(_default("num_envs_per_env_runner"), "--num-envs",
+                                           min=1, help="Envs per runner."),
+    num_gpus: float = typer.Option(_default("num_gpus"), "--num-gpus", min=0,
+                                   help="GPUs per learner."),
+    address: Optional[str] = typer.Option(_default("address"), "--address",
+                                          help="Ray cluster address."),
+    out_dir: Path = typer.Option(Path(_default("out")), "--out"),
+    checkpoint_every: int = typer.Option(_default("checkpoint_every"), "--checkpoint-every",
+                                         min=1, help="Iterations between checkpoints."),
+    resume: bool = typer.Option(_default("resume"), "--resume",
+                                help="Continue from the last checkpoint."),
+    fusion: str = typer.Option(_default("fusion"), "--fusion",
+                               help="concat | film (z_u and the obs)."),
+    hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
+    tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
+                                               help="MLflow store (default: sqlite in --out)."),
+) -> None:
+    """Train one embedding-conditioned policy over a task set's train split with RLlib."""
+    from harness.rl.train import train
+
+    cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant, steps=steps,
+                      seed=seed, tasks=list(task), num_env_runners=num_env_runners,
+                      num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
+                      out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
+                      fusion=fusion, overrides=overrides_of(config, hp),
+                      tracking_uri=tracking_uri)
+    result = train(cfg)
+    last = result["curve"][-1] if result["curve"] else {}
+    out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "
+              f"success {last.get('success', float('nan')):.2f}", highlight=False)
+    out.print(f"checkpoint: {escape(str(result['checkpoint']))}", highlight=False)
+    out.print(f"MLflow run {result['run_id']}", highlight=False)

@@ -1,0 +1,113 @@
+"""XLand-MiniGrid: a task is a ruleset; its reference LARM is compiled from it, labeling
+functions read the JAX ``State`` and are traced, and all tasks step in one compiled vector env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from harness.larm.labeling import XLAND
+
+from .base import Family, register
+
+
+class XLand(Family):
+    name = "xland"
+    title = "XLand-MiniGrid"
+    environment = """\
+- Agent: moves on a grid of cells in a room with walls; it can carry one object at a time
+  (its pocket).
+- Objects: tiles of a type (ball, square, pyramid, key, hex, star, goal, door) and a color.
+- Rules: transform objects when a condition holds (picking an object up, putting one down
+  next to another, standing next to one); a rule can make the object the goal needs.
+- Episode ends: when the goal condition holds (+1 reward) or at the step limit (0 reward)."""
+    actions = "move_forward, turn_right, turn_left, pick_up, put_down, toggle"
+    policy = XLAND
+    vectorized = True
+    # PPO on XLand takes xland-minigrid's own baseline settings (harness.rl.presets)
+    presets = {"ppo": "ppo-xland"}
+    budget_steps = {"smoke": 4096, "small": 2_300_000, "paper": 5_000_000}
+    budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "rainbow"}
+
+    def api(self) -> str:
+        from harness.envs.xland import XLAND_API  # JAX is imported only for XLand users
+
+        return XLAND_API
+
+    def task_fields(self, entry, read) -> dict[str, Any]:
+        from harness.envs.xland_rules import DEFAULT_ENV, describe_ruleset
+
+        ruleset = read.ruleset()
+        enc = ruleset.encode()
+        spec = {"goal": enc["goal"].tolist(),
+                "rules": enc["rules"][:len(ruleset.rules)].tolist(),
+                "init_tiles": enc["init_tiles"][:len(ruleset.init_tiles)].tolist()}
+        return {"env": str(read.get("env") or DEFAULT_ENV), "mission": describe_ruleset(ruleset),
+                "spec": spec, "ruleset": ruleset}
+
+    def make_env(self, task, **kwargs: Any):
+        from harness.envs.xland import XLandEnv
+
+        return XLandEnv(task.ruleset, task.env)
+
+    def reference(self, task) -> tuple[Any, str]:
+        from harness.envs.xland_reference import compile_ruleset
+
+        ref = compile_ruleset(task.ruleset)
+        return ref.larm, ref.labeling_source
+
+    def label_args(self):
+        from harness.envs.xland import xland_state
+
+        return xland_state
+
+    def samples(self, task, n: int, seed: int) -> list[tuple]:
+        import jax
+
+        from harness.envs.samples import random_walk
+
+        # the state's arrays as numpy, so that the probe child needs no device
+        return random_walk(task.make_env(), n, seed,
+                           lambda env, obs, info: (jax.device_get(env.unwrapped.state),))
+
+    def solved_episode(self, task, seed: int) -> list[tuple]:
+        import jax
+
+        from harness.envs.xland_solver import solve
+
+        env = task.make_env()
+        env.reset(seed=seed)
+        actions = solve(env)
+        env.reset(seed=seed)
+        out = []
+        for action in actions:
+            env.step(action)
+            out.append((jax.device_get(env.state),))
+        return out
+
+    def extra_checks(self, task, larm, source: str) -> list:
+        """The JAX tracing the vector env does, so that a function that cannot be traced is
+        feedback for the model and not a crash of training."""
+        import numpy as np
+
+        from harness.envs.xland import XLandTask, XLandTaskError, XLandVectorEnv
+        from harness.larm.diagnostics import diagnostic
+
+        if not larm.events:
+            return []
+        n = len(larm.referenced_states) or 1
+        try:
+            XLandVectorEnv([XLandTask(task.id, task.ruleset, larm, source,
+                                      np.zeros((n, 1), np.float32))], task.env)
+        except XLandTaskError as e:
+            return [diagnostic("labeling-trace-error", str(e))]
+        except Exception as e:  # noqa: BLE001 - model code reached JAX: report, never crash
+            return [diagnostic("labeling-trace-error", f"{type(e).__name__}: {e}")]
+        return []
+
+    def spec_text(self, task) -> str:
+        from harness.envs.xland_rules import describe_ruleset
+
+        return describe_ruleset(task.ruleset)
+
+
+FAMILY = register(XLand())

@@ -1,0 +1,35 @@
+"""The one progress reporter every long stage uses (generation, correctness, training,
+evaluation): a rich bar with the stage's label, done / total, a short note and the time."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator
+
+
+class Bar:
+    def __init__(self, progress, job):
+        self._progress, self._job = progress, job
+
+    def advance(self, n: float = 1, note: str | None = None) -> None:
+        self._progress.update(self._job, advance=n, **({} if note is None else {"note": note}))
+
+    def update(self, completed: float, note: str | None = None) -> None:
+        self._progress.update(self._job, completed=completed,
+                              **({} if note is None else {"note": note}))
+
+
+@contextmanager
+def progress_bar(label: str, total: float, enabled: bool = True, completed: float = 0,
+                 unit: str = "") -> Iterator[Bar]:
+    """``with progress_bar("evaluate xland-10/train", 30) as bar: ... bar.advance()``;
+    ``unit`` (e.g. "steps") shows counts with thousands separators and the unit."""
+    from rich.markup import escape
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    count = ("{task.completed:,.0f}/{task.total:,.0f} " + unit) if unit else \
+        "{task.completed:.0f}/{task.total:.0f}"
+    with Progress(TextColumn(f"[bold]{escape(label)}[/]"), BarColumn(), TextColumn(count),
+                  TextColumn("{task.fields[note]}"), TimeElapsedColumn(),
+                  disable=not enabled) as progress:
+        yield Bar(progress, progress.add_task(label, total=total, completed=completed, note=""))

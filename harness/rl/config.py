@@ -1,0 +1,58 @@
+"""What one training run is: :class:`TrainConfig`, checked when it is made. Light to import
+(no RLlib), so that the CLI takes its options' defaults from here."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from harness.errors import HarnessError
+
+from .presets import ALGOS
+
+
+class TrainError(HarnessError, ValueError):
+    """A training request that cannot run; the message names the task, file or setting."""
+
+
+@dataclass
+class TrainConfig:
+    taskset: str
+    larms: str = "reference"  # or an artifact folder OUT/<fm> from `harness generate`
+    algo: str = "dqn"
+    variant: str = "full"
+    steps: int = 100_000
+    seed: int = 0
+    num_env_runners: int | None = None  # None: 1 for DQN/Rainbow on 2+ cores, else 0
+    num_envs_per_env_runner: int | None = None
+    num_gpus: float = 0
+    address: str | None = None
+    out: str = "runs/train"
+    checkpoint_every: int = 20
+    resume: bool = False
+    fusion: str = "concat"
+    tasks: list[str] = field(default_factory=list)  # a subset of the train split (default all)
+    overrides: dict[str, Any] = field(default_factory=dict)
+    tracking_uri: str | None = None
+    with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
+
+    def __post_init__(self) -> None:
+        from harness.envs.product import MODES
+
+        from .encoders import FUSIONS  # torch and RLlib: imported when a config is made
+
+        for flag, value, allowed in (("--algo", self.algo, ALGOS),
+                                     ("--variant", self.variant, MODES),
+                                     ("--fusion", self.fusion, FUSIONS)):
+            if value not in allowed:
+                raise TrainError(f"{flag} {value}: use one of {', '.join(allowed)}")
+        if not isinstance(self.steps, int) or self.steps < 1:
+            raise TrainError(f"--steps {self.steps}: give a positive number of env steps")
+
+    @property
+    def run_dir(self) -> str:
+        name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
+            else "reference"
+        taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
+        return os.path.join(self.out, taskset, name, self.algo, self.variant, f"seed{self.seed}")

@@ -1,0 +1,47 @@
+"""The names of the metrics a board entry carries: built here and nowhere else.
+
+- policy entries: ``<split>.<metric>.<stat>`` (split ``train`` / ``held-out``; metric
+  ``success`` / ``return_env``; stat ``iqm`` / ``low`` / ``high``), ``<split>.length.mean`` and
+  ``<split>.episodes``;
+- correctness entries: ``<check>.rate|low|high`` and ``tasks``, and with a judge
+  ``judge.<check>.kappa|agreement``.
+
+A board ranks on the held-out split when any of its entries has one (zero-shot), else on
+train (:func:`board_split`).
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+INTERVAL = ("iqm", "low", "high")
+
+
+def policy(split: str, metric: str, stat: str = "iqm") -> str:
+    return f"{split}.{metric}.{stat}"
+
+
+def length(split: str) -> str:
+    return f"{split}.length.mean"
+
+
+def episodes(split: str) -> str:
+    return f"{split}.episodes"
+
+
+def check(name: str, stat: str = "rate") -> str:
+    return f"{name}.{stat}"
+
+
+def judge(name: str, stat: str) -> str:
+    return f"judge.{name}.{stat}"
+
+
+def board_split(metric_sets: Iterable[Mapping[str, float]]) -> str:
+    return "held-out" if any(policy("held-out", "success") in m for m in metric_sets) \
+        else "train"
+
+
+def success_interval(metrics: Mapping[str, float], split: str) -> tuple[float, float, float]:
+    """(IQM, low, high) of success on ``split``."""
+    return tuple(metrics[policy(split, "success", stat)] for stat in INTERVAL)
