@@ -27,7 +27,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 
-def build_env(taskset: str, num_envs: int, mode: str = "full"):
+def build_env(taskset: str, num_envs: int, variant: str = "full"):
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.rl.envs import TableEmbedder, xland_train_env
     from harness.rl.train import task_larms
@@ -36,7 +36,7 @@ def build_env(taskset: str, num_envs: int, mode: str = "full"):
     triples = task_larms(load_taskset(taskset), "reference")
     table = TableEmbedder.of([larm for _, larm, _ in triples], SentenceTransformerEmbedder())
     num_envs = -(-num_envs // len(triples)) * len(triples)
-    return xland_train_env(triples, table, mode, num_envs).env  # the bare XLandVectorEnv
+    return xland_train_env(triples, table, variant, num_envs).env  # the bare XLandVectorEnv
 
 
 def make_network(n_actions: int):

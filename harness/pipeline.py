@@ -22,7 +22,7 @@ from typing import Any, Sequence
 
 from rich.markup import escape
 
-from harness.envs.product import MODES
+from harness.envs.product import VARIANTS
 from harness.errors import HarnessError
 
 
@@ -52,7 +52,7 @@ BUDGETS = {
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
-    "paper": Budget(MODES, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4)),
+    "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4)),
 }
 
 
@@ -279,9 +279,9 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
     ts = load_taskset(taskset)
     variants = tuple(variants or BUDGETS[budget].variants)
-    bad = [v for v in variants if v not in MODES]
+    bad = [v for v in variants if v not in VARIANTS]
     if bad:
-        raise PipelineError(f"--variant {', '.join(bad)}: use {', '.join(MODES)}")
+        raise PipelineError(f"--variant {', '.join(bad)}: use {', '.join(VARIANTS)}")
     out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
     os.makedirs(out, exist_ok=True)
     with quiet(out):

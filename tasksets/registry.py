@@ -101,7 +101,7 @@ class Task:
                 f"{d.code}: {d.message}" for d in lab.diagnostics if d.severity == "error"))
         return lab
 
-    def make_product_env(self, embedder, mode: str = "full", larm: LARM | None = None,
+    def make_product_env(self, embedder, variant: str = "full", larm: LARM | None = None,
                          labeling_source: str | None = None, **env_overrides: Any):
         """The product MDP for this task: its env wrapped with a LARM (the reference one by
         default, or a generated ``larm`` with its ``labeling_source``), z_u from ``embedder``."""
@@ -116,7 +116,7 @@ class Task:
                                f"{', '.join(sorted(set(larm.events) - set(lab.names)))}")
         return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
                                    instruction_embeddings(larm, embedder), task_id=self.id,
-                                   mode=mode, label_args=self.kind.label_args(),
+                                   variant=variant, label_args=self.kind.label_args(),
                                    success=self.kind.success())
 
 

@@ -239,6 +239,21 @@ def test_reference_fm_via_the_cli_writes_every_task_of_xland_and_minigrid(tmp_pa
             assert art.status == "verified" and art.larm == t.reference().larm
 
 
+def test_generate_takes_its_options_from_a_config_file(tmp_path):
+    config = tmp_path / "gen.yaml"
+    config.write_text(f"taskset: xland-3\nfm: reference\nout_dir: {tmp_path / 'ignored'}\n"
+                      "limit: 2\n")
+    res = CliRunner().invoke(app, ["generate", "--config", str(config), "--out",
+                                   str(tmp_path / "out")])  # the command line wins
+    assert res.exit_code == 0, res.output
+    written = sorted(os.listdir(tmp_path / "out" / "reference"))
+    assert written == sorted(t.id for t in load_taskset("xland-3").tasks[:2])
+    assert not (tmp_path / "ignored").exists()
+    config.write_text("taskset: xland-3\nfms: reference\n")
+    res = CliRunner().invoke(app, ["generate", "--config", str(config)])
+    assert res.exit_code == 2 and "fms: not an option of harness generate" in res.output
+
+
 def test_fms_list_and_registry_errors(tmp_path):
     res = CliRunner().invoke(app, ["fms", "list"])
     assert res.exit_code == 0 and "smollm2-135m" in res.output and "vllm" in res.output

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from harness.envs.minigrid import make_minigrid
-from harness.envs.product import MODES, LARMLabelingError, LARMWrapper
+from harness.envs.product import VARIANTS, LARMLabelingError, LARMWrapper
 from harness.larm.labeling import load_labeling
 from harness.larm.runtime import compile_larm
 from harness.larm.text import parse_larm
@@ -32,15 +32,15 @@ def faces_left(env):
 EMB = np.arange(9, dtype=np.float32).reshape(3, 3) + 1
 
 
-def _env(mode="full", labels=LABELS, **kw):
+def _env(variant="full", labels=LABELS, **kw):
     lab = load_labeling(labels, TURN.events)
     return LARMWrapper(make_minigrid("MiniGrid-Empty-5x5-v0"), TURN, lab, EMB, task_id="turns",
-                       mode=mode, **kw)
+                       variant=variant, **kw)
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_each_mode_keeps_the_observation_space_and_drops_its_part(mode):
-    env = _env(mode)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_each_mode_keeps_the_observation_space_and_drops_its_part(variant):
+    env = _env(variant)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs) and obs["larm"].shape == (3,)
     assert info["larm_state"] == "u0" and info["task_id"] == "turns"
@@ -50,7 +50,7 @@ def test_each_mode_keeps_the_observation_space_and_drops_its_part(mode):
         rewards.append((reward, info["reward_env"], info["reward_rm"]))
         assert reward == pytest.approx(info["reward_env"] + info["reward_rm"])
     assert info["larm_state"] == "u2" and info["larm_final"] and info["larm_event"] == "faces_left"
-    keeps_rm, keeps_emb = mode in ("full", "no-embedding"), mode in ("full", "no-rm-reward")
+    keeps_rm, keeps_emb = variant in ("full", "no-embedding"), variant in ("full", "no-rm-reward")
     assert [r[2] for r in rewards] == ([0.25, 1.0] if keeps_rm else [0.0, 0.0])
     np.testing.assert_array_equal(obs["larm"], EMB[2] if keeps_emb else np.zeros(3))
 
@@ -88,9 +88,9 @@ def test_bad_arguments_are_named():
     lab = load_labeling(LABELS, TURN.events)
     with pytest.raises(ValueError, match="task 'turns': embeddings must be \\[3, dim\\]"):
         LARMWrapper(make_minigrid("MiniGrid-Empty-5x5-v0"), TURN, lab, EMB[:2], task_id="turns")
-    with pytest.raises(ValueError, match="mode 'no-rm' is not one of"):
+    with pytest.raises(ValueError, match="variant 'no-rm' is not one of"):
         LARMWrapper(make_minigrid("MiniGrid-Empty-5x5-v0"), TURN, lab, EMB, task_id="turns",
-                    mode="no-rm")
+                    variant="no-rm")
 
 
 def test_wrapper_passes_gymnasiums_env_checker():

@@ -82,7 +82,7 @@ def test_the_module_reads_z_u_and_the_no_embedding_variant_hides_it(envs, embedd
     q1, q2 = (module.compute_q_values(b)["qf_preds"] for b in (batch, other))
     assert not torch.allclose(q1, q2)
     hidden = product_env(load_taskset("minigrid-doorkey").tasks[0], embedder,
-                         mode="no-embedding")
+                         variant="no-embedding")
     obs, _ = hidden.reset(seed=0)
     assert obs["larm"].shape == (embedder.dim,) and not obs["larm"].any()
 

@@ -312,10 +312,10 @@ def test_every_task_of_every_xland_set_steps_in_one_vector_env_and_random_play_s
     assert len(venv.labels.groups) <= 24  # 1,036 tasks share a handful of traced functions
 
 
-@pytest.mark.parametrize("mode", ["no-rm-reward", "no-embedding", "baseline"])
-def test_vector_env_ablation_modes_keep_shapes_and_drop_their_part(mode):
+@pytest.mark.parametrize("variant", ["no-rm-reward", "no-embedding", "baseline"])
+def test_vector_env_ablation_modes_keep_shapes_and_drop_their_part(variant):
     task = _task("t", load_taskset("xland-1").tasks[0].ruleset)
-    venv = XLandVectorEnv([task], mode=mode)
+    venv = XLandVectorEnv([task], variant=variant)
     obs, _ = venv.reset(seed=0)
     single = XLandEnv(task.ruleset)
     single.reset(options={"timestep": venv.timestep(0)})
@@ -326,8 +326,8 @@ def test_vector_env_ablation_modes_keep_shapes_and_drop_their_part(mode):
         rm_total += float(infos["reward_rm"][0])
         assert reward[0] == pytest.approx(infos["reward_env"][0] + infos["reward_rm"][0])
     assert infos["larm_final"][0]
-    assert (rm_total > 0) == (mode == "no-embedding")
-    assert (np.abs(obs["larm"]).sum() > 0) == (mode == "no-rm-reward")
+    assert (rm_total > 0) == (variant == "no-embedding")
+    assert (np.abs(obs["larm"]).sum() > 0) == (variant == "no-rm-reward")
 
 
 def test_broken_tasks_are_named():

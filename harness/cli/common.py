@@ -66,24 +66,31 @@ def read_text(path: Path, what: str, limit: int | None = None) -> str:
         raise UsageError(f"{path}: cannot read ({e.strerror})") from None
 
 
-def read_options(path: Path | None, allowed, where: str) -> dict:
-    """``--config FILE.yaml``: a mapping of a command's options (their names with ``_``);
-    an unknown name or a file that is not a mapping is an error naming it."""
+def with_config(ctx, path: Path | None, options: dict, where: str) -> dict:
+    """``--config FILE.yaml``: a mapping of the command's options (their parameter names,
+    ``-`` or ``_``) fills those the command line left at their defaults; an unknown name or a
+    file that is not a mapping is an error naming it."""
     import yaml
 
     if path is None:
-        return {}
+        return options
     try:
         data = yaml.safe_load(read_text(path, "YAML")) or {}
     except yaml.YAMLError as e:
         raise UsageError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: expected a mapping of {where} options")
-    unknown = sorted(str(k) for k in data if str(k).replace("-", "_") not in allowed)
+    given = {str(k).replace("-", "_"): v for k, v in data.items()}
+    unknown = sorted(k for k in given if k not in options)
     if unknown:
         raise UsageError(f"{path}: {', '.join(unknown)}: not an option of {where} (it has "
-                         f"{', '.join(sorted(allowed))})")
-    return {str(k).replace("-", "_"): v for k, v in data.items()}
+                         f"{', '.join(sorted(options))})")
+    out = dict(options)
+    for name, value in given.items():
+        source = ctx.get_parameter_source(name)
+        if source is None or source.name == "DEFAULT":
+            out[name] = value
+    return out
 
 
 def seeds(text: str) -> list[int]:

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from harness.generation.loop import GenerationConfig
 
-from .common import STYLE, app, err, group, indent, out
+from .common import STYLE, UsageError, app, err, group, indent, out, with_config
 
 fms_app = group("The foundation-model registry (llm_serving/models.yaml and yours).")
 app.add_typer(fms_app, name="fms")
@@ -63,10 +63,12 @@ def _human_critic(review) -> str:
 
 @app.command("generate")
 def generate_cmd(
-    taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
-    fm: List[str] = typer.Option(..., "--fm", help="An FM of the registry (`harness fms "
+    ctx: typer.Context,
+    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
+                                          "YAML file (required, here or in --config)."),
+    fm: List[str] = typer.Option([], "--fm", help="An FM of the registry (`harness fms "
                                  "list`); repeat for several; 'reference' = the reference "
-                                 "compiler."),
+                                 "compiler (required, here or in --config)."),
     rounds: int = typer.Option(_DEFAULT.rounds, "--rounds", min=1,
                                help="Generator-critic rounds per phase."),
     repairs: int = typer.Option(_DEFAULT.repairs, "--repairs", min=0, help="Automatic-feedback "
@@ -92,12 +94,30 @@ def generate_cmd(
     max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every "
                                              "answer at this many tokens."),
     models: List[Path] = typer.Option([], "--models", help="Extra registry YAML files."),
+    config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
+                                          "options (their names with _, e.g. out_dir, "
+                                          "max_tokens); the command line's own options win."),
 ) -> None:
     """Write LARMs (machine, labeling functions, instructions) for a task set's tasks with one
     or more FMs; finished tasks are skipped, so re-running resumes."""
     from harness.generation.runner import generate
     from tasksets.registry import load_taskset
 
+    o = with_config(ctx, config, dict(
+        taskset=taskset, fm=fm, rounds=rounds, repairs=repairs, out_dir=out_dir, human=human,
+        split=split, task=task, limit=limit, workers=workers, batch=batch, address=address,
+        seed=seed, temperature=temperature, no_grammar=no_grammar, max_tokens=max_tokens,
+        models=models), "harness generate")
+    listed = {k: [o[k]] if isinstance(o[k], str) else list(o[k] or [])
+              for k in ("fm", "task", "models")}
+    if not o["taskset"] or not listed["fm"]:
+        raise UsageError("--taskset and --fm: give a task set and at least one FM (here or "
+                         "in --config)")
+    taskset, fm, task, models = o["taskset"], listed["fm"], listed["task"], listed["models"]
+    rounds, repairs, out_dir, human = o["rounds"], o["repairs"], Path(o["out_dir"]), o["human"]
+    split, limit, workers, batch = o["split"], o["limit"], o["workers"], o["batch"]
+    address, seed, temperature = o["address"], o["seed"], o["temperature"]
+    no_grammar, max_tokens = o["no_grammar"], o["max_tokens"]
     caps = {} if max_tokens is None else {k: max_tokens for k in (
         "max_tokens_rm", "max_tokens_critic", "max_tokens_labeling", "max_tokens_instructions")}
     cfg = GenerationConfig(rounds=rounds, repairs=repairs, seed=seed, temperature=temperature,

@@ -9,10 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import app, out, read_options
-
-_OPTIONS = ("taskset", "fm", "budget", "out_dir", "variant", "steps", "algo", "tracking_uri",
-            "models")
+from .common import app, out, with_config
 
 
 @app.command("run")
@@ -38,15 +35,10 @@ def run_cmd(
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
     from harness.pipeline import PipelineError, run
 
-    given = read_options(config, _OPTIONS, "harness run")
-    opts = {name: value for name, value in (
-        ("taskset", taskset), ("fm", fm), ("budget", budget), ("out_dir", out_dir),
-        ("variant", variant), ("steps", steps), ("algo", algo), ("tracking_uri", tracking_uri),
-        ("models", models))}
-    for name, value in given.items():  # the file fills what the command line left default
-        source = ctx.get_parameter_source(name)
-        if source is None or source.name == "DEFAULT":
-            opts[name] = value
+    opts = with_config(ctx, config, {
+        "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
+        "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models},
+        "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
     as_list = {k: [opts[k]] if isinstance(opts[k], str) else list(opts[k] or [])

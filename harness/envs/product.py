@@ -18,8 +18,8 @@ from harness.larm.labeling import LabelingFunctions, LabelingRuntimeError
 from harness.larm.model import LARM
 from harness.larm.runtime import compile_larm
 
-Mode = Literal["full", "no-rm-reward", "no-embedding", "baseline"]
-MODES: tuple[str, ...] = ("full", "no-rm-reward", "no-embedding", "baseline")
+Variant = Literal["full", "no-rm-reward", "no-embedding", "baseline"]
+VARIANTS: tuple[str, ...] = ("full", "no-rm-reward", "no-embedding", "baseline")
 
 #: What the labeling functions of a family take, from the wrapped env and its last step.
 LabelArgs = Callable[[gym.Env, Any, dict], tuple]
@@ -91,29 +91,30 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, larm: LARM, labeling: LabelingFunctions | Callable[..., bool],
-                 embeddings: np.ndarray, task_id: str = "", mode: Mode = "full",
+                 embeddings: np.ndarray, task_id: str = "", variant: Variant = "full",
                  label_args: LabelArgs = unwrapped_env,
                  success: SuccessFn = positive_reward_on_termination,
                  terminate_on_final: bool = False):
         gym.utils.RecordConstructorArgs.__init__(
             self, larm=larm, labeling=labeling, embeddings=embeddings, task_id=task_id,
-            mode=mode, label_args=label_args, success=success,
+            variant=variant, label_args=label_args, success=success,
             terminate_on_final=terminate_on_final)
         gym.Wrapper.__init__(self, env)
-        if mode not in MODES:
-            raise ValueError(f"task {task_id!r}: mode {mode!r} is not one of {', '.join(MODES)}")
+        if variant not in VARIANTS:
+            raise ValueError(f"task {task_id!r}: variant {variant!r} is not one of "
+                             f"{', '.join(VARIANTS)}")
         self.tables = compile_larm(larm)
         embeddings = np.asarray(embeddings, np.float32)
         if embeddings.ndim != 2 or embeddings.shape[0] != len(self.tables.states):
             raise ValueError(f"task {task_id!r}: embeddings must be [{len(self.tables.states)}, "
                              f"dim] (one row per state), got {list(embeddings.shape)}")
-        if mode in ("no-embedding", "baseline"):
+        if variant in ("no-embedding", "baseline"):
             embeddings = np.zeros_like(embeddings)
         self.embeddings = embeddings
-        self.labeling, self.task_id, self.mode = labeling, task_id, mode
+        self.labeling, self.task_id, self.variant = labeling, task_id, variant
         self.label_args, self.success_fn = label_args, success
         self.terminate_on_final = terminate_on_final
-        self.use_rm_reward = mode in ("full", "no-embedding")
+        self.use_rm_reward = variant in ("full", "no-embedding")
         self.observation_space = gym.spaces.Dict({
             "obs": env.observation_space,
             "larm": gym.spaces.Box(-np.inf, np.inf, (embeddings.shape[1],), np.float32)})

@@ -228,7 +228,7 @@ class XLandVectorEnv(gym.vector.VectorEnv):
     """``len(tasks)`` XLand sub-envs, sub-env ``b`` running ``tasks[b]``.
 
     Observation ``Dict(obs=uint8 [B, 5, 5, 2] (the symbolic view), larm=float32 [B, dim])``;
-    reward ``R_env + R_RM`` (see :mod:`harness.envs.product` for the ablation ``mode``).
+    reward ``R_env + R_RM`` (see :mod:`harness.envs.product` for the ablation ``variant``).
     ``infos`` holds arrays: ``larm_state`` (index into the task's compiled states),
     ``larm_event`` (column that fired, its LARM's event count for else, -1 on a reset),
     ``larm_final``, ``reward_env``, ``reward_rm``, ``success`` and ``task_index``.
@@ -253,17 +253,17 @@ class XLandVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
     def __init__(self, tasks: Sequence[XLandTask], env_id: str = DEFAULT_ENV,
-                 mode: str = "full", reset_slots: int | Sequence[int] = (8, 64),
+                 variant: str = "full", reset_slots: int | Sequence[int] = (8, 64),
                  with_larm: bool = True):
         from xminigrid.types import RuleSet
 
-        from harness.envs.product import MODES
+        from harness.envs.product import VARIANTS
 
         if not tasks:
             raise XLandTaskError("XLandVectorEnv needs at least one task")
-        if mode not in MODES:
-            raise XLandTaskError(f"mode {mode!r} is not one of {', '.join(MODES)}")
-        self.tasks, self.mode, self.num_envs = list(tasks), mode, len(tasks)
+        if variant not in VARIANTS:
+            raise XLandTaskError(f"variant {variant!r} is not one of {', '.join(VARIANTS)}")
+        self.tasks, self.variant, self.num_envs = list(tasks), variant, len(tasks)
         self.with_larm = with_larm  # False: the bare env (no labeling, u fixed, z_u zero)
         self.env, params = _make(env_id)
         n_rules = max(1, max(len(t.ruleset.rules) for t in tasks))
@@ -293,9 +293,9 @@ class XLandVectorEnv(gym.vector.VectorEnv):
                 raise XLandTaskError(f"task {t.task_id}: embedding dim {t.embeddings.shape[1]}"
                                      f" differs from the first task's {dim}")
             emb[b, :len(t.embeddings)] = t.embeddings
-        if mode in ("no-embedding", "baseline") or not with_larm:
+        if variant in ("no-embedding", "baseline") or not with_larm:
             emb[:] = 0
-        self.use_rm_reward = mode in ("full", "no-embedding")
+        self.use_rm_reward = variant in ("full", "no-embedding")
         one = jax.tree.map(lambda x: x[0], self.params)
         state_shape = jax.eval_shape(self.env.reset, one, jax.random.key(0)).state
         self.labels = BatchLabeling(lifted, batch.priority.shape[2], names, state_shape)

@@ -76,9 +76,9 @@ def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
 def success_vs_tasks(estimates: Mapping[str, Mapping[int, object]], path: str,
                      title: str = "") -> str:
     """``estimates``: variant -> {number of training tasks: Estimate}."""
-    from harness.envs.product import MODES
+    from harness.envs.product import VARIANTS
 
-    order = {m: i for i, m in enumerate(MODES)}
+    order = {m: i for i, m in enumerate(VARIANTS)}
     estimates = dict(sorted(estimates.items(), key=lambda kv: order.get(kv[0], len(order))))
     plt = _plt()
     counts = sorted({n for per in estimates.values() for n in per})

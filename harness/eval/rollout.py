@@ -99,15 +99,15 @@ def rollout(policy, pairs, table, seed: int, episodes: int,
     torch.set_num_threads(1)
     results = [TaskResult(task.id, split, seed, states=_states(larm))
                for split, task, larm, _ in pairs]
-    mode = policy.spec.variant
+    variant = policy.spec.variant
     if pairs[0][1].kind.vectorized:
         triples = [(task, larm, src) for _, task, larm, src in pairs]
-        env = xland_train_env(triples, table, mode, episodes * len(pairs))
+        env = xland_train_env(triples, table, variant, episodes * len(pairs))
         pol = load_policy(policy, env.single_observation_space, env.single_action_space)
         _xland_episodes(pol, env, results, seed, max_steps)
         return results
     for (_, task, larm, src), result in zip(pairs, results):
-        env = product_env(task, table, mode, larm, src)
+        env = product_env(task, table, variant, larm, src)
         pol = load_policy(policy, env.observation_space, env.action_space)
         _episodes(pol, env, result, seed, episodes, max_steps)
     return results

@@ -38,12 +38,12 @@ class TrainConfig:
     with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
 
     def __post_init__(self) -> None:
-        from harness.envs.product import MODES
+        from harness.envs.product import VARIANTS
 
         from .encoders import FUSIONS  # torch and RLlib: imported when a config is made
 
         for flag, value, allowed in (("--algo", self.algo, ALGOS),
-                                     ("--variant", self.variant, MODES),
+                                     ("--variant", self.variant, VARIANTS),
                                      ("--fusion", self.fusion, FUSIONS)):
             if value not in allowed:
                 raise TrainError(f"{flag} {value}: use one of {', '.join(allowed)}")

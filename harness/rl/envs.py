@@ -20,7 +20,7 @@ import numpy as np
 
 from harness import families
 from harness.errors import HarnessError
-from harness.envs.product import MODES
+from harness.envs.product import VARIANTS
 
 
 class TrainEnvError(HarnessError, ValueError):
@@ -49,12 +49,12 @@ class TableEmbedder:
         return np.stack([self.table[t] for t in texts])
 
 
-def product_env(task, embedder, mode: str = "full", larm=None, labeling_source=None,
+def product_env(task, embedder, variant: str = "full", larm=None, labeling_source=None,
                 **env_overrides: Any) -> gym.Env:
     """``task``'s product MDP with the observation the encoders read."""
-    if mode not in MODES:
-        raise ValueError(f"variant {mode!r}: use one of {', '.join(MODES)}")
-    env = task.make_product_env(embedder, mode=mode, larm=larm,
+    if variant not in VARIANTS:
+        raise ValueError(f"variant {variant!r}: use one of {', '.join(VARIANTS)}")
+    env = task.make_product_env(embedder, variant=variant, larm=larm,
                                 labeling_source=labeling_source, **env_overrides)
     return families.get(task.family).rl_observation(env)
 
@@ -136,7 +136,7 @@ class XLandTrainEnv(gym.vector.VectorWrapper):
         return obs, reward, terminated, truncated, infos
 
 
-def xland_train_env(triples, embedder, mode: str, num_envs: int,
+def xland_train_env(triples, embedder, variant: str, num_envs: int,
                     with_larm: bool = True) -> XLandTrainEnv:
     """``num_envs`` XLand sub-envs over the (task, LARM, labeling source) ``triples``, dealt in
     turn; one env id (grid) for all of them."""
@@ -150,5 +150,5 @@ def xland_train_env(triples, embedder, mode: str, num_envs: int,
     tasks = [XLandTask(task.id, task.ruleset, larm, source,
                        instruction_embeddings(larm, embedder)) for task, larm, source in triples]
     return XLandTrainEnv(XLandVectorEnv([tasks[b % len(tasks)] for b in range(num_envs)],
-                                        env_id=env_ids.pop(), mode=mode,
+                                        env_id=env_ids.pop(), variant=variant,
                                         with_larm=with_larm))

@@ -65,7 +65,7 @@ class PolicySpec:
 
     @classmethod
     def from_json(cls, data: Any, where: str) -> "PolicySpec":
-        from harness.envs.product import MODES
+        from harness.envs.product import VARIANTS
         from harness.larm.embeddings import DEFAULT_MODEL
 
         from .encoders import FUSIONS
@@ -79,7 +79,7 @@ class PolicySpec:
         if unknown:
             raise PolicyError(f"{where}: unknown keys {sorted(unknown)}")
         checks = {"algo": (lambda v: v in ALGOS, f"one of {', '.join(ALGOS)}"),
-                  "variant": (lambda v: v in MODES, f"one of {', '.join(MODES)}"),
+                  "variant": (lambda v: v in VARIANTS, f"one of {', '.join(VARIANTS)}"),
                   "fusion": (lambda v: v in FUSIONS, f"one of {', '.join(FUSIONS)}"),
                   # A model folder is code and pickles too: only the harness's own embedder.
                   "embedder": (lambda v: v == DEFAULT_MODEL, f"{DEFAULT_MODEL!r}"),

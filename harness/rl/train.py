@@ -2,7 +2,7 @@
 
 Every episode runs one train task with its own LARM (the reference ones or an FM's generated
 artifacts) and labeling functions; the variant (``full``, ``no-rm-reward``, ``no-embedding``,
-``baseline``) is the product wrapper's mode. Curves go to MLflow per iteration (x = env steps):
+``baseline``) is the product wrapper's variant. Curves go to MLflow per iteration (x = env steps):
 env return, RM return, success rate, overall and per task. Checkpoints are written every
 ``checkpoint_every`` iterations and at the end; ``resume`` continues from the last one.
 """
@@ -88,7 +88,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     triples = task_larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
-    mode = cfg.variant
+    variant = cfg.variant
     family = triples[0][0].kind
     vectorized = family.vectorized  # one compiled vector env for every task (XLand)
     if not cfg.with_larm and not vectorized:
@@ -117,8 +117,9 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     def make_env(env_config=None):
         if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
-            return xland_train_env(triples, table, mode, n, with_larm=cfg.with_larm)
-        return MultiTaskEnv([product_env(t, table, mode, larm, src) for t, larm, src in triples],
+            return xland_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
+        return MultiTaskEnv([product_env(t, table, variant, larm, src)
+                             for t, larm, src in triples],
                             [t.id for t, _, _ in triples])
 
     make_env().close()  # fail here, with the task named, rather than inside an env runner
