@@ -35,7 +35,7 @@ from harness.larm.text import (LARMParseError, parse_larm, parse_larm_json, writ
                                write_larm_json)
 from harness.provenance import provenance
 
-from .loop import TaskResult
+from .loop import GenerationResult
 from .prompts import PROMPTS_VERSION
 
 MANIFEST = "manifest.json"
@@ -73,7 +73,7 @@ def _dump(path: str, data: Any) -> None:
         f.write("\n")
 
 
-def write_result(out: str, fm: str, result: TaskResult, manifest: dict[str, Any]) -> str:
+def write_result(out: str, fm: str, result: GenerationResult, manifest: dict[str, Any]) -> str:
     """Write one task's artifacts atomically; returns the folder. An unfinished folder of the
     same task (no manifest) is replaced; a finished one is kept beside as ``.prev-<time>``."""
     final = task_dir(out, fm, result.task_id)

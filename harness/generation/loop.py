@@ -75,7 +75,7 @@ class HumanReview:
 
 
 @dataclass
-class TaskResult:
+class GenerationResult:
     task_id: str
     status: str  # verified | invalid | no-larm
     larm: LARM | None
@@ -218,7 +218,7 @@ def _with_findings(prompt: str, diags: list[Diagnostic]) -> str:
 
 
 def task_program(task, cfg: GenerationConfig = GenerationConfig(), human: bool = False
-                 ) -> Generator[Request | HumanReview, Any, TaskResult]:
+                 ) -> Generator[Request | HumanReview, Any, GenerationResult]:
     """The whole loop for one task (:class:`tasksets.registry.Task`) as a program.
 
     A program that raises (a bug of the harness met by some answer) returns a result all the
@@ -237,7 +237,7 @@ def task_program(task, cfg: GenerationConfig = GenerationConfig(), human: bool =
         return _result(ctx, "no-larm", None, None, [diag], {})
 
 
-def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, TaskResult]:
+def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, GenerationResult]:
     task, cfg = ctx.task, ctx.cfg
     fam = task.kind
 
@@ -311,17 +311,17 @@ def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, TaskResul
     return _result(ctx, status, final, source, diags, {"rm": rm_ok, "labeling": lf_ok})
 
 
-def _result(ctx: _Context, status: str, larm, source, diags, approved) -> TaskResult:
-    return TaskResult(ctx.task.id, status, larm, source, list(diags), ctx.transcript,
+def _result(ctx: _Context, status: str, larm, source, diags, approved) -> GenerationResult:
+    return GenerationResult(ctx.task.id, status, larm, source, list(diags), ctx.transcript,
                       approved, fm_seconds=ctx.fm_seconds)
 
 
 def run_programs(programs: Mapping[str, Generator], backend: Backend,
                  human: Callable[[HumanReview], str] | None = None,
-                 on_done: Callable[[TaskResult], None] | None = None) -> dict[str, TaskResult]:
+                 on_done: Callable[[GenerationResult], None] | None = None) -> dict[str, GenerationResult]:
     """Step every program until it returns; each round of model requests goes to ``backend``
     as one batch. ``human`` answers :class:`HumanReview` s (the ``--human`` mode)."""
-    results: dict[str, TaskResult] = {}
+    results: dict[str, GenerationResult] = {}
     harness_s = dict.fromkeys(programs, 0.0)
     pending: dict[str, Any] = {}
 
@@ -331,7 +331,7 @@ def run_programs(programs: Mapping[str, Generator], backend: Backend,
             pending[key] = programs[key].send(value)
         except StopIteration as stop:
             pending.pop(key, None)
-            result: TaskResult = stop.value
+            result: GenerationResult = stop.value
             result.harness_seconds = harness_s[key] + time.perf_counter() - start
             results[key] = result
             if on_done:
@@ -355,8 +355,8 @@ def run_programs(programs: Mapping[str, Generator], backend: Backend,
 
 def generate_tasks(tasks: Iterable, backend: Backend, cfg: GenerationConfig = GenerationConfig(),
                    human: Callable[[HumanReview], str] | None = None,
-                   on_done: Callable[[TaskResult], None] | None = None
-                   ) -> dict[str, TaskResult]:
+                   on_done: Callable[[GenerationResult], None] | None = None
+                   ) -> dict[str, GenerationResult]:
     """Run the loop for ``tasks`` together on ``backend``."""
     programs = {t.id: task_program(t, cfg, human=human is not None) for t in tasks}
     return run_programs(programs, backend, human, on_done)

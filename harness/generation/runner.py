@@ -27,7 +27,7 @@ from llm_serving.registry import ModelSpec, get_model, make_backend
 
 from .artifacts import is_done, write_result
 from .checks import function_names
-from .loop import GenerationConfig, HumanReview, TaskResult, generate_tasks
+from .loop import GenerationConfig, HumanReview, GenerationResult, generate_tasks
 
 
 @dataclass
@@ -43,13 +43,13 @@ class RunSummary:
     wall_seconds: float = 0.0
 
 
-def reference_result(task) -> TaskResult:
+def reference_result(task) -> GenerationResult:
     """The reference compiler's LARM for ``task`` as a generation result (a baseline row)."""
     ref = task.reference()
     diags = verify(ref.larm, function_names(ref.labeling_source))
     transcript = [{"kind": "reference", "phase": "rm", "round": 0, "t": round(time.time(), 3),
                    "text": "compiled from the task's formal specification"}]
-    return TaskResult(task.id, "invalid" if has_errors(diags) else "verified", ref.larm,
+    return GenerationResult(task.id, "invalid" if has_errors(diags) else "verified", ref.larm,
                       ref.labeling_source, diags, transcript, {"rm": True, "labeling": True})
 
 
@@ -64,7 +64,7 @@ class GenerationWorker:
     def pid(self) -> int:
         return os.getpid()
 
-    def run(self, tasks: Sequence) -> list[TaskResult]:
+    def run(self, tasks: Sequence) -> list[GenerationResult]:
         return list(generate_tasks(tasks, self.backend, self.cfg).values())
 
 
@@ -80,7 +80,7 @@ def _init_ray(address: str | None) -> None:
 
 
 def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: int,
-             on_done: Callable[[TaskResult], None], batch_size: int = 4, max_tries: int = 3,
+             on_done: Callable[[GenerationResult], None], batch_size: int = 4, max_tries: int = 3,
              address: str | None = None, on_start: Callable[[list], None] | None = None
              ) -> tuple[dict[str, str], int]:
     """Run ``tasks`` on ``workers`` actors; returns ({task id: why} for the batches given up
@@ -164,7 +164,7 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
                     "mode": "human" if human else "fm"}
         with progress_bar(fm, len(todo_tasks), progress) as bar:
 
-            def on_done(result: TaskResult) -> None:
+            def on_done(result: GenerationResult) -> None:
                 write_result(out, fm, result, manifest)
                 summary.written.append(result.task_id)
                 summary.statuses[result.status] += 1

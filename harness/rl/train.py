@@ -14,7 +14,7 @@ import math
 import os
 import time
 from dataclasses import asdict
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
@@ -35,9 +35,18 @@ class EpisodeMetrics(RLlibCallback):
             metrics_logger.log_value(f"{key}/{task}", summary[key], window=100)
 
 
-def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"):
-    """(task, LARM, labeling source) for each task of ``split``; generated artifacts must be
-    verified, and a missing or broken one is an error naming the task."""
+class TaskLARM(NamedTuple):
+    """A task with the LARM it is trained or evaluated with."""
+
+    task: Any  # tasksets.registry.Task
+    larm: Any  # harness.larm.model.LARM
+    labeling_source: str
+
+
+def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"
+               ) -> list[TaskLARM]:
+    """A :class:`TaskLARM` for each task of ``split``; generated artifacts must be verified,
+    and a missing or broken one is an error naming the task."""
     from harness.generation.artifacts import ArtifactError, read_artifact
 
     pool = taskset.split(split)
@@ -49,7 +58,7 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
     for task in (t for t in pool if not only or t.id in only):
         if larms == "reference":
             ref = task.reference()
-            out.append((task, ref.larm, ref.labeling_source))
+            out.append(TaskLARM(task, ref.larm, ref.labeling_source))
             continue
         folder = os.path.normpath(larms)
         try:
@@ -59,7 +68,7 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
         if art.status != "verified" or art.larm is None or art.labeling_source is None:
             raise TrainError(f"--larms {larms}: task {task.id}'s LARM is {art.status}; "
                              "only verified LARMs can be trained on or evaluated")
-        out.append((task, art.larm, art.labeling_source))
+        out.append(TaskLARM(task, art.larm, art.labeling_source))
     if not out:
         raise TrainError(f"task set {taskset.name} has no {split} task")
     return out
