@@ -17,10 +17,14 @@ tracking server (``--tracking-uri http://host:5000``, or ``$MLFLOW_TRACKING_URI`
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import tempfile
+import time
+import uuid
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
@@ -100,6 +104,11 @@ def taskset_version(taskset) -> str:
     return h.hexdigest()[:12]
 
 
+def _claim_name(board: str, entry: str) -> str:
+    """The claim experiment of an entry name (hashed: names may be long or odd)."""
+    return f"claims/{board}/{hashlib.sha256(entry.encode()).hexdigest()[:24]}"
+
+
 SQLITE_MAGIC = b"SQLite format 3\x00"
 #: Tables every MLflow sqlite store has; a database without them is another application's.
 MLFLOW_TABLES = {"experiments", "runs", "alembic_version"}
@@ -161,6 +170,34 @@ def check_store(uri: str, read_only: bool) -> None:
                    f"{', '.join(sorted(tables)[:5]) or 'none'}); it is left as it is")
 
 
+#: A claim on an entry name (see :meth:`Store.record`) older than this, with no entry under
+#: the name, was left by a process that died while recording; it is released.
+STALE_CLAIM_S = 600
+
+
+def _sqlite_path(uri: str) -> str | None:
+    return uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
+
+
+@contextmanager
+def _first_use_lock(uri: str):
+    """Processes that open one sqlite store at once take turns: MLflow's first open creates
+    and migrates the schema, which two at once break ("duplicate column name")."""
+    path = _sqlite_path(uri)
+    if path is None:
+        yield
+        return
+    import fcntl
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
+    with open(os.path.abspath(path) + ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 class Store:
     def __init__(self, tracking_uri: str | None = None, read_only: bool = False):
         """``read_only``: for commands that only read (show, list, chart); they never create
@@ -171,8 +208,9 @@ class Store:
         self.uri = tracking_uri or default_uri()
         check_store(self.uri, read_only)
         try:  # a store that cannot be opened is a message, not a traceback from MLflow
-            self.client = MlflowClient(tracking_uri=self.uri)
-            self.client.search_experiments(max_results=1)
+            with contextlib.nullcontext() if read_only else _first_use_lock(self.uri):
+                self.client = MlflowClient(tracking_uri=self.uri)
+                self.client.search_experiments(max_results=1)
         except Exception as e:  # noqa: BLE001 - MLflow's, sqlalchemy's and the OS's errors
             raise BoardError(f"--tracking-uri {self.uri}: cannot open the MLflow store "
                              f"({str(e).strip().splitlines()[0][:200]})") from None
@@ -184,11 +222,43 @@ class Store:
             if self.uri.startswith("sqlite:///"):  # artifacts beside the database
                 location = "file://" + os.path.join(os.path.dirname(self.uri[len("sqlite:///"):]),
                                                     "mlartifacts", board.replace("/", "_"))
-            exp_id = self.client.create_experiment(board, artifact_location=location,
-                                                   tags={"board": board,
-                                                         "schema_version": SCHEMA_VERSION})
+            try:
+                exp_id = self.client.create_experiment(
+                    board, artifact_location=location,
+                    tags={"board": board, "schema_version": SCHEMA_VERSION})
+            except Exception:  # noqa: BLE001 - another process made it first: take theirs
+                exp = self.client.get_experiment_by_name(board)
+                if exp is None:
+                    raise
+                return exp
             exp = self.client.get_experiment(exp_id)
         return exp
+
+    def _claim(self, board: str, entry: str) -> bool:
+        """Claim ``entry`` on ``board`` for this process, atomically on sqlite and on a
+        tracking server alike: the claim is an experiment whose name encodes (board, entry),
+        and an experiment name is unique in MLflow, so of two processes creating it one
+        fails. A stale claim (older than STALE_CLAIM_S, no entry under the name) is released
+        once and claimed again."""
+        name = _claim_name(board, entry)
+        for _ in range(2):
+            try:
+                self.client.create_experiment(name, tags={"claim": board, "entry": entry})
+                return True
+            except Exception:  # noqa: BLE001 - RESOURCE_ALREADY_EXISTS, from any backend
+                held = self.client.get_experiment_by_name(name)
+                if held is None:
+                    raise  # not a name taken: the store's own error
+                if self.find(board, entry=entry, active=True) is not None or \
+                        time.time() - held.creation_time / 1000 < STALE_CLAIM_S:
+                    return False
+                self._release(held)
+        return False
+
+    def _release(self, claim) -> None:
+        """Free a claim's name (MLflow keeps a deleted experiment's name, so rename first)."""
+        self.client.rename_experiment(claim.experiment_id, f"claims-released/{uuid.uuid4()}")
+        self.client.delete_experiment(claim.experiment_id)
 
     def entries(self, board: str) -> list:
         exp = self._experiment(board, create=False)
@@ -197,11 +267,15 @@ class Store:
         return self.client.search_runs([exp.experiment_id], filter_string="",
                                        max_results=10_000)
 
-    def find(self, board: str, entry: str | None = None, digest: str | None = None):
+    def find(self, board: str, entry: str | None = None, digest: str | None = None,
+             active: bool = False):
+        """The first entry with these tags; a run still being recorded counts only with
+        ``active``."""
         for run in self.entries(board):
             tags = run.data.tags
             if (entry is None or tags.get("entry") == entry) and \
-                    (digest is None or tags.get("digest") == digest):
+                    (digest is None or tags.get("digest") == digest) and \
+                    (active or run.info.status == "FINISHED"):
                 return run
         return None
 
@@ -220,14 +294,18 @@ class Store:
             return Recorded(same.info.run_id, False, same.data.tags.get("entry", ""),
                             dict(same.data.metrics))
         base, k = record.entry, 1
-        while (taken := self.find(record.board, entry=record.entry)) is not None:
+        exp = self._experiment(record.board, create=True)
+        # An entry made before claims existed holds its name by being there; any other name
+        # is claimed atomically, so two processes racing for one name cannot both land.
+        while (taken := self.find(record.board, entry=record.entry, active=True)) is not None \
+                or not self._claim(record.board, record.entry):
             if not rename:
+                held = f"run {taken.info.run_id}, digest {taken.data.tags.get('digest')}" \
+                    if taken is not None else "being recorded by another process"
                 raise BoardError(f"{record.board}: the entry name {record.entry!r} is taken "
-                                 f"(run {taken.info.run_id}, digest "
-                                 f"{taken.data.tags.get('digest')}); choose another --name")
+                                 f"({held}); choose another --name")
             k += 1
             record = replace(record, entry=f"{base}-{k}")
-        exp = self._experiment(record.board, create=True)
         run = self.client.create_run(exp.experiment_id, tags=record.tags(),
                                      run_name=record.entry)
         rid = run.info.run_id
@@ -250,7 +328,10 @@ class Store:
             self.client.set_terminated(rid, "FINISHED")
         except BaseException:
             self.client.set_terminated(rid, "FAILED")
-            self.client.delete_run(rid)  # a half entry never ranks
+            self.client.delete_run(rid)  # a half entry never ranks, nor holds its name
+            claim = self.client.get_experiment_by_name(_claim_name(record.board, record.entry))
+            if claim is not None:
+                self._release(claim)
             raise
         return Recorded(rid, True, record.entry,
                         {k: float(v) for k, v in metrics.items() if v is not None})
