@@ -86,3 +86,9 @@ def test_overrides_are_typed_and_unknown_keys_are_errors():
     with pytest.raises(PresetError, match="unknown preset 'a2c'"):
         preset("a2c")
     assert set(PRESETS) == {"dqn", "rainbow", "ppo", "ppo-xland", "sac"}
+
+
+def test_more_minibatches_than_the_batch_is_refused_by_name():
+    with pytest.raises(PresetError, match=r"num_minibatches = 16 is more than the batch "
+                                          r"\(num_envs x rollout_steps = 1\)"):
+        rllib_config("ppo-xland", 1000, {"num_envs": 1, "rollout_steps": 1})

@@ -164,6 +164,9 @@ def rllib_config(name: str, total_timesteps: int | None = None,
         from .lean_ppo import LeanPPOConfig
 
         batch = p["num_envs"] * p["rollout_steps"]
+        if p["num_minibatches"] > batch:
+            raise PresetError(f"preset {name}: num_minibatches = {p['num_minibatches']} is more "
+                              f"than the batch (num_envs x rollout_steps = {batch})")
         lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
         return (LeanPPOConfig().lean(torch_threads=p["torch_threads"])
                 .env_runners(num_envs_per_env_runner=p["num_envs"],

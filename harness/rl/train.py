@@ -121,6 +121,9 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
         # PPO's batch is one rollout of every env: keep it so, and the minibatch count too.
         minibatches = config.train_batch_size_per_learner // config.minibatch_size
         batch = num_envs * config.rollout_fragment_length
+        if minibatches > batch:
+            raise TrainError(f"--num-envs {num_envs}: a batch of {batch} steps cannot make "
+                             f"{minibatches} minibatches; give more envs or fewer minibatches")
         config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
 
     def make_env(env_config=None):
