@@ -238,11 +238,12 @@ def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
 def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any], info,
                  budget_name: str):
     """The variant's ``policy/<taskset>`` entry (the same policies again: the entry there)."""
-    from harness.rl.policy import digest, read_spec
+    from harness.rl.policy import read_policy
     from leaderboards.records import record_policy
 
-    ident = _digest(*(digest(r["policy"]) for r in runs))
-    return record_policy(store, ts, entry, evals, read_spec(runs[0]["policy"]), ident,
+    policies = [read_policy(r["policy"]) for r in runs]  # each folder read once
+    ident = _digest(*(p.digest for p in policies))
+    return record_policy(store, ts, entry, evals, policies[0].spec, ident,
                          fm=info.name, family=info.family, size_b=info.params_b, rename=True,
                          extra={"budget": budget_name})
 

@@ -69,7 +69,8 @@ def read_text(path: Path, what: str, limit: int | None = None) -> str:
 def with_config(ctx, path: Path | None, options: dict, where: str) -> dict:
     """``--config FILE.yaml``: a mapping of the command's options (their parameter names,
     ``-`` or ``_``) fills those the command line left at their defaults; an unknown name or a
-    file that is not a mapping is an error naming it."""
+    file that is not a mapping is an error naming it. A repeatable option (a list) may be
+    one value in the file."""
     import yaml
 
     if path is None:
@@ -90,6 +91,9 @@ def with_config(ctx, path: Path | None, options: dict, where: str) -> dict:
         source = ctx.get_parameter_source(name)
         if source is None or source.name == "DEFAULT":
             out[name] = value
+            if isinstance(options[name], list):
+                out[name] = list(value) if isinstance(value, (list, tuple)) else \
+                    [] if value is None else [value]
     return out
 
 

@@ -108,28 +108,23 @@ def generate_cmd(
         split=split, task=task, limit=limit, workers=workers, batch=batch, address=address,
         seed=seed, temperature=temperature, no_grammar=no_grammar, max_tokens=max_tokens,
         models=models), "harness generate")
-    listed = {k: [o[k]] if isinstance(o[k], str) else list(o[k] or [])
-              for k in ("fm", "task", "models")}
-    if not o["taskset"] or not listed["fm"]:
+    if not o["taskset"] or not o["fm"]:
         raise UsageError("--taskset and --fm: give a task set and at least one FM (here or "
                          "in --config)")
-    taskset, fm, task, models = o["taskset"], listed["fm"], listed["task"], listed["models"]
-    rounds, repairs, out_dir, human = o["rounds"], o["repairs"], Path(o["out_dir"]), o["human"]
-    split, limit, workers, batch = o["split"], o["limit"], o["workers"], o["batch"]
-    address, seed, temperature = o["address"], o["seed"], o["temperature"]
-    no_grammar, max_tokens = o["no_grammar"], o["max_tokens"]
-    caps = {} if max_tokens is None else {k: max_tokens for k in (
+    out_dir = Path(o["out_dir"])
+    caps = {} if o["max_tokens"] is None else {k: o["max_tokens"] for k in (
         "max_tokens_rm", "max_tokens_critic", "max_tokens_labeling", "max_tokens_instructions")}
-    cfg = GenerationConfig(rounds=rounds, repairs=repairs, seed=seed, temperature=temperature,
-                           constrain=not no_grammar, **caps)
-    ts = load_taskset(taskset)
-    tasks = list(ts.split(split) if split else ts.tasks)
-    if task:
-        tasks = [ts.task(t) for t in task]
-    tasks = tasks[:limit]
-    summaries = generate(ts, fm, str(out_dir), cfg, workers=workers, address=address,
-                         batch_size=batch, human=_human_critic if human else None,
-                         tasks=tasks, models=[str(m) for m in models])
+    cfg = GenerationConfig(rounds=o["rounds"], repairs=o["repairs"], seed=o["seed"],
+                           temperature=o["temperature"], constrain=not o["no_grammar"], **caps)
+    ts = load_taskset(o["taskset"])
+    tasks = list(ts.split(o["split"]) if o["split"] else ts.tasks)
+    if o["task"]:
+        tasks = [ts.task(t) for t in o["task"]]
+    tasks = tasks[:o["limit"]]
+    summaries = generate(ts, o["fm"], str(out_dir), cfg, workers=o["workers"],
+                         address=o["address"], batch_size=o["batch"],
+                         human=_human_critic if o["human"] else None, tasks=tasks,
+                         models=[str(m) for m in o["models"]])
     table = Table("FM", "written", "skipped", "verified", "invalid", "no LARM", "lost",
                   "FM s", "harness s", "wall s")
     for s in summaries:

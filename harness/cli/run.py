@@ -41,12 +41,10 @@ def run_cmd(
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
-    as_list = {k: [opts[k]] if isinstance(opts[k], str) else list(opts[k] or [])
-               for k in ("variant", "models")}
     result = run(str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
                  str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
-                 tuple(as_list["variant"]) or None, opts["steps"], opts["algo"],
-                 tuple(as_list["models"]), console=out)
+                 tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
+                 tuple(opts["models"]), console=out)
     print_summary(result)
 
 

@@ -318,7 +318,8 @@ def _result(ctx: _Context, status: str, larm, source, diags, approved) -> Genera
 
 def run_programs(programs: Mapping[str, Generator], backend: Backend,
                  human: Callable[[HumanReview], str] | None = None,
-                 on_done: Callable[[GenerationResult], None] | None = None) -> dict[str, GenerationResult]:
+                 on_done: Callable[[GenerationResult], None] | None = None
+                 ) -> dict[str, GenerationResult]:
     """Step every program until it returns; each round of model requests goes to ``backend``
     as one batch. ``human`` answers :class:`HumanReview` s (the ``--human`` mode)."""
     results: dict[str, GenerationResult] = {}
