@@ -192,25 +192,25 @@ def _parse_spec(data: bytes, path: str) -> PolicySpec:
         raise PolicyError(f"{path}: not JSON ({e})") from None
 
 
-def read_policy(folder: str) -> PolicyFiles:
-    """The folder's spec (checked key by key) and the bytes of its spec and weights."""
+def _read_spec_file(folder: str) -> tuple[PolicySpec, bytes]:
     if not os.path.isdir(folder):
         raise PolicyError(f"{folder}: not a policy folder (expected {SPEC_FILE} and "
                           f"{SAFETENSORS} or {TORCH_FILE})")
-    spec_path = os.path.join(folder, SPEC_FILE)
-    spec_bytes = _read_bounded(spec_path, MAX_SPEC_BYTES)
-    spec = _parse_spec(spec_bytes, spec_path)
+    path = os.path.join(folder, SPEC_FILE)
+    data = _read_bounded(path, MAX_SPEC_BYTES)
+    return _parse_spec(data, path), data
+
+
+def read_policy(folder: str) -> PolicyFiles:
+    """The folder's spec (checked key by key) and the bytes of its spec and weights."""
+    spec, spec_bytes = _read_spec_file(folder)
     weights = weights_file(folder)
     return PolicyFiles(folder, spec, spec_bytes, os.path.basename(weights),
                        _read_bounded(weights, MAX_WEIGHTS_BYTES))
 
 
 def read_spec(folder: str) -> PolicySpec:
-    if not os.path.isdir(folder):
-        raise PolicyError(f"{folder}: not a policy folder (expected {SPEC_FILE} and "
-                          f"{SAFETENSORS} or {TORCH_FILE})")
-    path = os.path.join(folder, SPEC_FILE)
-    return _parse_spec(_read_bounded(path, MAX_SPEC_BYTES), path)
+    return _read_spec_file(folder)[0]
 
 
 def weights_file(folder: str) -> str:
