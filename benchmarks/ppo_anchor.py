@@ -29,14 +29,14 @@ sys.path.insert(0, ROOT)
 
 def build_env(taskset: str, num_envs: int, variant: str = "full"):
     from harness.larm.embeddings import SentenceTransformerEmbedder
-    from harness.rl.envs import TableEmbedder, xland_train_env
+    from harness.rl.envs import TableEmbedder, vector_train_env
     from harness.rl.train import task_larms
     from tasksets.registry import load_taskset
 
     triples = task_larms(load_taskset(taskset), "reference")
     table = TableEmbedder.of([larm for _, larm, _ in triples], SentenceTransformerEmbedder())
     num_envs = -(-num_envs // len(triples)) * len(triples)
-    return xland_train_env(triples, table, variant, num_envs).env  # the bare XLandVectorEnv
+    return vector_train_env(triples, table, variant, num_envs).env  # the bare XLandVectorEnv
 
 
 def make_network(n_actions: int):

@@ -136,11 +136,11 @@ def _xland_triples(name="xland-3"):
             for t in load_taskset(name).split("train")]
 
 
-def test_xland_train_env_deals_tasks_and_sums_each_episode_up(embedder):
-    from harness.rl.envs import xland_train_env
+def test_vector_train_env_deals_tasks_and_sums_each_episode_up(embedder):
+    from harness.rl.envs import vector_train_env
 
     triples = _xland_triples()
-    env = xland_train_env(triples, embedder, "full", num_envs=6)
+    env = vector_train_env(triples, embedder, "full", num_envs=6)
     assert list(env.task_ids) == [t.id for t, _, _ in triples] * 2
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -165,9 +165,9 @@ def test_xland_train_env_deals_tasks_and_sums_each_episode_up(embedder):
 
 
 def test_the_bare_xland_env_has_no_larm(embedder):
-    from harness.rl.envs import xland_train_env
+    from harness.rl.envs import vector_train_env
 
-    env = xland_train_env(_xland_triples("xland-1"), embedder, "full", num_envs=2,
+    env = vector_train_env(_xland_triples("xland-1"), embedder, "full", num_envs=2,
                           with_larm=False)
     obs, info = env.reset(seed=0)
     states = set()

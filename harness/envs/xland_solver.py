@@ -13,6 +13,7 @@ from collections import deque
 
 import numpy as np
 
+from harness.envs import SolverError
 from harness.envs.xland import XLandEnv
 from harness.envs.xland_rules import OFFSETS, Goal, Rule, Tile, production_chain
 
@@ -21,10 +22,6 @@ FORWARD, RIGHT, LEFT, PICK_UP, PUT_DOWN = 0, 1, 2, 3, 4
 _STEP = ((-1, 0), (0, 1), (1, 0), (0, -1))
 _WALKABLE = (1, 6, 10)  # floor, goal, open door
 _FLOOR = 1
-
-
-class SolverError(RuntimeError):
-    pass
 
 
 class _Episode:

@@ -4,9 +4,10 @@
   policy sees the image only, the paper's DQN input).
 - :class:`MultiTaskEnv` runs one task per episode, drawn from the train split with the env's
   own RNG: every task keeps its own LARM and labeling functions, one policy sees them all.
-- XLand trains on :class:`harness.envs.xland.XLandVectorEnv` (one compiled call steps every
-  sub-env and its LARM); :class:`XLandTrainEnv` gives it the same episode summary. The train
-  tasks are dealt to the sub-envs in turn, so every task has ``num_envs / n_tasks`` of them.
+- A vectorized family (XLand, Craftax) trains on its compiled vector env
+  (``Family.vector_env``: one call steps every sub-env and its LARM); :class:`VectorTrainEnv`
+  gives it the same episode summary. The train tasks are dealt to the sub-envs in turn, so
+  every task has ``num_envs / n_tasks`` of them.
 - Env runners must not load a sentence-transformers model each: the driver embeds every
   instruction once and ships the table (:class:`TableEmbedder`).
 """
@@ -101,8 +102,8 @@ class MultiTaskEnv(gym.Env):
             env.close()
 
 
-class XLandTrainEnv(gym.vector.VectorWrapper):
-    """An :class:`XLandVectorEnv` with :class:`MultiTaskEnv`'s episode summary: at a sub-env's
+class VectorTrainEnv(gym.vector.VectorWrapper):
+    """A compiled LARM vector env with :class:`MultiTaskEnv`'s episode summary: at a sub-env's
     last step ``infos["episode"]`` holds its task id, env return, RM return and success."""
 
     def __init__(self, env):
@@ -136,19 +137,9 @@ class XLandTrainEnv(gym.vector.VectorWrapper):
         return obs, reward, terminated, truncated, infos
 
 
-def xland_train_env(triples, embedder, variant: str, num_envs: int,
-                    with_larm: bool = True) -> XLandTrainEnv:
-    """``num_envs`` XLand sub-envs over the (task, LARM, labeling source) ``triples``, dealt in
-    turn; one env id (grid) for all of them."""
-    from harness.envs.xland import XLandTask, XLandVectorEnv
-    from harness.larm.embeddings import instruction_embeddings
-
-    env_ids = {task.env for task, _, _ in triples}
-    if len(env_ids) != 1:
-        raise TrainEnvError(f"XLand tasks on different grids cannot share a vector env: "
-                            f"{sorted(env_ids)}")
-    tasks = [XLandTask(task.id, task.ruleset, larm, source,
-                       instruction_embeddings(larm, embedder)) for task, larm, source in triples]
-    return XLandTrainEnv(XLandVectorEnv([tasks[b % len(tasks)] for b in range(num_envs)],
-                                        env_id=env_ids.pop(), variant=variant,
-                                        with_larm=with_larm))
+def vector_train_env(triples, embedder, variant: str, num_envs: int,
+                     with_larm: bool = True) -> VectorTrainEnv:
+    """``num_envs`` sub-envs of a vectorized family over the (task, LARM, labeling source)
+    ``triples``, dealt in turn."""
+    family = triples[0][0].kind
+    return VectorTrainEnv(family.vector_env(triples, embedder, variant, num_envs, with_larm))

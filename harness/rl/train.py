@@ -91,7 +91,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     from tasksets.registry import load_taskset
 
     from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
-    from .envs import MultiTaskEnv, TableEmbedder, product_env, xland_train_env
+    from .envs import MultiTaskEnv, TableEmbedder, product_env, vector_train_env
 
     taskset = load_taskset(cfg.taskset)
     triples = task_larms(taskset, cfg.larms, cfg.tasks)
@@ -129,7 +129,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     def make_env(env_config=None):
         if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
-            return xland_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
+            return vector_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
         return MultiTaskEnv([product_env(t, table, variant, larm, src)
                              for t, larm, src in triples],
                             [t.id for t, _, _ in triples])
