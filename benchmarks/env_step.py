@@ -9,6 +9,9 @@ XLand: 1,024 sub-envs, each with its own medium ruleset and its own reference LA
 XLandVectorEnv (labels of all tasks inside the compiled step, NEXT_STEP autoreset, host
 arrays out) vs the bare ``jax.jit(jax.vmap(env.step))`` on the same rulesets; target: at least
 0.9x the bare throughput.
+Craftax: 256 Craftax-Classic sub-envs after the diamond with its reference LARM (10 labeling
+functions), stepping CraftaxVectorEnv vs the bare jitted ``vmap`` of Craftax's step and its
+symbolic render on the same states; target: at least 0.9x the bare throughput.
 Bare and wrapped run back to back in each repeat and the ratio is the median of per-pair
 ratios, so host drift hits both sides alike. The last line is one JSON object.
 """
@@ -114,11 +117,66 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
                                               "pairs": spread["pairs"]}}
 
 
+def craftax(n_envs: int, steps: int, seed: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from harness.envs.craftax import CraftaxTask, CraftaxVectorEnv, reference_larm
+    from harness.larm.runtime import compile_larm
+
+    rng = np.random.default_rng(seed)
+    larm, source = reference_larm("collect_diamond")
+    n = len(compile_larm(larm).states)
+    task = CraftaxTask("collect-diamond", 19, larm, source,
+                       rng.normal(size=(n, 384)).astype(np.float32))
+    t0 = time.perf_counter()
+    venv = CraftaxVectorEnv([task] * n_envs)
+    venv.reset(seed=seed)
+    actions = rng.integers(0, 17, (steps, n_envs))
+    venv.step(actions[0])  # compile
+    build = time.perf_counter() - t0
+
+    def bare(state, a, key):
+        keys = jax.random.split(key, n_envs)
+        state = jax.vmap(lambda k, s, x: venv._step_one(k, s, x, venv.params,
+                                                         venv.static)[0])(keys, state, a)
+        return state, jax.vmap(venv._render)(state)
+
+    bare_step = jax.jit(bare)
+    state = venv._carry[0]
+    jax.block_until_ready(bare_step(state, jnp.asarray(actions[0]), jax.random.key(0)))
+    actions_j = [jnp.asarray(a) for a in actions]
+
+    def run_bare():
+        s, key = state, jax.random.key(seed)
+        for a in actions_j:
+            key, sub = jax.random.split(key)
+            s, obs = bare_step(s, a, sub)
+        jax.block_until_ready(obs)
+
+    def run_wrapped():
+        for a in actions:
+            venv.step(a)
+
+    work = steps * n_envs
+    spread: dict = {}
+    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=7,
+                                                  spread=spread)
+    return {"craftax_envs": n_envs, "craftax_build_and_compile_s": build,
+            "craftax_bare_steps_per_s": bare_rate, "craftax_vector_env_steps_per_s": wrapped_rate,
+            "craftax_throughput_ratio_wrapped_over_bare": 1 / ratio,
+            "craftax_throughput_ratio_spread": {"min": 1 / spread["max"],
+                                                "max": 1 / spread["min"],
+                                                "pairs": spread["pairs"]}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minigrid-steps", type=int, default=3000)
     ap.add_argument("--xland-envs", type=int, default=1024)
     ap.add_argument("--xland-steps", type=int, default=40)
+    ap.add_argument("--craftax-envs", type=int, default=256)
+    ap.add_argument("--craftax-steps", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     result = minigrid(args.minigrid_steps, args.seed)
@@ -130,6 +188,11 @@ def main() -> None:
           f"vector env {result['xland_vector_env_steps_per_s'] / 1e6:.3f} M/s, ratio "
           f"{result['xland_throughput_ratio_wrapped_over_bare']:.3f} (target >= 0.9); "
           f"{result['xland_traced_label_functions']} traced labeling functions", flush=True)
+    result |= craftax(args.craftax_envs, args.craftax_steps, args.seed)
+    print(f"Craftax-Classic x{args.craftax_envs}: bare {result['craftax_bare_steps_per_s']:.0f} "
+          f"steps/s, vector env {result['craftax_vector_env_steps_per_s']:.0f} steps/s, ratio "
+          f"{result['craftax_throughput_ratio_wrapped_over_bare']:.3f} (target >= 0.9)",
+          flush=True)
     print(json.dumps(result))
 
 

@@ -37,6 +37,7 @@ class Budget:
     episodes: int
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
+    eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
 
 
 # PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
@@ -48,7 +49,9 @@ BUDGETS = {
     # A few thousand steps: checks that every stage runs and joins up (CI's end-to-end run).
     "smoke": Budget(("full",), (0,), (0,), 4,
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
-                     "ppo-xland": {"num_envs": 64}}, (8, 1)),
+                     "ppo-xland": {"num_envs": 64}}, (8, 1),
+                    # a Craftax episode may last 10,000 steps; a smoke run needs fewer
+                    eval_max_steps=1000),
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
@@ -231,7 +234,8 @@ def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
     from harness.eval.rollout import evaluate
 
     return {split: _merge([evaluate(r["policy"], taskset, split, larms, budget.eval_seeds,
-                                    budget.episodes, tasks=ids) for r in runs])
+                                    budget.episodes, tasks=ids,
+                                    max_steps=budget.eval_max_steps) for r in runs])
             for split, ids in splits.items() if ids}
 
 

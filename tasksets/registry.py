@@ -302,6 +302,9 @@ class _Entry(TaskReader):
     def ruleset(self) -> Ruleset:
         return _ruleset(self.entry, self.data, self.base, self.where, self.benchmarks)
 
+    def error(self, message: str) -> TaskSetError:
+        return TaskSetError(f"{self.where}: {message}")
+
 
 def _task(entry: Any, data: dict, base: str, where: str, benchmarks: dict) -> Task:
     if not isinstance(entry, dict):

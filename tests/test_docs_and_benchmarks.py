@@ -27,13 +27,15 @@ def test_larm_core_benchmark_prints_json_last():
 
 def test_env_step_benchmark_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/env_step.py"),
-                           "--minigrid-steps", "100", "--xland-envs", "8", "--xland-steps", "3"],
+                           "--minigrid-steps", "100", "--xland-envs", "8", "--xland-steps", "3",
+                           "--craftax-envs", "4", "--craftax-steps", "3"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["xland_envs"] == 8
     assert result["minigrid_time_ratio_wrapped_over_bare"] > 0
     assert result["xland_throughput_ratio_wrapped_over_bare"] > 0
+    assert result["craftax_envs"] == 4 and result["craftax_throughput_ratio_wrapped_over_bare"] > 0
 
 
 def test_generation_benchmark_prints_json_last():

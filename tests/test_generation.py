@@ -122,7 +122,7 @@ def test_the_default_rm_grammar_admits_every_reference_machine():
     grammar = prompts.rm_grammar(states, transitions, rewards, name)
     assert f"transition{{1,{transitions}}}" in grammar and f"{{0,{name - 1}}}" in grammar
     for ts in ("minigrid-doorkey", "minigrid-hard", "metaworld-5", "xland-10",
-               "xland-zeroshot"):
+               "xland-zeroshot", "craftax-chains"):
         for t in load_taskset(ts).tasks:
             larm = t.reference().larm
             assert len(larm.states) <= states and len(larm.transitions) <= transitions

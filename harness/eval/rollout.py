@@ -38,6 +38,8 @@ class TaskResult:
     length: list[int] = field(default_factory=list)
     reached: list[list[str]] = field(default_factory=list)  # LARM states each episode reached
     states: list[str] = field(default_factory=list)  # the LARM's states, in order
+    # the env's own achievements each episode reached (Craftax), whatever the LARM says
+    achievements: list[list[str]] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
@@ -48,12 +50,22 @@ class TaskResult:
         n = max(1, len(self.reached))
         return {u: sum(u in r for r in self.reached) / n for u in self.states}
 
+    def achieved(self) -> dict[str, float]:
+        """Share of episodes that reached each env achievement (empty where the env has
+        none)."""
+        n = max(1, len(self.achievements))
+        names = dict.fromkeys(a for episode in self.achievements for a in episode)
+        return {a: sum(a in e for e in self.achievements) / n for a in names}
+
     def summary(self) -> dict[str, Any]:
-        return {"task_id": self.task_id, "split": self.split, "seed": self.seed,
-                "episodes": len(self.success), "success": self.success_rate,
-                "return_env": float(np.mean(self.return_env)),
-                "return_rm": float(np.mean(self.return_rm)),
-                "length": float(np.mean(self.length)), "progress": self.progress()}
+        out = {"task_id": self.task_id, "split": self.split, "seed": self.seed,
+               "episodes": len(self.success), "success": self.success_rate,
+               "return_env": float(np.mean(self.return_env)),
+               "return_rm": float(np.mean(self.return_rm)),
+               "length": float(np.mean(self.length)), "progress": self.progress()}
+        if self.achievements:
+            out["achievements"] = self.achieved()
+        return out
 
 
 @dataclass
@@ -89,11 +101,11 @@ class EvalResult:
 def rollout(policy, pairs, table, seed: int, episodes: int,
             max_steps: int | None = None) -> list[TaskResult]:
     """``episodes`` episodes of every (split, task, LARM, labeling source) in ``pairs`` with
-    one seed; the body of one Ray task. XLand runs all of them in one compiled vector env
-    (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
+    one seed; the body of one Ray task. A vectorized family (XLand, Craftax) runs all of them
+    in one compiled vector env (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
     import torch
 
-    from harness.rl.envs import product_env, xland_train_env
+    from harness.rl.envs import product_env, vector_train_env
     from harness.rl.policy import load_policy
 
     torch.set_num_threads(1)
@@ -102,9 +114,9 @@ def rollout(policy, pairs, table, seed: int, episodes: int,
     variant = policy.spec.variant
     if pairs[0][1].kind.vectorized:
         triples = [(task, larm, src) for _, task, larm, src in pairs]
-        env = xland_train_env(triples, table, variant, episodes * len(pairs))
+        env = vector_train_env(triples, table, variant, episodes * len(pairs))
         pol = load_policy(policy, env.single_observation_space, env.single_action_space)
-        _xland_episodes(pol, env, results, seed, max_steps)
+        _vector_episodes(pol, env, results, seed, max_steps)
         return results
     for (_, task, larm, src), result in zip(pairs, results):
         env = product_env(task, table, variant, larm, src)
@@ -119,7 +131,10 @@ def _states(larm) -> list[str]:
     return list(compile_larm(larm).states)
 
 
-def _record(result: TaskResult, success, return_env, return_rm, length, reached) -> None:
+def _record(result: TaskResult, success, return_env, return_rm, length, reached,
+            achievements=None) -> None:
+    if achievements is not None:
+        result.achievements.append(list(achievements))
     result.success.append(float(success))
     result.return_env.append(float(return_env))
     result.return_rm.append(float(return_rm))
@@ -148,10 +163,10 @@ def _episodes(pol, env, result: TaskResult, seed: int, episodes: int,
     env.close()
 
 
-def _xland_episodes(pol, env, results: list[TaskResult], seed: int,
-                    max_steps: int | None) -> None:
+def _vector_episodes(pol, env, results: list[TaskResult], seed: int,
+                     max_steps: int | None) -> None:
     """The first episode of every sub-env; sub-env ``b`` runs ``results[b % len(results)]``'s
-    task (xland_train_env deals the tasks in turn)."""
+    task (vector_train_env deals the tasks in turn)."""
     rng = np.random.default_rng(seed)
     n = env.num_envs
     obs, infos = env.reset(seed=seed)
@@ -159,8 +174,12 @@ def _xland_episodes(pol, env, results: list[TaskResult], seed: int,
     reached = [{names[b][int(u)]} for b, u in enumerate(infos["larm_state"])]
     totals, success = np.zeros((2, n)), np.zeros(n, bool)
     length, open_ = np.zeros(n, int), np.ones(n, bool)
+    names_of = getattr(env.unwrapped, "achievement_names", ())
+    achieved = np.zeros((n, len(names_of)), bool)
     while open_.any() and not (max_steps and length.max() >= max_steps):
         obs, _, terminated, truncated, infos = env.step(pol.act(obs, rng))
+        if names_of:
+            achieved[open_] |= infos["achievements"][open_]
         totals[0, open_] += infos["reward_env"][open_]
         totals[1, open_] += infos["reward_rm"][open_]
         success[open_] |= infos["success"][open_].astype(bool)
@@ -170,7 +189,8 @@ def _xland_episodes(pol, env, results: list[TaskResult], seed: int,
         open_ &= ~(terminated | truncated)
     for b in range(n):
         _record(results[b % len(results)], success[b], totals[0, b], totals[1, b], length[b],
-                reached[b])
+                reached[b], [a for a, hit in zip(names_of, achieved[b]) if hit]
+                if names_of else None)
     env.close()
 
 

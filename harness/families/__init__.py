@@ -5,8 +5,8 @@ YAML that names it; the README's "Adding a family" walks through it.
 """
 
 from .base import (Family, FamilyError, FileTasks, TaskReader, all_families, for_env_id, get,
-                   label_samples, names, register)
-from . import minigrid, xland, metaworld  # noqa: E402,F401 - registration order is prompt order
+                   label_samples, names, register, trace_diagnostics)
+from . import minigrid, xland, metaworld, craftax  # noqa: E402,F401 - registration order is prompt order
 
 __all__ = ["Family", "FamilyError", "FileTasks", "TaskReader", "all_families", "for_env_id",
-           "get", "label_samples", "names", "register"]
+           "get", "label_samples", "names", "register", "trace_diagnostics"]

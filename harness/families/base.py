@@ -11,9 +11,9 @@ it (``family: xland``), and every layer above asks it instead of comparing names
   :meth:`reference` (the ground-truth LARM and its labeling source);
 - checks: :meth:`samples` (probe states), :meth:`solved_episode` (states along a solution),
   :meth:`extra_checks` (e.g. XLand's JAX tracing), :meth:`spec_text` (the judge's task spec);
-- RL: :meth:`rl_observation` (what the encoder reads), ``vectorized`` (all tasks in one
-  compiled vector env), ``algos`` (the algorithms it trains with), ``presets`` (an algorithm's
-  family-specific preset), and ``budget_steps`` / ``budget_algo`` (per ``harness run`` budget).
+- RL: :meth:`rl_observation` (what the encoder reads), ``vectorized`` with :meth:`vector_env`
+  (all tasks in one compiled vector env), ``algos`` (the algorithms it trains with),
+  ``presets`` (an algorithm's family-specific preset), and ``budget_steps`` / ``budget_algo`` (per ``harness run`` budget).
 
 Imports of env libraries stay inside the methods, so that a MiniGrid user never imports JAX.
 """
@@ -47,6 +47,11 @@ class TaskReader:
 
     def ruleset(self):
         """The XLand ruleset the entry points at (``benchmark`` + ``ruleset``)."""
+        raise NotImplementedError
+
+    def error(self, message: str) -> Exception:
+        """The task set's error for ``message``, naming file and task (for the family to
+        raise)."""
         raise NotImplementedError
 
 
@@ -110,12 +115,32 @@ class Family:
         """The product env with the observation the RL encoders read."""
         return env
 
+    def vector_env(self, triples, embedder, variant: str, num_envs: int, with_larm: bool):
+        """A vectorized family's compiled vector env: ``num_envs`` sub-envs over the (task,
+        LARM, labeling source) ``triples``, dealt in turn."""
+        raise NotImplementedError
+
     def preset(self, algo: str) -> str:
         """The preset ``--algo`` means on this family."""
         return self.presets.get(algo, algo)
 
     def __repr__(self) -> str:
         return f"<Family {self.name}>"
+
+
+def trace_diagnostics(build, error: type[Exception]) -> list:
+    """The JAX tracing a vectorized family's env does (``build()`` constructs it), as
+    diagnostics: a labeling function that cannot be traced is feedback for the model and
+    not a crash of training."""
+    from harness.larm.diagnostics import diagnostic
+
+    try:
+        build()
+    except error as e:
+        return [diagnostic("labeling-trace-error", str(e))]
+    except Exception as e:  # noqa: BLE001 - model code reached JAX: report, never crash
+        return [diagnostic("labeling-trace-error", f"{type(e).__name__}: {e}")]
+    return []
 
 
 _REGISTRY: dict[str, Family] = {}

@@ -7,7 +7,7 @@ from typing import Any
 
 from harness.larm.labeling import XLAND
 
-from .base import Family, register
+from .base import Family, register, trace_diagnostics
 
 
 class XLand(Family):
@@ -85,24 +85,30 @@ class XLand(Family):
         return out
 
     def extra_checks(self, task, larm, source: str) -> list:
-        """The JAX tracing the vector env does, so that a function that cannot be traced is
-        feedback for the model and not a crash of training."""
         import numpy as np
 
         from harness.envs.xland import XLandTask, XLandTaskError, XLandVectorEnv
-        from harness.larm.diagnostics import diagnostic
 
         if not larm.events:
             return []
         n = len(larm.referenced_states) or 1
-        try:
-            XLandVectorEnv([XLandTask(task.id, task.ruleset, larm, source,
-                                      np.zeros((n, 1), np.float32))], task.env)
-        except XLandTaskError as e:
-            return [diagnostic("labeling-trace-error", str(e))]
-        except Exception as e:  # noqa: BLE001 - model code reached JAX: report, never crash
-            return [diagnostic("labeling-trace-error", f"{type(e).__name__}: {e}")]
-        return []
+        return trace_diagnostics(lambda: XLandVectorEnv([XLandTask(
+            task.id, task.ruleset, larm, source, np.zeros((n, 1), np.float32))], task.env),
+            XLandTaskError)
+
+    def vector_env(self, triples, embedder, variant: str, num_envs: int, with_larm: bool):
+        from harness.envs.xland import XLandTask, XLandTaskError, XLandVectorEnv
+        from harness.larm.embeddings import instruction_embeddings
+
+        env_ids = {task.env for task, _, _ in triples}
+        if len(env_ids) != 1:
+            raise XLandTaskError(f"XLand tasks on different grids cannot share a vector env: "
+                                f"{sorted(env_ids)}")
+        tasks = [XLandTask(task.id, task.ruleset, larm, source,
+                           instruction_embeddings(larm, embedder))
+                 for task, larm, source in triples]
+        return XLandVectorEnv([tasks[b % len(tasks)] for b in range(num_envs)],
+                              env_id=env_ids.pop(), variant=variant, with_larm=with_larm)
 
     def spec_text(self, task) -> str:
         from harness.envs.xland_rules import describe_ruleset

@@ -132,6 +132,9 @@ METAWORLD = SandboxPolicy(arity=2, modules=(("np", "numpy"),))
 #: XLand-MiniGrid: ``def event(state) -> bool array``, traced by jax.
 XLAND = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True,
                       preload=("xminigrid.types",))
+#: Craftax-Classic: ``def event(state) -> bool array`` over the Craftax ``EnvState``, traced.
+CRAFTAX = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True,
+                        preload=("craftax.craftax_classic.envs.craftax_state",))
 
 
 def check_source(source: str, policy: SandboxPolicy = MINIGRID

@@ -1,0 +1,201 @@
+"""Craftax-Classic: reference machines, the compiled vector env, the scripted player, task-set
+errors, training and evaluation, all on the real Craftax env."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from harness.envs.craftax import (ACHIEVEMENTS, DIAMOND_CHAIN, CraftaxEnv, CraftaxTask,
+                                  CraftaxTaskError, CraftaxVectorEnv, reference_larm)
+from harness.envs.craftax_solver import next_action, solve
+from harness.larm.runtime import compile_larm
+from harness.larm.verifier import verify
+from tasksets.registry import TaskSetError, load_taskset
+
+TASKS = {t.id: t for name in ("craftax-chains", "craftax-diamond")
+         for t in load_taskset(name).tasks}
+
+
+def _task(goal: str, larm=None, source=None, max_steps: int = 10_000) -> CraftaxTask:
+    ref_larm, ref_source = reference_larm(goal)
+    larm, source = larm or ref_larm, source or ref_source
+    n = len(compile_larm(larm).states)
+    return CraftaxTask(goal, ACHIEVEMENTS.index(goal), larm, source,
+                       np.eye(n, 4, dtype=np.float32), max_steps)
+
+
+@pytest.mark.parametrize("goal", DIAMOND_CHAIN)
+def test_every_reference_machine_verifies_clean_and_pays_the_goal_most(goal):
+    larm, _ = reference_larm(goal)
+    diagnostics = verify(larm)
+    assert not [d for d in diagnostics if d.severity in ("error", "warning")], diagnostics
+    assert larm.final_states == (f"u{DIAMOND_CHAIN.index(goal) + 1}",)
+    goal_pay = [r.value for r in larm.rewards if r.event == goal]
+    other = [r.value for r in larm.rewards if r.event != goal]
+    assert goal_pay and all(v == 1 for v in goal_pay)
+    assert sum(other) < 1  # no path of sub-goals outweighs the goal (Proposition 1)
+
+
+@pytest.mark.parametrize("task_id", ["collect-stone", "collect-iron", "collect-diamond"])
+def test_a_solved_episode_ends_final_exactly_when_the_env_succeeds(task_id, embedder):
+    task = TASKS[task_id]
+    states = task.kind.solved_episode(task, seed=0)
+    assert states, f"{task_id}: the scripted player reached the goal on none of 8 worlds"
+    # replay the same world and actions through the product MDP (the reference LARM)
+    seed, actions, _ = solve(task.make_env(), task.spec["goal"], seed=0)
+    assert len(actions) == len(states)
+    env = task.make_product_env(embedder)
+    env.reset(seed=seed)
+    finals, successes = [], []
+    for a in actions:
+        *_, terminated, truncated, info = env.step(a)
+        finals.append(info["larm_final"])
+        successes.append(info["success"])
+    assert terminated and successes[-1] and not any(successes[:-1])
+    assert finals[-1] and not any(finals[:-1])
+
+
+def test_the_vector_env_driven_by_the_scripted_player_pays_the_chain_and_ends_final():
+    goal = "collect_stone"
+    env = CraftaxVectorEnv([_task(goal)] * 3)
+    env.reset(seed=1)
+    rm, done_at = np.zeros(3), {}
+    for t in range(600):
+        states = jax.device_get(env._carry[0])
+        actions = [next_action(jax.tree.map(lambda x, b=b: x[b], states), goal)
+                   for b in range(3)]
+        _, reward, term, trunc, info = env.step(np.array(actions))
+        open_ = np.array([b not in done_at for b in range(3)])
+        rm[open_] += info["reward_rm"][open_]
+        assert np.allclose(reward, info["reward_env"] + info["reward_rm"])
+        for b in np.flatnonzero((term | trunc) & open_):
+            done_at[b] = (t, bool(info["success"][b]), bool(info["larm_final"][b]),
+                          bool(info["achievements"][b, ACHIEVEMENTS.index(goal)]))
+        # before the end, no sub-env is final
+        assert not (info["larm_final"] & open_ & ~(term | trunc)).any()
+        if len(done_at) == 3:
+            break
+    solved = [b for b, (_, success, final, achieved) in done_at.items() if success]
+    assert solved, done_at
+    for b in solved:
+        _, success, final, achieved = done_at[b]
+        assert final and achieved
+        assert rm[b] == pytest.approx(3 * 0.16 + 1.0)  # wood, table, pickaxe, then the goal
+
+
+def test_baseline_variant_pays_no_rm_reward_and_hides_the_embedding():
+    env = CraftaxVectorEnv([_task("collect_wood")] * 2, variant="baseline")
+    obs, _ = env.reset(seed=0)
+    assert obs["obs"].shape == (2, 1345) and not obs["larm"].any()
+    for _ in range(30):
+        obs, reward, *_, info = env.step(np.full(2, 5))  # "do", whatever is ahead
+        assert not info["reward_rm"].any() and not obs["larm"].any()
+
+
+def test_untraceable_and_non_boolean_labeling_functions_name_the_task():
+    larm, _ = reference_larm("collect_wood")
+    py_if = "def collect_wood(state):\n    if state.inventory.wood > 0:\n        return True\n" \
+            "    return False\n"
+    with pytest.raises(CraftaxTaskError, match="task collect_wood: .*cannot be traced by JAX"):
+        CraftaxVectorEnv([_task("collect_wood", larm, py_if)])
+    counts = "def collect_wood(state):\n    return state.inventory.wood\n"
+    with pytest.raises(CraftaxTaskError, match="returns int32"):
+        CraftaxVectorEnv([_task("collect_wood", larm, counts)])
+    task = TASKS["collect-stone"]
+    diags = task.kind.extra_checks(task, larm, py_if)
+    assert [d.code for d in diags] == ["labeling-trace-error"]
+
+
+def test_task_set_errors_name_the_file_the_task_and_the_problem(tmp_path):
+    def write(body: str):
+        path = tmp_path / "bad.yaml"
+        path.write_text("name: bad\nfamily: craftax\ntasks:\n" + body)
+        return str(path)
+
+    with pytest.raises(TaskSetError, match=r"bad.yaml.*t1.*goal 'eat_cow'"):
+        load_taskset(write("  - {id: t1, goal: eat_cow}\n"))
+    with pytest.raises(TaskSetError, match=r"t2.*Craftax-Symbolic-v1.*full Craftax is not"):
+        load_taskset(write("  - {id: t2, goal: collect_wood, env: Craftax-Symbolic-v1}\n"))
+    with pytest.raises(TaskSetError, match=r"t3.*max_steps must be an integer"):
+        load_taskset(write("  - {id: t3, goal: collect_wood, max_steps: -4}\n"))
+    with pytest.raises(TaskSetError, match=r"t4.*missing 'goal'"):
+        load_taskset(write("  - {id: t4}\n"))
+
+
+def test_the_single_env_ends_on_death_without_success():
+    env = CraftaxEnv("collect_diamond", max_steps=10_000)
+    env.reset(seed=0)
+    for t in range(2000):  # sleeping-free noops: thirst and hunger kill by ~400 steps
+        _, reward, terminated, truncated, _ = env.step(0)
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and reward == 0
+    assert int(env.state.player_health) <= 0
+
+
+def test_samples_reach_late_links_of_the_chain():
+    task = TASKS["collect-diamond"]
+    samples = task.samples(16, seed=0)
+    assert len(samples) == 16
+    late = [s for (s,) in samples if s.achievements[ACHIEVEMENTS.index("collect_iron")]]
+    assert late  # not only random-walk states: the labeling checks see iron and beyond
+
+
+def test_ppo_trains_and_evaluates_on_craftax_with_achievements(local_ray, tmp_path, embedder):
+    from harness.eval.rollout import evaluate
+    from harness.rl.config import TrainConfig
+    from harness.rl.train import train
+
+    seen = []
+    cfg = TrainConfig(taskset="craftax-chains", algo="ppo", steps=2 * 768, out=str(tmp_path),
+                      checkpoint_every=100, overrides={"num_envs": 6, "rollout_steps": 128})
+    result = train(cfg, progress=False, on_iteration=seen.append)
+    assert [m["env_steps"] for m in seen] == [768, 1536]
+    ev = evaluate(result["policy"], split="held-out", seeds=(0,), episodes=2,
+                  max_steps=300, progress=False, embedder=embedder)
+    (res,) = ev.results
+    assert res.task_id == "collect-diamond" and len(res.achievements) == 2
+    assert set(a for e in res.achievements for a in e) <= set(ACHIEVEMENTS)
+    assert set(res.progress()) == {f"u{i}" for i in range(11)}
+
+
+def test_the_generation_loop_reports_an_untraceable_function_and_takes_the_repair():
+    from harness.generation.loop import GenerationConfig, generate_tasks
+    from harness.larm.text import write_larm
+    from llm_serving import ReplayBackend
+
+    task = TASKS["collect-stone"]
+    ref = task.reference()
+    rm = write_larm(ref.larm.with_instructions({}))
+    python_if = ref.labeling_source.replace(
+        "def collect_wood(state):\n    return state.achievements[0]",
+        "def collect_wood(state):\n    if state.achievements[0]:\n        return True\n"
+        "    return False")
+    assert python_if != ref.labeling_source
+    states = list(ref.larm.referenced_states)
+    backend = ReplayBackend([
+        f"```plaintext\n{rm}```", "NO CHANGES NEEDED",
+        f"```python\n{python_if}```", f"```python\n{ref.labeling_source}```",
+        "NO CHANGES NEEDED", "\n".join(f"{s}: do step {s}" for s in states)])
+    result = generate_tasks([task], backend, GenerationConfig(rounds=1, repairs=1))[task.id]
+    labeling = [[i["code"] for i in r["items"]] for r in result.transcript
+                if r["kind"] == "diagnostics" and r["phase"] == "labeling"]
+    assert "labeling-trace-error" in labeling[0]
+    assert result.status == "verified" and backend.answers == []
+    prompts = [m["content"] for r in result.transcript if r["kind"] == "prompt"
+               for m in r["messages"]]
+    assert any("state.achievements" in p and "Craftax-Classic" in p for p in prompts)
+
+
+def test_the_embedded_model_runs_the_whole_loop_on_the_diamond_task(tmp_path):
+    from harness.generation.loop import GenerationConfig
+    from harness.generation.runner import generate
+
+    ts = load_taskset("craftax-diamond")
+    short = GenerationConfig(rounds=1, repairs=0, max_tokens_rm=64, max_tokens_critic=16,
+                             max_tokens_labeling=24, max_tokens_instructions=24, samples=4)
+    [summary] = generate(ts, ["smollm2-135m"], str(tmp_path), short, workers=0,
+                         progress=False)
+    assert sorted(summary.written) == ["collect-diamond"] and summary.failed == {}
