@@ -169,6 +169,13 @@ class BatchLabeling:
 
 # ------------------------------------------------------------------ the vector env
 
+def _strong(tree):
+    """``tree`` without weak types: a reset's Python-int fields (Craftax's player direction)
+    are weakly typed, a step's are not, and a carry that changes type between calls is
+    traced and compiled again (20 s for Craftax)."""
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), tree)
+
+
 class LARMVectorEnv(gym.vector.VectorEnv):
     """``len(tasks)`` sub-envs of one JAX env, sub-env ``b`` running ``tasks[b]`` (an object
     with ``task_id``, ``larm``, ``labeling_source`` and ``embeddings`` [U, dim], one row per
@@ -288,18 +295,25 @@ class LARMVectorEnv(gym.vector.VectorEnv):
     def _reset_all(self, consts, key):
         env_state = self._env_reset(jnp.arange(self.num_envs),
                                     jax.random.split(key, self.num_envs))
-        return env_state, consts[3], key
+        return _strong(env_state), consts[3], key
 
     def _step(self, consts, carry, actions, reset_rows):
         next_state, reward, priority, initial, final, emb = consts
         env_state, u, key = carry
         key, sub = jax.random.split(key)
         stepped = self._env_step(env_state, actions, sub)
-        # NEXT_STEP autoreset: rows listed in reset_rows (padded with num_envs) start over.
-        rows = jnp.minimum(reset_rows, self.num_envs - 1)
-        fresh = self._env_reset(rows, jax.random.split(sub, reset_rows.shape[0]))
-        env_state = jax.tree.map(lambda s, f: s.at[reset_rows].set(f, mode="drop"),
-                                 stepped, fresh)
+
+        def with_resets(stepped):
+            # NEXT_STEP autoreset: rows listed in reset_rows (padded with num_envs) start over.
+            rows = jnp.minimum(reset_rows, self.num_envs - 1)
+            fresh = self._env_reset(rows, jax.random.split(sub, reset_rows.shape[0]))
+            return jax.tree.map(lambda s, f: s.at[reset_rows].set(f, mode="drop"),
+                                stepped, fresh)
+
+        # A step in which no episode ended skips the resets (a Craftax world costs more to
+        # generate than a step of all sub-envs); the result is the same either way.
+        env_state = jax.lax.cond(jnp.any(reset_rows < self.num_envs), with_resets,
+                                 lambda s: s, stepped)
         is_reset = jnp.zeros(self.num_envs, bool).at[reset_rows].set(True, mode="drop")
         if self.with_larm:
             holds = self.labels(self._label_input(env_state))
@@ -316,7 +330,7 @@ class LARMVectorEnv(gym.vector.VectorEnv):
                     "larm_state": u_next, "larm_event": fired,
                     "larm_final": final[rows_all, u_next],
                     "reward_rm": r_rm if self.use_rm_reward else jnp.zeros_like(r_rm)})
-        return (env_state, u_next, key), out
+        return (_strong(env_state), u_next, key), out
 
     # -- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
