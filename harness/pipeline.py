@@ -118,6 +118,8 @@ class SplitResult:
     return_env: float
     return_rm: float
     progress: dict[str, float]  # task -> mean share of its LARM's states reached
+    # task -> {achievement: share of episodes that reached it}, where the env reports them
+    achievements: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -264,7 +266,8 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
         point, low, high = names.success_interval(recorded.metrics, split)
         splits[split] = SplitResult({"point": point, "low": low, "high": high},
                                     float(np.mean(ev.matrix("return_env"))),
-                                    float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev))
+                                    float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev),
+                                    _achievements(ev))
     return VariantResult(recorded.entry, recorded.run_id, sum(r["seconds"] for r in runs),
                          splits, _ends(curves, "return_rm"), _ends(curves, "success"))
 
@@ -409,6 +412,19 @@ def _mean_progress(ev) -> dict[str, float]:
         rs = [r for r in ev.results if r.task_id == task]
         out[task] = float(sum(len(e) / len(r.states) for r in rs for e in r.reached)
                           / max(1, sum(len(r.reached) for r in rs)))
+    return out
+
+
+def _achievements(ev) -> dict[str, dict[str, float]]:
+    """Per task, the share of its episodes (over seeds) that reached each env achievement."""
+    from harness.eval.rollout import TaskResult
+
+    out = {}
+    for task in ev.tasks:
+        rs = [r for r in ev.results if r.task_id == task and r.achievements]
+        if rs:
+            out[task] = TaskResult(task, "", 0, achievements=[
+                e for r in rs for e in r.achievements]).achieved()
     return out
 
 

@@ -143,6 +143,27 @@ def test_samples_reach_late_links_of_the_chain():
     assert late  # not only random-walk states: the labeling checks see iron and beyond
 
 
+def test_harness_run_smoke_on_the_diamond_task_reports_achievements(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from harness.cli import app
+
+    result = CliRunner().invoke(app, ["run", "--taskset", "craftax-diamond", "--budget", "smoke",
+                                      "--out", str(tmp_path / "out"), "--tracking-uri",
+                                      f"sqlite:///{tmp_path}/mlflow.db"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["verified"] == "1/1" and summary["correctness"]["fully_correct"] == 1.0
+    train = summary["variants"]["full"]["train"]
+    assert 0.0 <= train["success"]["point"] <= 1.0
+    shares = train["achievements"]["collect-diamond"]
+    assert shares and set(shares) <= set(ACHIEVEMENTS)
+    assert all(0 < v <= 1 for v in shares.values())
+
+
+@pytest.mark.slow
 def test_ppo_trains_and_evaluates_on_craftax_with_achievements(local_ray, tmp_path, embedder):
     from harness.eval.rollout import evaluate
     from harness.rl.config import TrainConfig
