@@ -67,6 +67,22 @@ def minigrid(steps: int, seed: int) -> dict:
             "minigrid_time_ratio_spread": spread}
 
 
+def vector_rates(name: str, venv, actions, work: int, run_bare) -> dict:
+    """Paired rates of ``venv.step`` over ``actions`` against ``run_bare`` (the same work)."""
+    def run_wrapped():
+        for a in actions:
+            venv.step(a)
+
+    spread: dict = {}
+    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=7,
+                                                  spread=spread)
+    return {f"{name}_bare_steps_per_s": bare_rate, f"{name}_vector_env_steps_per_s": wrapped_rate,
+            f"{name}_throughput_ratio_wrapped_over_bare": 1 / ratio,
+            f"{name}_throughput_ratio_spread": {"min": 1 / spread["max"],
+                                                "max": 1 / spread["min"],
+                                                "pairs": spread["pairs"]}}
+
+
 def xland(n_envs: int, steps: int, seed: int) -> dict:
     import jax
     import jax.numpy as jnp
@@ -101,20 +117,9 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
             ts = bare_step(params, ts, a)
         jax.block_until_ready(ts)
 
-    def run_wrapped():
-        for a in actions:
-            venv.step(a)
-
-    work = steps * n_envs
-    spread: dict = {}
-    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=7,
-                                                  spread=spread)
     return {"xland_envs": n_envs, "xland_traced_label_functions": len(venv.labels.groups),
-            "xland_build_and_compile_s": build, "xland_bare_steps_per_s": bare_rate,
-            "xland_vector_env_steps_per_s": wrapped_rate,
-            "xland_throughput_ratio_wrapped_over_bare": 1 / ratio,
-            "xland_throughput_ratio_spread": {"min": 1 / spread["max"], "max": 1 / spread["min"],
-                                              "pairs": spread["pairs"]}}
+            "xland_build_and_compile_s": build,
+            **vector_rates("xland", venv, actions, steps * n_envs, run_bare)}
 
 
 def craftax(n_envs: int, steps: int, seed: int) -> dict:
@@ -154,20 +159,8 @@ def craftax(n_envs: int, steps: int, seed: int) -> dict:
             s, obs = bare_step(s, a, sub)
         jax.block_until_ready(obs)
 
-    def run_wrapped():
-        for a in actions:
-            venv.step(a)
-
-    work = steps * n_envs
-    spread: dict = {}
-    bare_rate, wrapped_rate, ratio = paired_rates(work, run_bare, work, run_wrapped, repeats=7,
-                                                  spread=spread)
     return {"craftax_envs": n_envs, "craftax_build_and_compile_s": build,
-            "craftax_bare_steps_per_s": bare_rate, "craftax_vector_env_steps_per_s": wrapped_rate,
-            "craftax_throughput_ratio_wrapped_over_bare": 1 / ratio,
-            "craftax_throughput_ratio_spread": {"min": 1 / spread["max"],
-                                                "max": 1 / spread["min"],
-                                                "pairs": spread["pairs"]}}
+            **vector_rates("craftax", venv, actions, steps * n_envs, run_bare)}
 
 
 def main() -> None:
