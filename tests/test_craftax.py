@@ -38,7 +38,8 @@ def test_every_reference_machine_verifies_clean_and_pays_the_goal_most(goal):
     assert sum(other) < 1  # no path of sub-goals outweighs the goal (Proposition 1)
 
 
-@pytest.mark.parametrize("task_id", ["collect-stone", "collect-iron", "collect-diamond"])
+@pytest.mark.parametrize("task_id", ["collect-stone", "make-stone-pickaxe", "collect-iron",
+                                     "collect-diamond"])
 def test_a_solved_episode_ends_final_exactly_when_the_env_succeeds(task_id, embedder):
     task = TASKS[task_id]
     states = task.kind.solved_episode(task, seed=0)
