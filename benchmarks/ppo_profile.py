@@ -27,7 +27,7 @@ sys.path.insert(0, ROOT)
 
 # (bucket, file part, function name[, the caller's file part]).
 BUCKETS = [
-    ("env step (compiled XLand + LARM)", "harness/envs/xland.py", "step"),
+    ("env step (compiled XLand + LARM)", "harness/envs/jax_larm.py", "step"),
     ("module forward (sampling)", "rl_module.py", "forward_exploration"),
     ("module forward (sampling)", "harness/rl/lean_ppo.py", "_policy"),
     ("env-runner connectors", "env_to_module_pipeline.py", "__call__"),

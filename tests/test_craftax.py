@@ -144,7 +144,7 @@ def test_samples_reach_late_links_of_the_chain():
     assert late  # not only random-walk states: the labeling checks see iron and beyond
 
 
-def test_harness_run_smoke_on_the_diamond_task_reports_achievements(tmp_path):
+def test_harness_run_smoke_on_the_diamond_task_reports_achievements(local_ray, tmp_path):
     import json
 
     from typer.testing import CliRunner
@@ -211,7 +211,7 @@ def test_the_generation_loop_reports_an_untraceable_function_and_takes_the_repai
     assert any("state.achievements" in p and "Craftax-Classic" in p for p in prompts)
 
 
-def test_the_embedded_model_runs_the_whole_loop_on_the_diamond_task(tmp_path):
+def test_the_embedded_model_runs_the_whole_loop_on_the_diamond_task(local_ray, tmp_path):
     from harness.generation.loop import GenerationConfig
     from harness.generation.runner import generate
 

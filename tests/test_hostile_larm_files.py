@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import subprocess
 import sys
 
@@ -37,13 +36,28 @@ def run(*args):
 
 
 def run_process(*args, timeout=120):
-    """The real command in a child process; returns (result, the child's peak RSS in MB)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    res = subprocess.run(HARNESS + [str(a) for a in args], capture_output=True, text=True,
-                         timeout=timeout, env={**os.environ, "COLUMNS": "200"})
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """The real command in a child process; returns (result, the child's peak RSS in MB).
+    The peak is this child's own (``os.wait4``): ``RUSAGE_CHILDREN`` would be the largest of
+    every child the test process ever waited for (a JAX compile in another test's child)."""
+    import tempfile
+    import threading
+
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(HARNESS + [str(a) for a in args], stdout=out, stderr=err,
+                                text=True, env={**os.environ, "COLUMNS": "200"})
+        timer = threading.Timer(timeout, proc.kill)
+        timer.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            timer.cancel()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        assert proc.returncode != -9, f"{args} ran past {timeout} s"
+        out.seek(0)
+        err.seek(0)
+        res = subprocess.CompletedProcess(proc.args, proc.returncode, out.read(), err.read())
     assert "Traceback" not in res.stdout + res.stderr, res.stderr[-2000:]
-    return res, max(peak, before) / 1024
+    return res, usage.ru_maxrss / 1024
 
 
 def test_a_reward_past_decimal_range_is_a_parse_error(tmp_path):
