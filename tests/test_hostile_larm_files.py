@@ -25,7 +25,6 @@ TRANSITION_FUNCTION:
 REWARD_FUNCTION:
 (u0, at_goal, u1) -> 1
 """
-HARNESS = [sys.executable, "-c", "from harness.cli import app; app()"]
 
 
 def run(*args):
@@ -35,29 +34,34 @@ def run(*args):
     return res
 
 
-def run_process(*args, timeout=120):
-    """The real command in a child process; returns (result, the child's peak RSS in MB).
-    The peak is this child's own (``os.wait4``): ``RUSAGE_CHILDREN`` would be the largest of
-    every child the test process ever waited for (a JAX compile in another test's child)."""
-    import tempfile
-    import threading
+# The child records its own peak RSS (VmHWM, which exec resets) at exit. Neither
+# RUSAGE_CHILDREN nor wait4's ru_maxrss will do: both count the RSS a child inherits from the
+# test process at fork, gigabytes once other tests have loaded JAX and torch.
+MEASURED = [sys.executable, "-c", (
+    "import atexit, os\n"
+    "def _peak():\n"
+    "    with open('/proc/self/status') as f:\n"
+    "        kb = next(line for line in f if line.startswith('VmHWM')).split()[1]\n"
+    "    with open(os.environ['HARNESS_TEST_PEAK'], 'w') as f:\n"
+    "        f.write(kb)\n"
+    "atexit.register(_peak)\n"
+    "from harness.cli import app\n"
+    "app()\n")]
 
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(HARNESS + [str(a) for a in args], stdout=out, stderr=err,
-                                text=True, env={**os.environ, "COLUMNS": "200"})
-        timer = threading.Timer(timeout, proc.kill)
-        timer.start()
-        try:
-            _, status, usage = os.wait4(proc.pid, 0)
-        finally:
-            timer.cancel()
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        assert proc.returncode != -9, f"{args} ran past {timeout} s"
-        out.seek(0)
-        err.seek(0)
-        res = subprocess.CompletedProcess(proc.args, proc.returncode, out.read(), err.read())
+
+def run_process(*args, timeout=120):
+    """The real command in a child process; returns (result, the child's peak RSS in MB)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        peak_file = os.path.join(tmp, "peak")
+        res = subprocess.run(MEASURED + [str(a) for a in args], capture_output=True, text=True,
+                             timeout=timeout, env={**os.environ, "COLUMNS": "200",
+                                                   "HARNESS_TEST_PEAK": peak_file})
+        with open(peak_file) as f:
+            peak_kb = int(f.read())
     assert "Traceback" not in res.stdout + res.stderr, res.stderr[-2000:]
-    return res, usage.ru_maxrss / 1024
+    return res, peak_kb / 1024
 
 
 def test_a_reward_past_decimal_range_is_a_parse_error(tmp_path):
