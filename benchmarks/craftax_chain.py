@@ -34,9 +34,9 @@ LINKS = ("collect_wood", "place_table", "make_wood_pickaxe", "collect_stone",
 
 def chain_fractions(result) -> dict[str, float]:
     """Share of one evaluation's episodes that reached each link."""
-    episodes = [set(e) for r in result.results for e in r.achievements]
-    n = max(1, len(episodes))
-    return {link: sum(link in e for e in episodes) / n for link in LINKS}
+    from harness.eval.rollout import achievement_shares
+
+    return achievement_shares([e for r in result.results for e in r.achievements], LINKS)
 
 
 def table(rows: dict[str, list[dict[str, float]]]) -> str:

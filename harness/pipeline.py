@@ -417,14 +417,13 @@ def _mean_progress(ev) -> dict[str, float]:
 
 def _achievements(ev) -> dict[str, dict[str, float]]:
     """Per task, the share of its episodes (over seeds) that reached each env achievement."""
-    from harness.eval.rollout import TaskResult
+    from harness.eval.rollout import achievement_shares
 
     out = {}
     for task in ev.tasks:
-        rs = [r for r in ev.results if r.task_id == task and r.achievements]
-        if rs:
-            out[task] = TaskResult(task, "", 0, achievements=[
-                e for r in rs for e in r.achievements]).achieved()
+        episodes = [e for r in ev.results if r.task_id == task for e in r.achievements]
+        if episodes:
+            out[task] = achievement_shares(episodes)
     return out
 
 

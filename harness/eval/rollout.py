@@ -25,6 +25,15 @@ class EvalError(HarnessError, ValueError):
     """An evaluation that cannot run; the message names the task, folder or setting."""
 
 
+def achievement_shares(episodes: Sequence[Sequence[str]],
+                       names: Sequence[str] | None = None) -> dict[str, float]:
+    """Share of ``episodes`` (each the achievements it reached) that reached each of
+    ``names`` (default: every achievement any episode reached, in order of appearance)."""
+    n = max(1, len(episodes))
+    names = names if names is not None else dict.fromkeys(a for e in episodes for a in e)
+    return {a: sum(a in e for e in episodes) / n for a in names}
+
+
 @dataclass
 class TaskResult:
     """One (task, seed): per-episode values in episode order."""
@@ -53,9 +62,7 @@ class TaskResult:
     def achieved(self) -> dict[str, float]:
         """Share of episodes that reached each env achievement (empty where the env has
         none)."""
-        n = max(1, len(self.achievements))
-        names = dict.fromkeys(a for episode in self.achievements for a in episode)
-        return {a: sum(a in e for e in self.achievements) / n for a in names}
+        return achievement_shares(self.achievements)
 
     def summary(self) -> dict[str, Any]:
         out = {"task_id": self.task_id, "split": self.split, "seed": self.seed,

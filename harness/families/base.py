@@ -13,7 +13,8 @@ it (``family: xland``), and every layer above asks it instead of comparing names
   :meth:`extra_checks` (e.g. XLand's JAX tracing), :meth:`spec_text` (the judge's task spec);
 - RL: :meth:`rl_observation` (what the encoder reads), ``vectorized`` with :meth:`vector_env`
   (all tasks in one compiled vector env), ``algos`` (the algorithms it trains with),
-  ``presets`` (an algorithm's family-specific preset), and ``budget_steps`` / ``budget_algo`` (per ``harness run`` budget).
+  ``presets`` (an algorithm's family-specific preset), and ``budget_steps`` /
+  ``budget_algo`` (per ``harness run`` budget).
 
 Imports of env libraries stay inside the methods, so that a MiniGrid user never imports JAX.
 """
