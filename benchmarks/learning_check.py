@@ -13,6 +13,9 @@ With ``--eval-episodes N`` (default 16) every trained policy is also evaluated a
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
 for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
+A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``);
+``steps_to_success_0.9`` gives, per run, the env steps at which training success (the mean
+over the last 100 episodes) first reached 0.9. ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
 again (to add seeds or variants to a plot). The last line is one JSON object with the final
 figures per run and the wall time.
@@ -52,6 +55,15 @@ def smooth(values: list[float], window: int = 5) -> list[float]:
             for i in range(len(values))]
 
 
+SUCCESS_BAR = 0.9
+
+
+def steps_to(curve: list[dict], bar: float) -> float | None:
+    """The env steps at which training success (RLlib's mean over the last 100 episodes)
+    first reaches ``bar``; None if it never does."""
+    return next((m["env_steps"] for m in curve if m.get("success", 0.0) >= bar), None)
+
+
 def reused(cfg) -> dict | None:
     """The finished run of ``cfg`` from its state.json, or None."""
     path = os.path.join(cfg.run_dir, "state.json")
@@ -72,7 +84,11 @@ def main() -> None:
     p.add_argument("--algo", default="ppo")
     p.add_argument("--steps", type=int, default=60_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--variants", nargs="+", default=["full", "baseline"])
+    p.add_argument("--variants", nargs="+", default=["full", "baseline"],
+                   help="variants to compare; VARIANT+crm trains it with counterfactual "
+                        "experience (harness train --crm)")
+    p.add_argument("--paper-table", action="store_true",
+                   help="the preset as printed (no shortened warm-up and exploration)")
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
                    help="z_u fusions to compare (each variant runs with each)")
     p.add_argument("--out", default="runs/learning-check")
@@ -98,18 +114,21 @@ def main() -> None:
     seconds: dict[str, list] = {}
     evals: dict[str, list] = {}  # variant -> one success matrix [eval seeds, tasks] per run
     xland = args.taskset.startswith("xland")
-    overrides = dict(FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {}))
+    overrides = {} if args.paper_table else dict(
+        FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {}))
     overrides.update(item.split("=", 1) for item in args.hp)
     name = args.task or args.taskset
     start = time.perf_counter()
     runs = [(v, f) for v in args.variants for f in args.fusions]
-    for base_variant, fusion in runs:
-        variant = base_variant if len(args.fusions) == 1 else f"{base_variant}/{fusion}"
+    reached: dict[str, list] = {}  # variant -> per run, env steps to success >= 0.9 (or None)
+    for arm, fusion in runs:
+        variant = arm if len(args.fusions) == 1 else f"{arm}/{fusion}"
+        base_variant, crm = arm.removesuffix("+crm"), arm.endswith("+crm")
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
                               algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
-                              fusion=fusion, overrides=overrides)
+                              fusion=fusion, overrides=overrides, crm=crm)
             result = reused(cfg) if args.reuse else None
             if result is None:
                 torch.set_num_threads(1)
@@ -119,6 +138,7 @@ def main() -> None:
                 xs, ys = [x for x, _ in points] or [0.0], [y for _, y in points] or [0.0]
                 curves[metric].setdefault(variant, []).append((xs, ys))
                 finals[metric].setdefault(variant, []).append(final(ys))
+            reached.setdefault(variant, []).append(steps_to(result["curve"], SUCCESS_BAR))
             if args.eval_episodes:
                 from harness.eval.rollout import evaluate
 
@@ -129,7 +149,8 @@ def main() -> None:
             took = result["seconds"]
             seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
             print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
-                  f"env return {finals['return_env'][variant][-1]:.2f} "
+                  f"env return {finals['return_env'][variant][-1]:.2f}, success >= "
+                  f"{SUCCESS_BAR} at {reached[variant][-1]} steps "
                   f"({'reused' if took is None else f'{took:.0f} s'})", flush=True)
     grid = np.linspace(0, args.steps, 60)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -143,6 +164,7 @@ def main() -> None:
         ax.set_ylabel(f"{metric.replace('_', ' ')} (trailing mean of 5 iterations)")
         ax.legend()
     axes[0].set_ylim(-0.05, 1.05)
+    axes[0].axhline(SUCCESS_BAR, ls=":", c="gray", lw=1)
     fig.suptitle(f"{name}: {args.algo}, reference LARMs, mean ± std over seeds "
                  f"{', '.join(map(str, args.seeds))}")
     os.makedirs(args.out, exist_ok=True)
@@ -170,6 +192,7 @@ def main() -> None:
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
                       "overrides": overrides, "final": finals, **summary,
                       "evaluated": evaluated, "run_seconds": seconds,
+                      f"steps_to_success_{SUCCESS_BAR}": reached,
                       "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
 
 

@@ -38,6 +38,9 @@ class Budget:
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
     eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
+    # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u, envs
+    # stepped one by one); off in every budget until measured to pay (README).
+    crm: bool = False
 
 
 # PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
@@ -214,8 +217,16 @@ def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequenc
     return Correctness(ts, verdicts, infos, agreement, recorded)
 
 
+def uses_crm(crm: bool, family, algo: str, variant: str) -> bool:
+    """Whether a run asked for counterfactual experience gets it: only where it applies."""
+    from harness.rl.crm import CRM_ALGOS, CRM_VARIANTS
+
+    return crm and algo in CRM_ALGOS and variant in CRM_VARIANTS and not family.vectorized
+
+
 def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
-                hp: dict, out: str, tasks: Sequence[str], uri: str) -> list[dict]:
+                hp: dict, out: str, tasks: Sequence[str], uri: str,
+                crm: bool = False) -> list[dict]:
     """One run per training seed of the budget; a finished run is resumed, not redone."""
     from harness.rl.train import TrainConfig, train
 
@@ -224,7 +235,7 @@ def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budge
         cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
                           steps=steps, seed=seed, out=os.path.join(out, "train"),
                           tasks=list(tasks), overrides=hp, tracking_uri=uri,
-                          checkpoint_every=50)
+                          checkpoint_every=50, crm=crm)
         cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
         runs.append(train(cfg))
     return runs
@@ -275,7 +286,7 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
 def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
-        console=None) -> RunResult:
+        console=None, crm: bool | None = None) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
     Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`)."""
     from rich.console import Console
@@ -285,6 +296,8 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
 
     if budget not in BUDGETS:
         raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
+    if crm is not None and not isinstance(crm, bool):  # from a --config file
+        raise PipelineError(f"crm = {crm!r}: expected true or false")
     ts = load_taskset(taskset)
     variants = tuple(variants or BUDGETS[budget].variants)
     bad = [v for v in variants if v not in VARIANTS]
@@ -294,12 +307,12 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     os.makedirs(out, exist_ok=True)
     with quiet(out):
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
-                    console or Console())
+                    console or Console(), BUDGETS[budget].crm if crm is None else crm)
 
 
 def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,
          variants: tuple[str, ...], steps: int | None, algo: str | None,
-         models: tuple[str, ...], console) -> RunResult:
+         models: tuple[str, ...], console, crm: bool) -> RunResult:
     from harness.rl.train import task_larms
     from leaderboards.store import Store, board_name, default_uri
 
@@ -335,13 +348,16 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
     hp = dict(b.hp.get(family.preset(algo), {}))
     curves: dict[str, list] = {}
     for variant in variants:
-        with timer(f"train {algo}/{variant}"):
-            runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri)
+        counterfactual = uses_crm(crm, family, algo, variant)
+        learner = f"{algo}+crm" if counterfactual else algo  # the entry names how it learned
+        with timer(f"train {learner}/{variant}"):
+            runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri,
+                               crm=counterfactual)
         curves[variant] = [r["curve"] for r in runs]
-        with timer(f"evaluate {algo}/{variant}"):
+        with timer(f"evaluate {learner}/{variant}"):
             evals = evaluate_stage(taskset, runs, larms, b,
                                    {"train": train_ids, "held-out": held_ids})
-            recorded = record_stage(store, ts, f"{fm}/{algo}/{variant}/{budget}", runs, evals,
+            recorded = record_stage(store, ts, f"{fm}/{learner}/{variant}/{budget}", runs, evals,
                                     gen.info, budget)
             if recorded.created:
                 new_entries.append(recorded.run_id)

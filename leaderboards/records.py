@@ -53,7 +53,8 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     algo=spec.algo, variant=spec.variant, seeds=",".join(map(str, seeds)),
                     source=source, harness_sha=_sha(),
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
-                           "train_steps": str(spec.steps), **(extra or {})})
+                           "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
+                           **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)
 

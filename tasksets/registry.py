@@ -102,9 +102,11 @@ class Task:
         return lab
 
     def make_product_env(self, embedder, variant: str = "full", larm: LARM | None = None,
-                         labeling_source: str | None = None, **env_overrides: Any):
+                         labeling_source: str | None = None, all_labels: bool = False,
+                         **env_overrides: Any):
         """The product MDP for this task: its env wrapped with a LARM (the reference one by
-        default, or a generated ``larm`` with its ``labeling_source``), z_u from ``embedder``."""
+        default, or a generated ``larm`` with its ``labeling_source``), z_u from ``embedder``;
+        ``all_labels``: every event labeled at every step (``LARMWrapper``)."""
         from harness.envs import product
         from harness.larm.embeddings import instruction_embeddings
 
@@ -117,7 +119,7 @@ class Task:
         return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
                                    instruction_embeddings(larm, embedder), task_id=self.id,
                                    variant=variant, label_args=self.kind.label_args(),
-                                   success=self.kind.success())
+                                   success=self.kind.success(), all_labels=all_labels)
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,8 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     evaluated = result["evaluated"]["full"]  # the trained policy, rolled out: 3 seeds x 2
     assert 0 <= evaluated["ci95"][0] <= evaluated["success_iqm"] <= evaluated["ci95"][1] <= 1
     assert len(evaluated["per_seed"]) == 1
+    (reached,) = result["steps_to_success_0.9"]["full"]  # one run: None or within its steps
+    assert reached is None or 0 < reached <= 1024
     assert Path(result["plot"]).stat().st_size > 1000
 
 

@@ -47,6 +47,10 @@ def info_success(reward: float, terminated: bool, info: dict) -> bool:
     return bool(info.get("success", 0.0) > 0)
 
 
+#: Events per machine that ``all_labels`` can pack into one int64 bitmask.
+MAX_LABELED_EVENTS = 63
+
+
 class LARMLabelingError(HarnessError, RuntimeError):
     """A labeling function failed while stepping a task; names the task and the function."""
 
@@ -57,6 +61,9 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``embeddings`` has one row per compiled state (:func:`instruction_embeddings` gives it).
     ``info`` gains ``larm_state``, ``larm_event`` (``"else"`` when no event held),
     ``larm_final``, ``reward_env``, ``reward_rm``, ``task_id`` and ``success`` (the env's own).
+    With ``all_labels`` every event is labeled at every step (not only until the first that
+    fires) and ``info["larm_labels"]`` holds them as a bitmask (bit j: ``tables.events[j]``):
+    what counterfactual experience (:mod:`harness.rl.crm`) replays the other states with.
 
     Modes: ``full``; ``no-rm-reward`` (z_u kept, R_RM dropped); ``no-embedding`` (R_RM kept,
     z_u replaced by zeros of the same shape); ``baseline`` (neither).
@@ -94,16 +101,20 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                  embeddings: np.ndarray, task_id: str = "", variant: Variant = "full",
                  label_args: LabelArgs = unwrapped_env,
                  success: SuccessFn = positive_reward_on_termination,
-                 terminate_on_final: bool = False):
+                 terminate_on_final: bool = False, all_labels: bool = False):
         gym.utils.RecordConstructorArgs.__init__(
             self, larm=larm, labeling=labeling, embeddings=embeddings, task_id=task_id,
             variant=variant, label_args=label_args, success=success,
-            terminate_on_final=terminate_on_final)
+            terminate_on_final=terminate_on_final, all_labels=all_labels)
         gym.Wrapper.__init__(self, env)
         if variant not in VARIANTS:
             raise ValueError(f"task {task_id!r}: variant {variant!r} is not one of "
                              f"{', '.join(VARIANTS)}")
         self.tables = compile_larm(larm)
+        if all_labels and len(self.tables.events) > MAX_LABELED_EVENTS:
+            raise ValueError(f"task {task_id!r}: {len(self.tables.events)} events; labeling "
+                             f"all of them at once takes at most {MAX_LABELED_EVENTS}")
+        self.all_labels = all_labels
         embeddings = np.asarray(embeddings, np.float32)
         if embeddings.ndim != 2 or embeddings.shape[0] != len(self.tables.states):
             raise ValueError(f"task {task_id!r}: embeddings must be [{len(self.tables.states)}, "
@@ -146,7 +157,12 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 raise LARMLabelingError(f"task {self.task_id!r}, LARM state "
                                         f"{self.tables.states[self.u]}: {e}") from e
 
-        self.u, reward_rm, column = self.tables.step(self.u, holds)
+        if self.all_labels:  # label every event once, then step on the mask (same rule)
+            mask = sum(1 << j for j in range(len(events)) if holds(j))
+            info = {**info, "larm_labels": mask}
+            self.u, reward_rm, column = self.tables.step(self.u, lambda j: bool(mask >> j & 1))
+        else:
+            self.u, reward_rm, column = self.tables.step(self.u, holds)
         event = events[column] if column < len(events) else "else"
         success = self.success_fn(float(reward_env), bool(terminated), info)
         reward_rm = reward_rm if self.use_rm_reward else 0.0

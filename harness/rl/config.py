@@ -36,6 +36,7 @@ class TrainConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     tracking_uri: str | None = None
     with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
+    crm: bool = False  # counterfactual experience (DQN / Rainbow, variants with z_u)
 
     def __post_init__(self) -> None:
         from harness.envs.product import VARIANTS
@@ -49,10 +50,22 @@ class TrainConfig:
                 raise TrainError(f"{flag} {value}: use one of {', '.join(allowed)}")
         if not isinstance(self.steps, int) or self.steps < 1:
             raise TrainError(f"--steps {self.steps}: give a positive number of env steps")
+        if self.crm:
+            from .crm import CRM_ALGOS, CRM_VARIANTS
+
+            if self.algo not in CRM_ALGOS:
+                raise TrainError(f"--crm with --algo {self.algo}: counterfactual experience is "
+                                 f"replayed, so it takes an off-policy learner "
+                                 f"({' or '.join(CRM_ALGOS)})")
+            if self.variant not in CRM_VARIANTS:
+                raise TrainError(f"--crm with --variant {self.variant}: counterfactual "
+                                 f"experience needs a policy that sees z_u "
+                                 f"({' or '.join(CRM_VARIANTS)})")
 
     @property
     def run_dir(self) -> str:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
-        return os.path.join(self.out, taskset, name, self.algo, self.variant, f"seed{self.seed}")
+        algo = f"{self.algo}-crm" if self.crm else self.algo
+        return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

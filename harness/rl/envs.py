@@ -51,12 +51,13 @@ class TableEmbedder:
 
 
 def product_env(task, embedder, variant: str = "full", larm=None, labeling_source=None,
-                **env_overrides: Any) -> gym.Env:
+                all_labels: bool = False, **env_overrides: Any) -> gym.Env:
     """``task``'s product MDP with the observation the encoders read."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: use one of {', '.join(VARIANTS)}")
     env = task.make_product_env(embedder, variant=variant, larm=larm,
-                                labeling_source=labeling_source, **env_overrides)
+                                labeling_source=labeling_source, all_labels=all_labels,
+                                **env_overrides)
     return families.get(task.family).rl_observation(env)
 
 
@@ -96,6 +97,17 @@ class MultiTaskEnv(gym.Env):
                                "return_env": self._returns[0], "return_rm": self._returns[1],
                                "success": float(self._success)}
         return obs, reward, terminated, truncated, info
+
+    def larm_wrappers(self) -> list:
+        """Each task's product wrapper (:class:`harness.envs.product.LARMWrapper`)."""
+        from harness.envs.product import LARMWrapper
+
+        out = []
+        for env in self.envs:
+            while not isinstance(env, LARMWrapper):
+                env = env.env
+            out.append(env)
+        return out
 
     def close(self) -> None:
         for env in self.envs:

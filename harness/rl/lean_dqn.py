@@ -43,6 +43,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_SAMPLED_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
+from .crm import CRMError, CRMMachines
 from .encoders import is_product_space
 from .tensors import to_torch
 
@@ -93,9 +94,13 @@ class TransitionReplay:
     """
 
     def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
-                 gamma: float = 0.99, alpha: float | None = None, seed: int = 0):
+                 gamma: float = 0.99, alpha: float | None = None, seed: int = 0,
+                 crm: CRMMachines | None = None):
         self.capacity, self.n_step, self.gamma, self.alpha = int(capacity), n_step, gamma, alpha
         self.product = is_product_space(observation_space)
+        if crm is not None and not self.product:
+            raise CRMError("counterfactual experience needs the product observation (obs, z_u)")
+        self.crm = crm
         obs_space = observation_space["obs"] if self.product else observation_space
         shape, dtype = (self.capacity, *obs_space.shape), obs_space.dtype
         self.obs, self.next_obs = np.zeros(shape, dtype), np.zeros(shape, dtype)
@@ -108,7 +113,16 @@ class TransitionReplay:
         self.rewards = np.zeros(self.capacity, np.float32)
         self.terminated = np.zeros(self.capacity, np.float32)
         self.steps = np.zeros(self.capacity, np.float32)
-        self.tree = SumTree(self.capacity) if alpha is not None else None
+        if crm is not None:  # the compact record: task, and per window step labels, r_env
+            self.task = np.zeros(self.capacity, np.int32)
+            self.labels = np.zeros((self.capacity, n_step), np.int64)
+            self.env_rewards = np.zeros((self.capacity, n_step), np.float32)
+            self._task_index = crm.index()
+            self._starts = crm.starts  # [B, U]: the pairs (record, u) a record expands to
+            self._pairs = 0  # how many pairs the stored records expand to
+        # One priority per (record, machine state) under CRM, per record otherwise.
+        leaves = self.capacity * (crm.max_states if crm is not None else 1)
+        self.tree = SumTree(leaves) if alpha is not None else None
         self.max_priority = 1.0
         self.rng = np.random.default_rng(seed)
         self.cursor = self.count = 0
@@ -128,6 +142,8 @@ class TransitionReplay:
     def _split(self, observations) -> tuple[np.ndarray, list[int] | None]:
         if not self.product:
             return np.asarray(observations), None
+        if self.crm is not None:  # z_u comes from (task, u) at sampling
+            return np.asarray(observations["obs"]), [0] * len(observations["larm"])
         return np.asarray(observations["obs"]), [self._larm_id(z) for z in observations["larm"]]
 
     def add_episodes(self, episodes) -> int:
@@ -140,11 +156,12 @@ class TransitionReplay:
             steps += len(actions)
             obs, larm = self._split(episode.get_observations())
             rewards = np.asarray(episode.get_rewards(), np.float32)
+            labels = self._labels(episode) if self.crm is not None else None
             pending = self._pending[episode.id_]
             last = len(actions) - 1
             for t in range(len(actions)):
                 pending.append((t, obs[t], None if larm is None else larm[t], actions[t],
-                                rewards[t]))
+                                rewards[t], None if labels is None else labels[t]))
                 if len(pending) == self.n_step:  # obs[t + 1] may be the terminal one
                     self._emit(pending, obs[t + 1], larm and larm[t + 1],
                                t == last and episode.is_terminated)
@@ -154,23 +171,58 @@ class TransitionReplay:
                 del self._pending[episode.id_]
         return steps
 
+    def _labels(self, episode) -> list[tuple[int, float, int]]:
+        """Per step t of an episode chunk: (labels of s_{t+1}, r_env of step t, task row)."""
+        out = []
+        for t, info in enumerate(episode.get_infos()[1:]):
+            if not isinstance(info, dict) or "larm_labels" not in info:
+                raise CRMError(f"step {t} of an episode: its info has no larm_labels; "
+                               "counterfactual experience needs envs made with all_labels=True")
+            task = self._task_index.get(info.get("task_id"))
+            if task is None:
+                raise CRMError(f"step {t} of an episode: task {info.get('task_id')!r} is not "
+                               f"one of the machines' ({', '.join(self.crm.task_ids[:5])})")
+            out.append((int(info["larm_labels"]), float(info["reward_env"]), task))
+        return out
+
     def _emit(self, pending: deque, next_obs, next_larm, terminated: bool) -> None:
-        _, obs, larm, action, _ = pending[0]
-        ret = sum(self.gamma ** k * r for k, (*_, r) in enumerate(pending))
+        _, obs, larm, action, _, extra = pending[0]
+        ret = sum(self.gamma ** k * item[4] for k, item in enumerate(pending))
         i = self.cursor
         self.obs[i], self.next_obs[i] = obs, next_obs
         if self.product:
             self.larm[i], self.next_larm[i] = larm, next_larm
         self.actions[i], self.rewards[i] = action, ret
         self.terminated[i], self.steps[i] = float(terminated), len(pending)
-        if self.tree is not None:
-            self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
+        if self.crm is None:
+            if self.tree is not None:
+                self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
+        else:
+            self._emit_record(i, extra[2], [item[5] for item in pending])
         self.cursor = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
         pending.popleft()
 
+    def _emit_record(self, i: int, task: int, window: list[tuple[int, float, int]]) -> None:
+        """Slot ``i``'s CRM record; its pairs (i, u) get the max priority, its padded and
+        final states none."""
+        if self.count == self.capacity:  # overwriting a record: its pairs leave
+            self._pairs -= int(self._starts[self.task[i]].sum())
+        self.task[i] = task
+        self.labels[i], self.env_rewards[i] = 0, 0.0
+        for k, (labels, reward_env, _) in enumerate(window):
+            self.labels[i, k], self.env_rewards[i, k] = labels, reward_env
+        starts = self._starts[task]
+        self._pairs += int(starts.sum())
+        if self.tree is not None:
+            u_max = len(starts)
+            self.tree.update(np.arange(i * u_max, (i + 1) * u_max),
+                             np.where(starts, self.max_priority ** self.alpha, 0.0))
+
     def sample(self, batch_size: int, beta: float = 0.4) -> tuple[np.ndarray, dict[str, Any]]:
         """(indices, a batch of numpy arrays in RLlib's column names)."""
+        if self.crm is not None:
+            return self._sample_crm(batch_size, beta)
         if self.tree is None:
             index = self.rng.integers(self.count, size=batch_size)
             weights = np.ones(batch_size, np.float32)
@@ -189,6 +241,44 @@ class TransitionReplay:
                        Columns.REWARDS: self.rewards[index],
                        Columns.TERMINATEDS: self.terminated[index],
                        "n_step": self.steps[index], "weights": weights}
+
+    def _sample_pairs(self, batch_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(record, u, importance weight before beta) for ``batch_size`` pairs: uniform over
+        the stored pairs, or in proportion to their priorities."""
+        u_max = self.crm.max_states
+        if self.tree is None:  # uniform over pairs: draw (record, slot), keep real starts
+            i, u = np.empty(0, np.int64), np.empty(0, np.int64)
+            while len(i) < batch_size:
+                need = 2 * (batch_size - len(i)) + 8
+                ci, cu = self.rng.integers(self.count, size=need), self.rng.integers(u_max,
+                                                                                    size=need)
+                keep = self._starts[self.task[ci], cu]
+                i, u = np.concatenate([i, ci[keep]]), np.concatenate([u, cu[keep]])
+            return i[:batch_size], u[:batch_size], np.ones(batch_size)
+        leaf = self.tree.sample(batch_size, self.rng)
+        i, u = np.minimum(leaf // u_max, self.count - 1), leaf % u_max
+        # Rounding can land the mass on an empty leaf: take that record's first start instead.
+        bad = ~self._starts[self.task[i], u]
+        u[bad] = self._starts[self.task[i[bad]]].argmax(axis=1)
+        p = self.tree.tree[i * u_max + u + self.tree.size] / self.tree.total
+        return i, u, self._pairs * np.maximum(p, 1e-12)
+
+    def _sample_crm(self, batch_size: int, beta: float) -> tuple[np.ndarray, dict[str, Any]]:
+        i, u, scale = self._sample_pairs(batch_size)
+        task = self.task[i]
+        ret, done, steps, u_end = self.crm.expand(task, u, self.labels[i], self.env_rewards[i],
+                                                  self.steps[i].astype(np.int64),
+                                                  self.terminated[i] > 0, self.gamma)
+        weights = scale ** -beta if self.tree is not None else scale
+        z = self.crm.embeddings
+        obs = {"obs": self.obs[i], "larm": z[task, u]}
+        next_obs = {"obs": self.next_obs[i], "larm": z[task, u_end]}
+        index = i * self.crm.max_states + u  # the pair's leaf, for its priority
+        return index, {Columns.OBS: obs, Columns.NEXT_OBS: next_obs,
+                       Columns.ACTIONS: self.actions[i], Columns.REWARDS: ret,
+                       Columns.TERMINATEDS: done.astype(np.float32),
+                       "n_step": steps.astype(np.float32),
+                       "weights": (weights / weights.max()).astype(np.float32)}
 
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
         if self.tree is None:
@@ -226,6 +316,7 @@ class LeanDQNConfig(DQNConfig):
         self.beta_final = 1.0  # prioritized replay's beta at the end of the run
         self.total_timesteps = 0  # the run's length, for beta's schedule
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
+        self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
 
     def get_default_learner_class(self):
         return LeanDQNTorchLearner if self.lean_step else super().get_default_learner_class()
@@ -234,6 +325,11 @@ class LeanDQNConfig(DQNConfig):
              beta_final: float = 1.0) -> "LeanDQNConfig":
         self.lean_step, self.total_timesteps, self.beta_final = (lean_step, total_timesteps,
                                                                  beta_final)
+        return self
+
+    def counterfactual(self, crm: CRMMachines | None) -> "LeanDQNConfig":
+        """Replay counterfactual experience over ``crm``'s machines (None: off)."""
+        self.crm = crm
         return self
 
 
@@ -245,11 +341,17 @@ class LeanDQN(DQN):
     def setup(self, config) -> None:
         super().setup(config)
         self._lean = self.config.lean_step
+        if not self._lean and self.config.crm is not None:
+            raise CRMError("counterfactual experience lives in the lean DQN step "
+                           "(lean_step=True)")
         if not self._lean:
             return
         buffer = self.config.replay_buffer_config
         prioritized = "Prioritized" in str(buffer.get("type", ""))
         self._learner = self.learner_group._learner  # a local learner (num_learners=0)
+        if self._learner is None and self.config.crm is not None:
+            raise CRMError("counterfactual experience lives in the lean DQN step, which needs "
+                           "a local learner (num_learners=0)")
         if self._learner is None:  # remote learners (num_learners > 0): RLlib's own step
             logger.warning("the lean DQN step needs a local learner (num_learners=0); "
                            "using RLlib's own DQN training step")
@@ -259,7 +361,7 @@ class LeanDQN(DQN):
         self.replay = TransitionReplay(space, buffer["capacity"], self.config.n_step,
                                        self.config.gamma,
                                        buffer.get("alpha", 0.6) if prioritized else None,
-                                       seed=self.config.seed or 0)
+                                       seed=self.config.seed or 0, crm=self.config.crm)
         self._owed_updates = 0.0
         self._requested = 0  # remote sample requests in flight
         self._shared = self.config.num_env_runners == 0

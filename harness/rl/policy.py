@@ -51,6 +51,7 @@ class PolicySpec:
     seed: int | None = None
     steps: int | None = None
     preset: str | None = None  # None: the algo's own
+    crm: bool = False  # trained with counterfactual experience (how, not what to build)
 
     @property
     def preset_name(self) -> str:
@@ -61,7 +62,7 @@ class PolicySpec:
                 "variant": self.variant,
                 "fusion": self.fusion, "overrides": dict(self.overrides),
                 "embedder": self.embedder, "taskset": self.taskset, "larms": self.larms,
-                "seed": self.seed, "steps": self.steps}
+                "seed": self.seed, "steps": self.steps, "crm": self.crm}
 
     @classmethod
     def from_json(cls, data: Any, where: str) -> "PolicySpec":
@@ -83,6 +84,7 @@ class PolicySpec:
                   "fusion": (lambda v: v in FUSIONS, f"one of {', '.join(FUSIONS)}"),
                   # A model folder is code and pickles too: only the harness's own embedder.
                   "embedder": (lambda v: v == DEFAULT_MODEL, f"{DEFAULT_MODEL!r}"),
+                  "crm": (lambda v: isinstance(v, bool), "true or false"),
                   "overrides": (lambda v: isinstance(v, dict) and all(
                       isinstance(k, str) and isinstance(x, _SCALAR) for k, x in v.items()),
                       "an object of scalar hyperparameters")}

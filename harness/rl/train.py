@@ -100,6 +100,10 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     variant = cfg.variant
     family = triples[0][0].kind
     vectorized = family.vectorized  # one compiled vector env for every task (XLand)
+    if cfg.crm and vectorized:
+        raise TrainError(f"--crm on {taskset.name}: counterfactual experience is built for "
+                         "envs stepped one by one (MiniGrid, BabyAI); the compiled vector envs "
+                         "do not export their labels yet")
     if not cfg.with_larm and not vectorized:
         raise TrainError("with_larm=False (the bare env) exists for vectorized (XLand) task "
                          "sets only")
@@ -130,11 +134,16 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
         if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
             return vector_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
-        return MultiTaskEnv([product_env(t, table, variant, larm, src)
+        return MultiTaskEnv([product_env(t, table, variant, larm, src, all_labels=cfg.crm)
                              for t, larm, src in triples],
                             [t.id for t, _, _ in triples])
 
-    make_env().close()  # fail here, with the task named, rather than inside an env runner
+    env = make_env()  # fail here, with the task named, rather than inside an env runner
+    if cfg.crm:
+        from .crm import CRMMachines
+
+        config.counterfactual(CRMMachines.of(env.larm_wrappers()))
+    env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
     catalog = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(cfg.algo,
@@ -254,7 +263,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
             algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
             variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
-            seed=cfg.seed, steps=int(steps)), os.path.join(run_dir, "policy"))
+            seed=cfg.seed, steps=int(steps), crm=cfg.crm), os.path.join(run_dir, "policy"))
         mlflow.log_artifact(state_path)
         mlflow.log_artifacts(policy_dir, "policy")
     finally:

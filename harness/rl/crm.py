@@ -1,0 +1,128 @@
+"""Counterfactual experience for reward machines (CRM; Toro Icarte et al., JAIR 2022).
+
+One real transition (s, a, s') with the labels of s' says what would have happened in *every*
+machine state u: the machine steps u -> u' on those labels, pays R(u, L(s'), u'), and the
+transition ends when u' is final (even where the real episode went on, in another state). The
+replay (:class:`harness.rl.lean_dqn.TransitionReplay`) keeps one compact record per real
+transition: the env's observations, its env rewards, and the labels of every event of the
+task's machine as a bitmask, one per step of the n-step window. It expands a record to the
+(transition, u) pair it samples here, with rewards, ends and z_u from the compiled tables: no
+observation is stored once per machine state.
+
+An n-step counterfactual follows its own machine path through the window's labels,
+u_0 = u, u_{k+1} = delta(u_k, L(s_{t+k+1})), with the return
+sum_k gamma^k (r_env_k + R(u_k, ., u_{k+1})) up to the step where u_{k+1} is final (it ends
+there, with that many steps) or to the window's end (it ends if the env terminated there, and
+bootstraps from z_{u_n} otherwise).
+
+Counterfactuals start from the machine's real, non-final states: a final state is absorbing
+with reward 0, and every transition into one ends, so nothing bootstraps from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from harness.errors import HarnessError
+from harness.larm.runtime import NOT_LISTED, BatchTables, stack_tables
+
+#: The variants counterfactual experience applies to: the policy sees z_u, so the transitions
+#: of different machine states are different inputs. Without z_u (no-embedding) they would be
+#: one input with several rewards; without a LARM (baseline) there is nothing to expand.
+CRM_VARIANTS = ("full", "no-rm-reward")
+#: The learners that replay it (the lean DQN step's replay; SAC runs RLlib's own step).
+CRM_ALGOS = ("dqn", "rainbow")
+
+
+class CRMError(HarnessError, ValueError):
+    """Counterfactual experience that cannot be built (a variant without z_u, an env that does
+    not label every event)."""
+
+
+@dataclass(frozen=True)
+class CRMMachines:
+    """Every task's compiled machine, padded into one batch, with its z_u rows.
+
+    ``task_ids[b]`` is the task of row ``b``; ``embeddings`` is [B, U, dim] (the variant's:
+    what the policy sees); ``use_rm_reward`` is False for ``no-rm-reward``."""
+
+    task_ids: tuple[str, ...]
+    tables: BatchTables
+    embeddings: np.ndarray
+    use_rm_reward: bool
+
+    @classmethod
+    def of(cls, wrappers: Sequence) -> "CRMMachines":
+        """From the tasks' product wrappers (:class:`harness.envs.product.LARMWrapper`), which
+        must label every event (``all_labels``)."""
+        if not wrappers:
+            raise CRMError("counterfactual experience needs at least one task")
+        for w in wrappers:
+            if not w.all_labels:
+                raise CRMError(f"task {w.task_id!r}: its env labels only until an event fires; "
+                               "counterfactual experience needs all_labels=True")
+            if w.variant not in CRM_VARIANTS:
+                raise CRMError(f"variant {w.variant}: counterfactual experience applies to "
+                               f"{' and '.join(CRM_VARIANTS)} (the policy must see z_u)")
+        ids = tuple(w.task_id for w in wrappers)
+        if len(set(ids)) != len(ids):
+            raise CRMError(f"task ids repeat: {sorted(ids)}")
+        u_max = max(len(w.tables.states) for w in wrappers)
+        dim = wrappers[0].embeddings.shape[1]
+        z = np.zeros((len(wrappers), u_max, dim), np.float32)
+        for b, w in enumerate(wrappers):
+            z[b, :len(w.tables.states)] = w.embeddings
+        return cls(ids, stack_tables([w.tables for w in wrappers]), z,
+                   bool(wrappers[0].use_rm_reward))
+
+    @property
+    def max_states(self) -> int:
+        return self.tables.final.shape[1]
+
+    @property
+    def starts(self) -> np.ndarray:
+        """bool [B, U]: the states a counterfactual starts from (real and non-final)."""
+        real = np.arange(self.max_states)[None, :] < self.tables.n_states[:, None]
+        return real & ~self.tables.final
+
+    def index(self) -> dict[str, int]:
+        return {t: b for b, t in enumerate(self.task_ids)}
+
+    def step(self, task: np.ndarray, u: np.ndarray, labels: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """One machine step of each (task, u) on a label bitmask: (u', R(u, ., u')). The rule
+        is the wrapper's: the first listed event that holds fires, else ``else``."""
+        t = self.tables
+        n_e = t.else_column
+        holds = (labels[:, None] >> np.arange(n_e, dtype=np.int64)[None, :]) & 1 == 1
+        listed = t.priority[task, u]  # [N, E]
+        candidates = np.where(holds, listed, NOT_LISTED)
+        first = candidates.argmin(axis=1)
+        fired = np.where(candidates[np.arange(len(u)), first] < NOT_LISTED, first, n_e)
+        return t.next_state[task, u, fired], t.reward[task, u, fired]
+
+    def expand(self, task: np.ndarray, u: np.ndarray, labels: np.ndarray,
+               env_rewards: np.ndarray, steps: np.ndarray, terminated: np.ndarray,
+               gamma: float) -> tuple[np.ndarray, ...]:
+        """The n-step counterfactuals of N (record, u) pairs: ``labels`` and ``env_rewards``
+        are [N, n] (the window, ``steps`` of it filled), ``terminated`` says whether the env
+        ended at the window's end. Returns (return, done, n_step, u_end), each [N]."""
+        n = len(u)
+        ret = np.zeros(n, np.float64)
+        done = np.zeros(n, bool)
+        used = np.zeros(n, np.int64)
+        rm = 1.0 if self.use_rm_reward else 0.0
+        for k in range(labels.shape[1]):
+            active = (k < steps) & ~done
+            if not active.any():
+                break
+            u_next, r_rm = self.step(task, u, labels[:, k])
+            ret += np.where(active, gamma ** k * (env_rewards[:, k] + rm * r_rm), 0.0)
+            u = np.where(active, u_next, u)
+            used = np.where(active, k + 1, used)
+            done |= active & self.tables.final[task, u]
+        done |= terminated.astype(bool)
+        return ret.astype(np.float32), done, used, u

@@ -1,0 +1,271 @@
+"""Counterfactual experience (CRM): the full-label product wrapper, the replay's expansion of a
+record to every machine state against a brute-force walk of each machine, uniform and
+prioritized sampling over (record, state) pairs, and a short real CRM training through RLlib."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import minigrid  # noqa: F401  (registers the MiniGrid envs)
+import numpy as np
+import pytest
+from ray.rllib.core.columns import Columns
+from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+from harness.envs.product import LARMWrapper
+from harness.larm.labeling import load_labeling
+from harness.larm.text import parse_larm
+from harness.rl.config import TrainError
+from harness.rl.crm import CRMError, CRMMachines
+from harness.rl.lean_dqn import TransitionReplay
+from harness.rl.train import TrainConfig, build_algorithm
+
+# Two machines of different sizes, so the batch pads: a has a priority between two events that
+# can hold at once, a negative reward, an else transition that moves, and a final state; b is a
+# two-step chain with a final state.
+MACHINE_A = """REWARD_MACHINE:
+STATES: a0, a1, a2, a3
+INITIAL_STATE: a0
+TRANSITION_FUNCTION:
+(a0, e1) -> a1
+(a0, e0) -> a2
+(a0, else) -> a0
+(a1, e2) -> a0
+(a1, e0) -> a3
+(a1, else) -> a1
+(a2, e1) -> a3
+(a2, else) -> a1
+(a3, else) -> a3
+REWARD_FUNCTION:
+(a0, e1, a1) -> 0.25
+(a0, e0, a2) -> 0.5
+(a1, e2, a0) -> -0.25
+(a1, e0, a3) -> 1.0
+(a2, e1, a3) -> 2.0
+(a2, else, a1) -> 0.125
+INSTRUCTIONS:
+a0: zero
+a1: one
+a2: two
+a3: done
+"""
+MACHINE_B = """REWARD_MACHINE:
+STATES: b0, b1, b2
+INITIAL_STATE: b0
+TRANSITION_FUNCTION:
+(b0, f) -> b1
+(b0, else) -> b0
+(b1, f) -> b2
+(b1, else) -> b1
+(b2, else) -> b2
+REWARD_FUNCTION:
+(b0, f, b1) -> 0.5
+(b1, f, b2) -> 1.0
+INSTRUCTIONS:
+b0: first
+b1: second
+b2: done
+"""
+GAMMA = 0.9
+OBS = gym.spaces.Box(0, 255, (1,), np.uint8)
+
+
+def _wrapper(text: str, task_id: str, variant: str = "full") -> LARMWrapper:
+    larm = parse_larm(text)
+    source = "\n".join(f"def {e}(env):\n    return False\n" for e in larm.events)
+    n = len(larm.referenced_states)
+    z = np.arange(n * 2, dtype=np.float32).reshape(n, 2) + 10 * len(task_id)
+    return LARMWrapper(gym.make("MiniGrid-Empty-5x5-v0"), larm,
+                       load_labeling(source, larm.events), z, task_id=task_id, variant=variant,
+                       all_labels=True)
+
+
+@pytest.fixture(scope="module")
+def machines():
+    return CRMMachines.of([_wrapper(MACHINE_A, "task-a"), _wrapper(MACHINE_B, "task-b")])
+
+
+def _episode(task_id: str, labels, env_rewards, terminated=False, start=0, key="larm_labels"):
+    """An episode of the product space with its infos: obs[t] = start + t."""
+    n = len(labels)
+    obs = [{"obs": np.array([start + t], np.uint8), "larm": np.zeros(2, np.float32)}
+           for t in range(n + 1)]
+    infos = [{}] + [{key: m, "reward_env": r, "task_id": task_id}
+                    for m, r in zip(labels, env_rewards)]
+    episode = SingleAgentEpisode(observations=obs, actions=list(range(n)),
+                                 rewards=[r + 5.0 for r in env_rewards],  # R_RM of the real u
+                                 infos=infos, terminated=terminated, len_lookback_buffer=0)
+    episode.to_numpy()
+    return episode
+
+
+def _brute_force(wrapper: LARMWrapper, u: int, labels, env_rewards, terminated: bool,
+                 gamma: float, rm: bool = True):
+    """Walk the machine from ``u`` with its own one-machine step (LARMTables.step)."""
+    t, ret = wrapper.tables, 0.0
+    for k, (mask, r_env) in enumerate(zip(labels, env_rewards)):
+        u, r_rm, _ = t.step(u, lambda j: bool(mask >> j & 1))
+        ret += gamma ** k * (r_env + (r_rm if rm else 0.0))
+        if t.final[u]:
+            return ret, True, k + 1, u
+    return ret, terminated, len(labels), u
+
+
+def _replay(machines, n_step: int, alpha=None, capacity: int = 64):
+    space = gym.spaces.Dict(obs=OBS, larm=gym.spaces.Box(-np.inf, np.inf, (2,), np.float32))
+    return TransitionReplay(space, capacity, n_step=n_step, gamma=GAMMA, alpha=alpha, seed=1,
+                            crm=machines)
+
+
+# Label bitmasks over each machine's events (A: e1, e0, e2 in the order they appear; B: f).
+RNG = np.random.default_rng(7)
+EPISODE_A = (RNG.integers(0, 8, 9).tolist(), RNG.normal(size=9).round(3).tolist())
+EPISODE_B = (RNG.integers(0, 2, 6).tolist(), RNG.normal(size=6).round(3).tolist())
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+@pytest.mark.parametrize("alpha", [None, 0.7])
+def test_every_counterfactual_matches_a_brute_force_walk(machines, n_step, alpha):
+    wrappers = {"task-a": _wrapper(MACHINE_A, "task-a"), "task-b": _wrapper(MACHINE_B, "task-b")}
+    assert wrappers["task-a"].tables.events == ("e1", "e0", "e2")
+    replay = _replay(machines, n_step, alpha)
+    replay.add_episodes([_episode("task-a", *EPISODE_A, terminated=True),
+                         _episode("task-b", *EPISODE_B, terminated=False, start=100)])
+    # task-b's episode did not end: its last n - 1 steps wait for more rewards
+    assert len(replay) == 9 + 6 - (n_step - 1)
+    expected = {}  # leaf -> (return, done, n, u_end, obs, next obs)
+    records = [("task-a", t, *EPISODE_A, True, 0) for t in range(9)] + \
+              [("task-b", t, *EPISODE_B, False, 100) for t in range(6 - (n_step - 1))]
+    for i, (task, t, labels, rewards, terminated, start) in enumerate(records):
+        w = wrappers[task]
+        end = min(t + n_step, len(labels))
+        for u in range(len(w.tables.states)):
+            if w.tables.final[u]:
+                continue
+            walk = _brute_force(w, u, labels[t:end], rewards[t:end],
+                                terminated and end == len(labels), GAMMA)
+            expected[i * machines.max_states + u] = (*walk, start + t, start + end, task)
+    assert replay._pairs == len(expected) == 9 * 3 + (6 - (n_step - 1)) * 2
+    seen = set()
+    for _ in range(60):
+        index, batch = replay.sample(32)
+        for j, leaf in enumerate(index):
+            ret, done, n, u_end, obs, next_obs, task = expected[int(leaf)]  # KeyError: bad pair
+            seen.add(int(leaf))
+            u = int(leaf) % machines.max_states
+            w = wrappers[task]
+            assert batch[Columns.REWARDS][j] == pytest.approx(ret, abs=1e-5)
+            assert bool(batch[Columns.TERMINATEDS][j]) is done
+            assert batch["n_step"][j] == n
+            assert int(batch[Columns.OBS]["obs"][j, 0]) == obs
+            assert int(batch[Columns.NEXT_OBS]["obs"][j, 0]) == next_obs
+            assert np.array_equal(batch[Columns.OBS]["larm"][j], w.embeddings[u])
+            assert np.array_equal(batch[Columns.NEXT_OBS]["larm"][j], w.embeddings[u_end])
+    assert seen == set(expected)  # every pair is reachable, and no final or padded one
+
+
+def test_uniform_sampling_is_uniform_over_pairs(machines):
+    replay = _replay(machines, 1)
+    replay.add_episodes([_episode("task-a", [0] * 4, [0.0] * 4, terminated=True),
+                         _episode("task-b", [0] * 4, [0.0] * 4, terminated=True)])
+    leaves = np.concatenate([replay.sample(256)[0] for _ in range(100)])
+    _, counts = np.unique(leaves, return_counts=True)
+    # 4 records x 3 starts + 4 records x 2 starts = 20 pairs, each 1/20 (not 1/8 per record)
+    assert len(counts) == 20
+    assert np.allclose(counts / counts.sum(), 1 / 20, atol=0.012)
+
+
+def test_prioritized_sampling_and_weights_are_per_pair(machines):
+    replay = _replay(machines, 1, alpha=1.0)
+    replay.add_episodes([_episode("task-b", [1, 1], [0.0, 0.0], terminated=True)])
+    # records 0 and 1, states b0 and b1 (b2 is final; rows are padded to A's 4 states)
+    leaves = np.array([0, 1, 4, 5])
+    replay.update_priorities(leaves, np.array([1.0, 2.0, 3.0, 4.0]) - 1e-6)
+    index, batch = replay.sample(4000, beta=1.0)
+    freq = np.array([(index == leaf).mean() for leaf in leaves])
+    assert np.allclose(freq, [0.1, 0.2, 0.3, 0.4], atol=0.02)
+    # importance weights (N p)^-beta over the 4 pairs, scaled by their max
+    weight = {int(leaf): w for leaf, w in zip(index, batch["weights"])}
+    assert weight[0] == pytest.approx(1.0)  # (4 * 0.1)^-1 = 2.5, the largest
+    assert weight[5] == pytest.approx((4 * 0.4) ** -1 / 2.5, rel=1e-4)
+    # overwriting the ring removes a record's pairs and gives the new one the max priority
+    small = _replay(machines, 1, alpha=1.0, capacity=2)
+    small.add_episodes([_episode("task-a", [0, 0, 0], [0.0] * 3, terminated=True)])
+    assert small._pairs == 2 * 3 and len(small) == 2
+
+
+def test_full_labels_step_the_machine_exactly_as_short_circuit_labels(embedder):
+    from tasksets.registry import load_taskset
+
+    task = load_taskset("minigrid-doorkey").task("doorkey-5x5")
+    envs = [task.make_product_env(embedder, all_labels=flag) for flag in (False, True)]
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 6, 300)
+    for env in envs:
+        env.reset(seed=3)
+    lab, events = envs[1].labeling, envs[1].tables.events
+    seen = set()
+    for a in actions:
+        steps = [env.step(int(a)) for env in envs]
+        (_, r0, *_, i0), (_, r1, *_, i1) = steps
+        assert (r0, i0["larm_state"], i0["larm_event"]) == (r1, i1["larm_state"],
+                                                              i1["larm_event"])
+        assert "larm_labels" not in i0
+        truth = sum(1 << j for j, e in enumerate(events) if lab(e, envs[1].unwrapped))
+        assert i1["larm_labels"] == truth
+        seen.add(truth)
+        if steps[0][2] or steps[0][3]:
+            for env in envs:
+                env.reset(seed=4)
+    assert len(seen) > 1  # the walk labeled more than one thing true
+
+
+def test_crm_refuses_what_it_cannot_expand(machines):
+    with pytest.raises(CRMError, match="no-embedding"):
+        CRMMachines.of([_wrapper(MACHINE_B, "b", variant="no-embedding")])
+    plain = _wrapper(MACHINE_B, "b")
+    plain.all_labels = False
+    with pytest.raises(CRMError, match="all_labels"):
+        CRMMachines.of([plain])
+    replay = _replay(machines, 1)
+    episode = _episode("task-a", [0], [0.0], terminated=True, key="labels")
+    with pytest.raises(CRMError, match="step 0 of an episode: its info has no larm_labels"):
+        replay.add_episodes([episode])
+    with pytest.raises(CRMError, match="task 'elsewhere' is not one of"):
+        replay.add_episodes([_episode("elsewhere", [0], [0.0], terminated=True)])
+    for kwargs, message in (({"algo": "ppo"}, "off-policy"),
+                            ({"variant": "baseline"}, "sees z_u"),
+                            ({"variant": "no-embedding"}, "sees z_u")):
+        with pytest.raises(TrainError, match=message):
+            TrainConfig(taskset="minigrid-doorkey", crm=True, **kwargs)
+
+
+def test_crm_is_refused_on_a_compiled_vector_env():
+    with pytest.raises(TrainError, match="--crm on xland-1"):
+        build_algorithm(TrainConfig(taskset="xland-1", algo="rainbow", crm=True))
+
+
+def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
+    """Rainbow with a remote env runner: the episodes' infos cross to the learner, and
+    batches hold states the agent was not in."""
+    cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5", "doorkey-6x6"],
+                      algo="rainbow", steps=10**6, num_env_runners=1,
+                      num_envs_per_env_runner=4, out=str(tmp_path), crm=True,
+                      overrides={"learning_starts": 200})
+    assert "rainbow-crm" in cfg.run_dir
+    algo = build_algorithm(cfg)[0]
+    try:
+        for _ in range(2):
+            result = algo.train()
+        replay = algo.replay
+        assert replay.crm.task_ids == ("doorkey-5x5", "doorkey-6x6")
+        assert replay._pairs == 3 * len(replay)  # u0-u2 of each record; u3 is final
+        assert np.isfinite(result["learners"]["default_policy"]["qf_loss"])
+        index, batch = replay.sample(512)
+        states = index % replay.crm.max_states
+        assert set(states.tolist()) == {0, 1, 2}
+        z = replay.crm.embeddings[replay.task[index // replay.crm.max_states], states]
+        assert np.array_equal(batch[Columns.OBS]["larm"], z)
+        leaves = replay.tree.tree[replay.tree.size:replay.tree.size + 3 * len(replay)]
+        assert len(np.unique(leaves)) > 2  # TD errors of pairs reached the tree
+    finally:
+        algo.stop()
