@@ -13,7 +13,8 @@ With ``--eval-episodes N`` (default 16) every trained policy is also evaluated a
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
 for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
-A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``);
+A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
+``VARIANT+potential`` with potential-based shaping (``--shaping potential``);
 ``steps_to_success_0.9`` gives, per run, the env steps at which training success (the mean
 over the last 100 episodes) first reached 0.9. ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
@@ -86,7 +87,8 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--variants", nargs="+", default=["full", "baseline"],
                    help="variants to compare; VARIANT+crm trains it with counterfactual "
-                        "experience (harness train --crm)")
+                        "experience (harness train --crm), VARIANT+potential with potential "
+                        "shaping (--shaping potential)")
     p.add_argument("--paper-table", action="store_true",
                    help="the preset as printed (no shortened warm-up and exploration)")
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
@@ -123,12 +125,13 @@ def main() -> None:
     reached: dict[str, list] = {}  # variant -> per run, env steps to success >= 0.9 (or None)
     for arm, fusion in runs:
         variant = arm if len(args.fusions) == 1 else f"{arm}/{fusion}"
-        base_variant, crm = arm.removesuffix("+crm"), arm.endswith("+crm")
+        base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
+        crm, shaping = "crm" in extras, "potential" if "potential" in extras else "none"
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
                               algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
-                              fusion=fusion, overrides=overrides, crm=crm)
+                              fusion=fusion, overrides=overrides, crm=crm, shaping=shaping)
             result = reused(cfg) if args.reuse else None
             if result is None:
                 torch.set_num_threads(1)

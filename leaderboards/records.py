@@ -54,6 +54,7 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     source=source, harness_sha=_sha(),
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
                            "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
+                           "shaping": spec.shaping,
                            **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)

@@ -103,10 +103,11 @@ class Task:
 
     def make_product_env(self, embedder, variant: str = "full", larm: LARM | None = None,
                          labeling_source: str | None = None, all_labels: bool = False,
-                         **env_overrides: Any):
+                         shaping_gamma: float | None = None, **env_overrides: Any):
         """The product MDP for this task: its env wrapped with a LARM (the reference one by
         default, or a generated ``larm`` with its ``labeling_source``), z_u from ``embedder``;
-        ``all_labels``: every event labeled at every step (``LARMWrapper``)."""
+        ``all_labels``: every event labeled at every step; ``shaping_gamma``: R_RM as
+        potential-based shaping at that discount (both ``LARMWrapper``)."""
         from harness.envs import product
         from harness.larm.embeddings import instruction_embeddings
 
@@ -119,7 +120,8 @@ class Task:
         return product.LARMWrapper(self.make_env(**env_overrides), larm, lab,
                                    instruction_embeddings(larm, embedder), task_id=self.id,
                                    variant=variant, label_args=self.kind.label_args(),
-                                   success=self.kind.success(), all_labels=all_labels)
+                                   success=self.kind.success(), all_labels=all_labels,
+                                   shaping_gamma=shaping_gamma)
 
 
 @dataclass(frozen=True)

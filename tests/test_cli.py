@@ -23,6 +23,16 @@ def test_check_sound_machine_exits_0():
     assert proc.returncode == 0 and "0 error(s)" in proc.stdout
 
 
+def test_check_with_gamma_warns_of_cycles_that_pay_under_it():
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--gamma", "0.99", "--json")
+    assert proc.returncode == 0  # a warning, not an error
+    (found,) = [d for d in json.loads(proc.stdout)["files"][0]["diagnostics"]
+                if d["code"] == "discounted-positive-cycle"]
+    assert found["severity"] == "warning" and "u0 (has_key) -> u1" in found["message"]
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--gamma", "1.5")
+    assert proc.returncode == 2 and "--gamma 1.5: a discount is in (0, 1)" in proc.stderr
+
+
 def test_check_paper_machines_reports_errors_as_json():
     proc = run("larm", "check", *sorted(map(str, PAPER.glob("*.rm"))), "--json")
     assert proc.returncode == 1

@@ -69,14 +69,14 @@ GAMMA = 0.9
 OBS = gym.spaces.Box(0, 255, (1,), np.uint8)
 
 
-def _wrapper(text: str, task_id: str, variant: str = "full") -> LARMWrapper:
+def _wrapper(text: str, task_id: str, variant: str = "full", shaping=None) -> LARMWrapper:
     larm = parse_larm(text)
     source = "\n".join(f"def {e}(env):\n    return False\n" for e in larm.events)
     n = len(larm.referenced_states)
     z = np.arange(n * 2, dtype=np.float32).reshape(n, 2) + 10 * len(task_id)
     return LARMWrapper(gym.make("MiniGrid-Empty-5x5-v0"), larm,
                        load_labeling(source, larm.events), z, task_id=task_id, variant=variant,
-                       all_labels=True)
+                       all_labels=True, shaping_gamma=shaping)
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +104,8 @@ def _brute_force(wrapper: LARMWrapper, u: int, labels, env_rewards, terminated: 
     t, ret = wrapper.tables, 0.0
     for k, (mask, r_env) in enumerate(zip(labels, env_rewards)):
         u, r_rm, _ = t.step(u, lambda j: bool(mask >> j & 1))
+        if terminated and k == len(labels) - 1 and wrapper.shaping_gamma is not None:
+            r_rm += wrapper.shaping_gamma * wrapper.values[u]  # Phi = 0 where the env ends
         ret += gamma ** k * (r_env + (r_rm if rm else 0.0))
         if t.final[u]:
             return ret, True, k + 1, u
@@ -124,8 +126,13 @@ EPISODE_B = (RNG.integers(0, 2, 6).tolist(), RNG.normal(size=6).round(3).tolist(
 
 @pytest.mark.parametrize("n_step", [1, 3])
 @pytest.mark.parametrize("alpha", [None, 0.7])
-def test_every_counterfactual_matches_a_brute_force_walk(machines, n_step, alpha):
-    wrappers = {"task-a": _wrapper(MACHINE_A, "task-a"), "task-b": _wrapper(MACHINE_B, "task-b")}
+@pytest.mark.parametrize("shaping", [None, 0.8])
+def test_every_counterfactual_matches_a_brute_force_walk(n_step, alpha, shaping):
+    """Prioritized or not, 1- or 3-step, with the machine's rewards or potential-shaped ones
+    (whose Phi is 0 where the env terminates in a non-final state)."""
+    wrappers = {"task-a": _wrapper(MACHINE_A, "task-a", shaping=shaping),
+                "task-b": _wrapper(MACHINE_B, "task-b", shaping=shaping)}
+    machines = CRMMachines.of(list(wrappers.values()))
     assert wrappers["task-a"].tables.events == ("e1", "e0", "e2")
     replay = _replay(machines, n_step, alpha)
     replay.add_episodes([_episode("task-a", *EPISODE_A, terminated=True),

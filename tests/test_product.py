@@ -99,3 +99,51 @@ def test_wrapper_passes_gymnasiums_env_checker():
     check_env(_env(), skip_render_check=True)
     assert len(compile_larm(TURN).states) == 3
     assert isinstance(_env().observation_space, gym.spaces.Dict)
+
+
+def test_machine_values_and_potential_rewards_of_doorkey():
+    from conftest import PAPER
+
+    from harness.larm import load_larm
+    from harness.larm.runtime import machine_values, potential_rewards
+
+    tables = compile_larm(load_larm(PAPER / "doorkey.rm"))
+    g = 0.99
+    v = machine_values(tables, g)
+    assert v == pytest.approx([0.2 + g * (0.3 + g), 0.3 + g, 1.0, 0.0])
+    shaped = potential_rewards(tables, g)
+    col = {e: j for j, e in enumerate(tables.events)}
+    # the best path pays what the machine pays; dropping the key costs V(u1) - g V(u0)
+    assert shaped[0, col["has_key"]] == pytest.approx(0.2)
+    assert shaped[1, col["is_door_in_env_open"]] == pytest.approx(0.3)
+    assert shaped[2, col["at_goal"]] == pytest.approx(1.0)
+    assert shaped[1, col["not_has_key"]] == pytest.approx(v[1] - g * v[0])
+    assert shaped[1, tables.else_column] == pytest.approx((1 - g) * v[1])
+    with pytest.raises(ValueError, match="a discount is in"):
+        machine_values(tables, 1.0)
+
+
+def test_potential_shaping_telescopes_to_the_initial_value_on_real_episodes(embedder):
+    """Whatever the walk (solver halfway, random actions, solver to the goal), the discounted
+    shaped R_RM of a terminated episode is V*(u0): no walk, cycle or detour earns more."""
+    from harness.envs.minigrid_solver import solve
+    from tasksets.registry import load_taskset
+
+    g = 0.99
+    env = load_taskset("minigrid-doorkey").task("doorkey-5x5").make_product_env(
+        embedder, shaping_gamma=g)
+    for seed in range(3):
+        env.reset(seed=seed)
+        rng, plan = np.random.default_rng(seed), solve(env)
+        actions = plan[:len(plan) // 2] + rng.integers(0, 6, 8).tolist()
+        ret, t, terminated = 0.0, 0, False
+        while not terminated:
+            for a in actions:
+                _, _, terminated, truncated, info = env.step(int(a))
+                ret += g ** t * info["reward_rm"]
+                t += 1
+                assert not truncated
+                if terminated:
+                    break
+            actions = solve(env) if not terminated else []
+        assert info["larm_final"] and ret == pytest.approx(env.values[0], rel=1e-6)

@@ -118,7 +118,8 @@ def test_every_code_has_a_trigger_somewhere():
     import test_labeling  # the sandbox's codes are triggered by its corpus
 
     covered = set(TRIGGERS) | test_labeling.CODES_EXERCISED | test_generation.CODES_EXERCISED \
-        | test_hostile_answers.CODES_EXERCISED
+        | test_hostile_answers.CODES_EXERCISED \
+        | {"discounted-positive-cycle"}  # needs a gamma: the discounted-cycle tests below
     assert covered == set(CODES), set(CODES) ^ covered
 
 
@@ -273,3 +274,55 @@ def test_regression_cycle_that_networkx_detects_but_cannot_find():
     assert total == sum((rewards.get(k, Decimal(0)) for k in zip(states, events, states[1:])),
                         Decimal(0)) > 0
     assert _brute_force_positive(larm)
+
+
+def _ring(rewards: list[str]) -> str:
+    """A cycle a -> b -> ... -> a paying ``rewards`` in turn, with an exit to a final state."""
+    names = [chr(ord("a") + i) for i in range(len(rewards))]
+    lines = [f"STATES: {', '.join(names)}, z", f"INITIAL_STATE: {names[0]}",
+             "TRANSITION_FUNCTION:"]
+    lines += [f"({s}, x) -> {names[(i + 1) % len(names)]}" for i, s in enumerate(names)]
+    lines += [f"({names[0]}, done) -> z", "(z, else) -> z", "REWARD_FUNCTION:"]
+    lines += [f"({s}, x, {names[(i + 1) % len(names)]}) -> {r}"
+              for i, (s, r) in enumerate(zip(names, rewards))]
+    return "\n".join(lines + [f"({names[0]}, done, z) -> 5"]) + "\n"
+
+
+def test_discounted_cycles_pay_exactly_their_best_lap():
+    from harness.larm.verifier import discounted_positive_cycles
+
+    (cycle,), stopped = discounted_positive_cycles(load_larm(PAPER / "doorkey.rm"), 0.99)
+    states, events, total, lap = cycle
+    assert (states, total, stopped) == (["u0", "u1", "u0"], 0, False)
+    assert lap == Decimal("0.2") - Decimal("0.99") * Decimal("0.2")  # r (1 - gamma)
+    # a zero-sum 3-cycle pays most from the state before its +0.3
+    (cycle,), _ = discounted_positive_cycles(parse_larm(_ring(["-0.1", "-0.2", "0.3"])), 0.9)
+    g = Decimal("0.9")
+    assert cycle[0] == ["c", "a", "b", "c"]
+    assert cycle[3] == Decimal("0.3") - g * Decimal("0.1") - g * g * Decimal("0.2")
+    # a cycle that loses more than the discount forgives, and a positive one (an error of
+    # its own), are not reported here
+    assert discounted_positive_cycles(parse_larm(_ring(["0.2", "-0.3"])), 0.99)[0] == []
+    assert discounted_positive_cycles(parse_larm(_ring(["0.2", "-0.1"])), 0.99)[0] == []
+    with pytest.raises(ValueError, match="a discount is in"):
+        discounted_positive_cycles(parse_larm(_ring(["0.2", "-0.2"])), 1.0)
+
+
+def test_discounted_cycle_warnings_come_only_with_a_gamma():
+    larm = parse_larm(_ring(["0.2", "-0.2"]))
+    assert not [d for d in verify(larm) if d.code == "discounted-positive-cycle"]
+    (d,) = [d for d in verify(larm, gamma=0.95) if d.code == "discounted-positive-cycle"]
+    assert d.severity == "warning" and d.data["gamma"] == 0.95 and not has_errors([d])
+    assert "pays 0.01 a lap at gamma 0.95" in d.message
+
+
+def test_the_discounted_cycle_search_is_bounded():
+    from harness.larm import verifier
+
+    names = [f"s{i}" for i in range(8)]  # a complete graph: thousands of simple cycles
+    text = [f"STATES: {', '.join(names)}, z", "INITIAL_STATE: s0", "TRANSITION_FUNCTION:"]
+    text += [f"({a}, to_{b}) -> {b}" for a in names for b in names if a != b]
+    text += ["(s0, done) -> z", "(z, else) -> z", "REWARD_FUNCTION:", "(s0, done, z) -> 1"]
+    cycles, stopped = verifier.discounted_positive_cycles(parse_larm("\n".join(text)), 0.9,
+                                                          limit=500)
+    assert stopped and cycles == []

@@ -38,12 +38,16 @@ def larm_check(
     samples: int = typer.Option(16, min=1, max=1000, help="How many env states to probe with "
                                 "--env."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead."),
+    gamma: float | None = typer.Option(None, "--gamma", help="The training discount: also "
+                                       "report cycles that sum to zero but pay under it."),
 ) -> None:
     """Verify LARMs (and their labeling functions): print the diagnostics."""
-    raise typer.Exit(_check(files, labels, env, samples, as_json))
+    if gamma is not None and not 0 < gamma < 1:
+        raise UsageError(f"--gamma {gamma}: a discount is in (0, 1)")
+    raise typer.Exit(_check(files, labels, env, samples, as_json, gamma))
 
 
-def _check(files, labels, env, n_samples, as_json) -> int:
+def _check(files, labels, env, n_samples, as_json, gamma=None) -> int:
     from harness.larm.diagnostics import collapse, has_errors
     from harness.larm.labeling import MAX_SOURCE_CHARS, MINIGRID, load_labeling
     from harness.larm.verifier import verify
@@ -61,7 +65,7 @@ def _check(files, labels, env, n_samples, as_json) -> int:
     for path in files:
         larm, diags = _parse(path)
         if larm is not None:
-            diags = verify(larm)
+            diags = verify(larm, gamma=gamma)
             if source is not None:
                 lab = load_labeling(source, larm.events, policy, samples)
                 diags += lab.diagnostics

@@ -8,6 +8,7 @@ policy network serves all four.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable, Literal
 
 import gymnasium as gym
@@ -16,7 +17,7 @@ import numpy as np
 from harness.errors import HarnessError
 from harness.larm.labeling import LabelingFunctions, LabelingRuntimeError
 from harness.larm.model import LARM
-from harness.larm.runtime import compile_larm
+from harness.larm.runtime import compile_larm, machine_values, potential_rewards
 
 Variant = Literal["full", "no-rm-reward", "no-embedding", "baseline"]
 VARIANTS: tuple[str, ...] = ("full", "no-rm-reward", "no-embedding", "baseline")
@@ -101,11 +102,13 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                  embeddings: np.ndarray, task_id: str = "", variant: Variant = "full",
                  label_args: LabelArgs = unwrapped_env,
                  success: SuccessFn = positive_reward_on_termination,
-                 terminate_on_final: bool = False, all_labels: bool = False):
+                 terminate_on_final: bool = False, all_labels: bool = False,
+                 shaping_gamma: float | None = None):
         gym.utils.RecordConstructorArgs.__init__(
             self, larm=larm, labeling=labeling, embeddings=embeddings, task_id=task_id,
             variant=variant, label_args=label_args, success=success,
-            terminate_on_final=terminate_on_final, all_labels=all_labels)
+            terminate_on_final=terminate_on_final, all_labels=all_labels,
+            shaping_gamma=shaping_gamma)
         gym.Wrapper.__init__(self, env)
         if variant not in VARIANTS:
             raise ValueError(f"task {task_id!r}: variant {variant!r} is not one of "
@@ -115,6 +118,13 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"task {task_id!r}: {len(self.tables.events)} events; labeling "
                              f"all of them at once takes at most {MAX_LABELED_EVENTS}")
         self.all_labels = all_labels
+        # Potential-based shaping: R_RM becomes V*(u) - gamma V*(u') (V*(u) where the episode
+        # terminates: Phi = 0 there), the form that keeps the env's optimal policies.
+        self.shaping_gamma = shaping_gamma
+        if shaping_gamma is not None:
+            self.values = machine_values(self.tables, shaping_gamma)
+            self.tables = replace(self.tables,
+                                  reward=potential_rewards(self.tables, shaping_gamma))
         embeddings = np.asarray(embeddings, np.float32)
         if embeddings.ndim != 2 or embeddings.shape[0] != len(self.tables.states):
             raise ValueError(f"task {task_id!r}: embeddings must be [{len(self.tables.states)}, "
@@ -165,6 +175,8 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.u, reward_rm, column = self.tables.step(self.u, holds)
         event = events[column] if column < len(events) else "else"
         success = self.success_fn(float(reward_env), bool(terminated), info)
+        if self.shaping_gamma is not None and terminated and not self.tables.final[self.u]:
+            reward_rm += self.shaping_gamma * float(self.values[self.u])  # Phi(terminal) = 0
         reward_rm = reward_rm if self.use_rm_reward else 0.0
         if self.terminate_on_final and self.tables.final[self.u]:
             terminated = True

@@ -34,6 +34,9 @@ CODES: dict[str, tuple[str, str]] = {
     "initial-state-final": (WARNING, "the initial state is final: the task is done at start"),
     "positive-reward-cycle": (ERROR, "a cycle whose rewards sum to more than zero "
                                      "(breaks Proposition 1: the agent can farm it)"),
+    "discounted-positive-cycle": (WARNING, "a cycle whose rewards sum to zero or less but pay "
+                                           "under the training discount (the agent can still "
+                                           "farm it)"),
     "terminal-dominance": (ERROR, "a transition into a final state pays no more than some "
                                   "non-terminal trajectory (breaks Proposition 1)"),
     "missing-instruction": (WARNING, "a state has no natural-language instruction"),

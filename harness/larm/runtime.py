@@ -90,6 +90,36 @@ def compile_larm(larm: LARM) -> LARMTables:
                       reward, priority, final, tuple(outgoing))
 
 
+def machine_values(tables: LARMTables, gamma: float, tol: float = 1e-10,
+                   max_iterations: int = 100_000) -> np.ndarray:
+    """V*(u): the most discounted machine reward from each state, one transition per step,
+    with final states worth 0 (value iteration over the listed transitions and ``else``).
+    Potential-based shaping uses Phi = -V* (:func:`potential_rewards`)."""
+    if not 0 < gamma < 1:
+        raise ValueError(f"gamma = {gamma}: a discount is in (0, 1)")
+    u = np.arange(len(tables.states))
+    columns = [list(out) + [tables.else_column] for out in tables.outgoing]
+    values = np.zeros(len(u))
+    for _ in range(max_iterations):
+        new = np.array([0.0 if tables.final[i] else max(
+            float(tables.reward[i, c]) + gamma * values[tables.next_state[i, c]]
+            for c in columns[i]) for i in u])
+        if np.max(np.abs(new - values), initial=0.0) < tol:
+            return new
+        values = new
+    raise LARMCompileError(f"machine values did not converge in {max_iterations} iterations")
+
+
+def potential_rewards(tables: LARMTables, gamma: float) -> np.ndarray:
+    """The reward table of potential-based shaping (Ng et al. 1999) with Phi(u) = -V*(u):
+    ``gamma * Phi(u') - Phi(u) = V*(u) - gamma * V*(u')`` for every (state, event column).
+    Along the machine's best path it pays what the machine pays; any walk's shaped return
+    telescopes to V*(u0) (with Phi = 0 where the episode terminates), so it changes no
+    optimal policy of the env, and no cycle can be farmed."""
+    values = machine_values(tables, gamma)
+    return (values[:, None] - gamma * values[tables.next_state]).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class BatchTables:
     """B machines padded to the largest: ``[B, U_max, E_max + 1]``; the else column is

@@ -45,14 +45,18 @@ def labeling_coverage(events: Iterable[str], functions: Iterable[str]) -> Covera
     return Coverage(tuple(missing), tuple(extra), tuple(misnamed))
 
 
-def verify(larm: LARM, labeling_functions: Iterable[str] | None = None) -> list[Diagnostic]:
+def verify(larm: LARM, labeling_functions: Iterable[str] | None = None,
+           gamma: float | None = None) -> list[Diagnostic]:
     """All diagnostics of ``larm``, sorted by line. ``labeling_functions`` are the names of the
-    functions that label it; when given, their coverage of the events is checked too."""
+    functions that label it; when given, their coverage of the events is checked too. With
+    ``gamma`` (the discount training uses), cycles that pay under it are reported too."""
     out: list[Diagnostic] = []
     out += _declarations(larm)
     out += _transitions(larm)
     out += _rewards(larm)
     out += _graph(larm)
+    if gamma is not None:
+        out += discounted_cycle_diagnostics(larm, gamma)
     out += _instructions(larm)
     if labeling_functions is not None:
         out += _coverage(larm, labeling_functions)
@@ -330,6 +334,66 @@ def _graph(larm: LARM) -> list[Diagnostic]:
                               sum=total))
     if not cycles and finals:
         out += _terminal_dominance(larm, best, reachable)
+    return out
+
+
+#: Simple cycles the discounted check looks at, at most (a hostile machine can have
+#: exponentially many; the search then says it stopped).
+CYCLE_LIMIT = 20_000
+
+
+def discounted_positive_cycles(larm: LARM, gamma: float, limit: int = CYCLE_LIMIT
+                               ) -> tuple[list[tuple[list[str], list[str], Decimal, Decimal]],
+                                          bool]:
+    """Cycles whose rewards sum to zero or less but pay under the discount ``gamma``: an agent
+    that goes round them one transition per env step from their best state earns
+    ``sum_i gamma^i r_i > 0`` a lap (DoorKey's pick up the key +r, drop it -r: r (1 - gamma)).
+    Waiting before the paying-back transitions only earns more. Returns
+    ([(states, events, sum, discounted lap value)], whether the search stopped at ``limit``)."""
+    import itertools
+
+    if not 0 < gamma < 1:
+        raise ValueError(f"gamma = {gamma}: a discount is in (0, 1)")
+    g = Decimal(str(gamma))
+    best = _best_edges(transition_graph(larm))
+    order = {s: i for i, s in enumerate(larm.referenced_states)}
+    found = []
+    cycles = itertools.islice(nx.simple_cycles(best), limit + 1)
+    n = 0
+    for n, ring in enumerate(cycles, 1):
+        if n > limit:
+            break
+        rewards = [best[a][b]["reward"] for a, b in zip(ring, ring[1:] + ring[:1])]
+        if sum(rewards) > 0 or max(rewards) <= 0:  # Proposition 1's own error, or never pays
+            continue
+        lap = [sum(g ** i * r for i, r in enumerate(rewards[k:] + rewards[:k]))
+               for k in range(len(ring))]
+        k = max(range(len(ring)), key=lambda j: (lap[j], -order[ring[j]]))
+        if lap[k] > 0:
+            states = ring[k:] + ring[:k]
+            cycle = _cycle(best, states + states[:1])
+            found.append((cycle[0], cycle[1], cycle[2], lap[k]))
+    return sorted(found, key=lambda c: (order[c[0][0]], len(c[0]))), n > limit
+
+
+def discounted_cycle_diagnostics(larm: LARM, gamma: float) -> list[Diagnostic]:
+    if larm.initial_state is None:
+        return []
+    cycles, stopped = discounted_positive_cycles(larm, gamma)
+    best = _best_edges(transition_graph(larm))
+    out = []
+    for states, events, total, lap in cycles:
+        path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
+        out.append(diagnostic(
+            "discounted-positive-cycle", f"cycle {path} sums to {total} but pays "
+            f"{float(lap):.4g} a lap at gamma {gamma} (more if it waits before paying back): "
+            "the agent can farm it",
+            best[states[0]][states[1]]["line"], cycle=states, events=events, sum=total,
+            gamma=gamma, lap=lap))
+    if stopped:
+        out.append(diagnostic("discounted-positive-cycle", f"the discounted cycle check "
+                              f"stopped after {CYCLE_LIMIT:,} cycles; more may pay",
+                              larm.lines.get("TRANSITION_FUNCTION"), gamma=gamma))
     return out
 
 

@@ -12,6 +12,10 @@ from harness.errors import HarnessError
 from .presets import ALGOS
 
 
+#: What ``--shaping`` takes: the machine's own rewards, or potential-based shaping of them.
+SHAPINGS = ("none", "potential")
+
+
 class TrainError(HarnessError, ValueError):
     """A training request that cannot run; the message names the task, file or setting."""
 
@@ -37,6 +41,7 @@ class TrainConfig:
     tracking_uri: str | None = None
     with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
     crm: bool = False  # counterfactual experience (DQN / Rainbow, variants with z_u)
+    shaping: str = "none"  # "potential": R_RM as potential-based shaping (envs/product.py)
 
     def __post_init__(self) -> None:
         from harness.envs.product import VARIANTS
@@ -50,6 +55,11 @@ class TrainConfig:
                 raise TrainError(f"{flag} {value}: use one of {', '.join(allowed)}")
         if not isinstance(self.steps, int) or self.steps < 1:
             raise TrainError(f"--steps {self.steps}: give a positive number of env steps")
+        if self.shaping not in SHAPINGS:
+            raise TrainError(f"--shaping {self.shaping}: use one of {', '.join(SHAPINGS)}")
+        if self.shaping != "none" and self.variant not in ("full", "no-embedding"):
+            raise TrainError(f"--shaping {self.shaping} with --variant {self.variant}: shaping "
+                             "changes R_RM, which this variant does not pay")
         if self.crm:
             from .crm import CRM_ALGOS, CRM_VARIANTS
 
@@ -67,5 +77,6 @@ class TrainConfig:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
-        algo = f"{self.algo}-crm" if self.crm else self.algo
+        algo = self.algo + ("-crm" if self.crm else "") + (
+            f"-{self.shaping}" if self.shaping != "none" else "")
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

@@ -53,6 +53,9 @@ class CRMMachines:
     tables: BatchTables
     embeddings: np.ndarray
     use_rm_reward: bool
+    # [B, U]: what R_RM adds when the env terminates with the machine in a non-final u'
+    # (potential shaping's Phi = 0 at termination: gamma V*(u')); zeros without shaping.
+    terminal_bonus: np.ndarray | None = None
 
     @classmethod
     def of(cls, wrappers: Sequence) -> "CRMMachines":
@@ -73,10 +76,13 @@ class CRMMachines:
         u_max = max(len(w.tables.states) for w in wrappers)
         dim = wrappers[0].embeddings.shape[1]
         z = np.zeros((len(wrappers), u_max, dim), np.float32)
+        bonus = np.zeros((len(wrappers), u_max), np.float32)
         for b, w in enumerate(wrappers):
             z[b, :len(w.tables.states)] = w.embeddings
+            if w.shaping_gamma is not None:
+                bonus[b, :len(w.tables.states)] = w.shaping_gamma * w.values
         return cls(ids, stack_tables([w.tables for w in wrappers]), z,
-                   bool(wrappers[0].use_rm_reward))
+                   bool(wrappers[0].use_rm_reward), bonus)
 
     @property
     def max_states(self) -> int:
@@ -124,5 +130,8 @@ class CRMMachines:
             u = np.where(active, u_next, u)
             used = np.where(active, k + 1, used)
             done |= active & self.tables.final[task, u]
-        done |= terminated.astype(bool)
+        ended = terminated.astype(bool) & ~done  # the env ended the window, not the machine
+        if self.terminal_bonus is not None:
+            ret += np.where(ended, gamma ** (used - 1) * rm * self.terminal_bonus[task, u], 0.0)
+        done |= ended
         return ret.astype(np.float32), done, used, u

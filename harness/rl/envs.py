@@ -51,13 +51,14 @@ class TableEmbedder:
 
 
 def product_env(task, embedder, variant: str = "full", larm=None, labeling_source=None,
-                all_labels: bool = False, **env_overrides: Any) -> gym.Env:
+                all_labels: bool = False, shaping_gamma: float | None = None,
+                **env_overrides: Any) -> gym.Env:
     """``task``'s product MDP with the observation the encoders read."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: use one of {', '.join(VARIANTS)}")
     env = task.make_product_env(embedder, variant=variant, larm=larm,
                                 labeling_source=labeling_source, all_labels=all_labels,
-                                **env_overrides)
+                                shaping_gamma=shaping_gamma, **env_overrides)
     return families.get(task.family).rl_observation(env)
 
 

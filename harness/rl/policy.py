@@ -52,6 +52,7 @@ class PolicySpec:
     steps: int | None = None
     preset: str | None = None  # None: the algo's own
     crm: bool = False  # trained with counterfactual experience (how, not what to build)
+    shaping: str = "none"  # trained on potential-shaped R_RM (how, not what to build)
 
     @property
     def preset_name(self) -> str:
@@ -62,13 +63,15 @@ class PolicySpec:
                 "variant": self.variant,
                 "fusion": self.fusion, "overrides": dict(self.overrides),
                 "embedder": self.embedder, "taskset": self.taskset, "larms": self.larms,
-                "seed": self.seed, "steps": self.steps, "crm": self.crm}
+                "seed": self.seed, "steps": self.steps, "crm": self.crm,
+                "shaping": self.shaping}
 
     @classmethod
     def from_json(cls, data: Any, where: str) -> "PolicySpec":
         from harness.envs.product import VARIANTS
         from harness.larm.embeddings import DEFAULT_MODEL
 
+        from .config import SHAPINGS
         from .encoders import FUSIONS
         from .presets import ALGOS, PresetError, preset, presets_of
 
@@ -85,6 +88,7 @@ class PolicySpec:
                   # A model folder is code and pickles too: only the harness's own embedder.
                   "embedder": (lambda v: v == DEFAULT_MODEL, f"{DEFAULT_MODEL!r}"),
                   "crm": (lambda v: isinstance(v, bool), "true or false"),
+                  "shaping": (lambda v: v in SHAPINGS, f"one of {', '.join(SHAPINGS)}"),
                   "overrides": (lambda v: isinstance(v, dict) and all(
                       isinstance(k, str) and isinstance(x, _SCALAR) for k, x in v.items()),
                       "an object of scalar hyperparameters")}

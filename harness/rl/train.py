@@ -74,6 +74,15 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
     return out
 
 
+def discount_warnings(triples: Sequence[TaskLARM], gamma: float) -> list[str]:
+    """The verifier's discounted-positive-cycle findings for each task's LARM at the
+    training discount: cycles that sum to zero but still pay under it."""
+    from harness.larm.verifier import discounted_cycle_diagnostics
+
+    return [f"task {task.id}: {d.message}" for task, larm, _ in triples
+            for d in discounted_cycle_diagnostics(larm, gamma)]
+
+
 def default_env_runners(algo: str) -> int:
     """One remote runner for DQN/Rainbow where a second core exists: the lean step then
     samples while it learns (benchmarks/train_throughput.py). PPO samples synchronously, so a
@@ -104,6 +113,9 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
         raise TrainError(f"--crm on {taskset.name}: counterfactual experience is built for "
                          "envs stepped one by one (MiniGrid, BabyAI); the compiled vector envs "
                          "do not export their labels yet")
+    if cfg.shaping != "none" and vectorized:
+        raise TrainError(f"--shaping {cfg.shaping} on {taskset.name}: shaping is built for envs "
+                         "stepped one by one; the compiled vector envs pay the machine's rewards")
     if not cfg.with_larm and not vectorized:
         raise TrainError("with_larm=False (the bare env) exists for vectorized (XLand) task "
                          "sets only")
@@ -130,11 +142,15 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
                              f"{minibatches} minibatches; give more envs or fewer minibatches")
         config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
 
+    shaping_gamma = preset(family.preset(cfg.algo), cfg.overrides)["gamma"] \
+        if cfg.shaping == "potential" else None
+
     def make_env(env_config=None):
         if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
             return vector_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
-        return MultiTaskEnv([product_env(t, table, variant, larm, src, all_labels=cfg.crm)
+        return MultiTaskEnv([product_env(t, table, variant, larm, src, all_labels=cfg.crm,
+                                         shaping_gamma=shaping_gamma)
                              for t, larm, src in triples],
                             [t.id for t, _, _ in triples])
 
@@ -213,6 +229,15 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
         ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False,
                  ignore_reinit_error=True, logging_level="ERROR")
     algo, taskset = build_algorithm(cfg)
+    hp = preset(taskset.tasks[0].kind.preset(cfg.algo), cfg.overrides)
+    found = discount_warnings(task_larms(taskset, cfg.larms, cfg.tasks), hp["gamma"])
+    if found and progress:
+        from rich.console import Console
+        from rich.markup import escape
+
+        Console(stderr=True).print(f"[yellow]LARM warning[/] ({len(found)}): " + escape(
+            found[0]) + (f" (and {len(found) - 1} more: larm-warnings.txt in the MLflow run)"
+                         if len(found) > 1 else ""), highlight=False)
     if state.get("checkpoint"):
         algo.restore_from_path(state["checkpoint"])
     mlflow.set_tracking_uri(cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/"
@@ -227,9 +252,9 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
             mlflow.log_params({k: v for k, v in asdict(cfg).items()
                                if k not in ("overrides", "resume")})
             # The preset as applied (overrides typed and merged), not the raw override text.
-            mlflow.log_params({f"hp.{k}": v for k, v in
-                               preset(taskset.tasks[0].kind.preset(cfg.algo),
-                                      cfg.overrides).items()})
+            mlflow.log_params({f"hp.{k}": v for k, v in hp.items()})
+            if found:
+                mlflow.log_text("\n".join(found) + "\n", "larm-warnings.txt")
             mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
                              "taskset": taskset.name, "algo": cfg.algo,
                              "variant": cfg.variant})
@@ -263,7 +288,8 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
             algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
             variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
-            seed=cfg.seed, steps=int(steps), crm=cfg.crm), os.path.join(run_dir, "policy"))
+            seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping),
+            os.path.join(run_dir, "policy"))
         mlflow.log_artifact(state_path)
         mlflow.log_artifacts(policy_dir, "policy")
     finally:
