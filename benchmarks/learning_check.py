@@ -16,7 +16,7 @@ for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap int
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+potential`` with potential-based shaping (``--shaping potential``);
 ``steps_to_success_0.9`` gives, per run, the env steps at which training success (the mean
-over the last 100 episodes) first reached 0.9. ``--paper-table`` keeps the preset as printed.
+over the last 100 episodes, once 100 have ended) first reached 0.9. ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
 again (to add seeds or variants to a plot). The last line is one JSON object with the final
 figures per run and the wall time.
@@ -59,10 +59,12 @@ def smooth(values: list[float], window: int = 5) -> list[float]:
 SUCCESS_BAR = 0.9
 
 
-def steps_to(curve: list[dict], bar: float) -> float | None:
-    """The env steps at which training success (RLlib's mean over the last 100 episodes)
-    first reaches ``bar``; None if it never does."""
-    return next((m["env_steps"] for m in curve if m.get("success", 0.0) >= bar), None)
+def steps_to(curve: list[dict], bar: float, window: int = 100) -> float | None:
+    """The env steps at which training success, the mean over the last ``window`` episodes,
+    first reaches ``bar`` once that many episodes have ended (before, a few lucky early
+    episodes would do); None if it never does."""
+    return next((m["env_steps"] for m in curve if m.get("success", 0.0) >= bar
+                 and m.get("episodes", 0) >= window), None)
 
 
 def reused(cfg) -> dict | None:

@@ -38,8 +38,8 @@ class Budget:
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
     eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
-    # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u, envs
-    # stepped one by one); off in every budget until measured to pay (README).
+    # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u); off in
+    # every budget until measured to pay (README).
     crm: bool = False
 
 
@@ -217,11 +217,11 @@ def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequenc
     return Correctness(ts, verdicts, infos, agreement, recorded)
 
 
-def uses_crm(crm: bool, family, algo: str, variant: str) -> bool:
+def uses_crm(crm: bool, algo: str, variant: str) -> bool:
     """Whether a run asked for counterfactual experience gets it: only where it applies."""
     from harness.rl.crm import CRM_ALGOS, CRM_VARIANTS
 
-    return crm and algo in CRM_ALGOS and variant in CRM_VARIANTS and not family.vectorized
+    return crm and algo in CRM_ALGOS and variant in CRM_VARIANTS
 
 
 def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
@@ -348,7 +348,7 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
     hp = dict(b.hp.get(family.preset(algo), {}))
     curves: dict[str, list] = {}
     for variant in variants:
-        counterfactual = uses_crm(crm, family, algo, variant)
+        counterfactual = uses_crm(crm, algo, variant)
         learner = f"{algo}+crm" if counterfactual else algo  # the entry names how it learned
         with timer(f"train {learner}/{variant}"):
             runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri,

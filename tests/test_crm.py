@@ -246,9 +246,31 @@ def test_crm_refuses_what_it_cannot_expand(machines):
             TrainConfig(taskset="minigrid-doorkey", crm=True, **kwargs)
 
 
-def test_crm_is_refused_on_a_compiled_vector_env():
-    with pytest.raises(TrainError, match="--crm on xland-1"):
-        build_algorithm(TrainConfig(taskset="xland-1", algo="rainbow", crm=True))
+def test_the_compiled_vector_envs_labels_step_every_machine_as_the_env_did(embedder):
+    """XLand's compiled step exports every event's label: stepping each sub-env's machine on
+    them from its last state (CRM's own step) gives the state the env moved it to."""
+    from harness.rl.envs import vector_train_env
+    from harness.rl.train import task_larms
+    from tasksets.registry import load_taskset
+
+    env = vector_train_env(task_larms(load_taskset("xland-3"), "reference"), embedder, "full",
+                           6)
+    machines = env.env.crm_machines()
+    assert machines.task_ids == tuple(dict.fromkeys(env.task_ids))
+    row = np.array([machines.index()[t] for t in env.task_ids])
+    _, info = env.reset(seed=0)
+    u = info["larm_state"]
+    rng, moved, seen = np.random.default_rng(0), 0, set()
+    for _ in range(300):
+        _, _, term, trunc, info = env.step(rng.integers(0, 6, 6))
+        fresh = info["larm_event"] < 0  # a sub-env's reset step: no transition
+        u_next, _ = machines.step(row, u, info["larm_labels"].astype(np.int64))
+        assert np.array_equal(u_next[~fresh], info["larm_state"][~fresh])
+        assert list(info["task_id"]) == list(env.task_ids)
+        moved += int((info["larm_state"] != u)[~fresh].sum())
+        seen |= set(info["larm_labels"].tolist())
+        u = info["larm_state"]
+    assert moved > 0 and len(seen) > 1  # machines moved, and labels varied
 
 
 def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
@@ -274,5 +296,24 @@ def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
         assert np.array_equal(batch[Columns.OBS]["larm"], z)
         leaves = replay.tree.tree[replay.tree.size:replay.tree.size + 3 * len(replay)]
         assert len(np.unique(leaves)) > 2  # TD errors of pairs reached the tree
+    finally:
+        algo.stop()
+
+
+def test_a_short_crm_training_on_the_compiled_xland_env(local_ray, tmp_path):
+    """Rainbow on xland-3's vector env in one process: labels and task ids reach the replay
+    through RLlib's episodes, and updates run on counterfactual pairs."""
+    cfg = TrainConfig(taskset="xland-3", algo="rainbow", steps=10**6, num_env_runners=0,
+                      num_envs_per_env_runner=6, out=str(tmp_path), crm=True,
+                      overrides={"learning_starts": 300})
+    algo = build_algorithm(cfg)[0]
+    try:
+        for _ in range(8):
+            result = algo.train()
+        replay = algo.replay
+        assert len(replay.crm.task_ids) == 3 and len(replay) > 300
+        assert replay._pairs == int(replay._starts[replay.task[:len(replay)]].sum())
+        assert set(replay.task[:len(replay)].tolist()) == {0, 1, 2}  # every task's records
+        assert np.isfinite(result["learners"]["default_policy"]["qf_loss"])
     finally:
         algo.stop()

@@ -169,6 +169,10 @@ class BatchLabeling:
 
 # ------------------------------------------------------------------ the vector env
 
+#: Events whose labels one int32 bitmask of the compiled step holds.
+MAX_LABEL_BITS = 31
+
+
 def _strong(tree):
     """``tree`` without weak types: a reset's Python-int fields (Craftax's player direction)
     are weakly typed, a step's are not, and a carry that changes type between calls is
@@ -185,7 +189,9 @@ class LARMVectorEnv(gym.vector.VectorEnv):
     :mod:`harness.envs.product` for the ablation ``variant``). ``infos`` holds arrays:
     ``larm_state`` (index into the task's compiled states), ``larm_event`` (column that fired,
     its LARM's event count for else, -1 on a reset), ``larm_final``, ``reward_env``,
-    ``reward_rm``, ``success``, ``task_index`` and whatever the env's outcome adds.
+    ``reward_rm``, ``success``, ``task_index``, ``larm_labels`` (every event's label as a
+    bitmask in the task's own event order, bit j for event j, for counterfactual experience;
+    machines of at most 31 events) and whatever the env's outcome adds.
 
     A subclass sets its env up, then calls :meth:`_setup`, and implements the pure functions
     :meth:`_env_reset`, :meth:`_env_step`, :meth:`_observe`, :meth:`_outcome` and
@@ -283,6 +289,24 @@ class LARMVectorEnv(gym.vector.VectorEnv):
         self._carry = None
         self._done = np.zeros(self.num_envs, bool)
 
+    def crm_machines(self):
+        """Each task's machine once, for counterfactual experience (:mod:`harness.rl.crm`)."""
+        from harness.rl.crm import CRMError, CRMMachines
+
+        if not self.with_larm:
+            raise CRMError("counterfactual experience needs the LARM (with_larm=True)")
+        if self.tables.priority.shape[2] > MAX_LABEL_BITS:
+            raise CRMError(f"a machine has {self.tables.priority.shape[2]} events; the labels "
+                           f"of at most {MAX_LABEL_BITS} fit the compiled step's bitmask")
+        first = {}
+        for b, t in enumerate(self.tasks):
+            first.setdefault(t.task_id, b)
+        emb = np.asarray(self._consts[5])
+        return CRMMachines.build(
+            tuple(first), [self._compile(self.tasks[b]) for b in first.values()],
+            [emb[b, :int(self.tables.n_states[b])] for b in first.values()],
+            self.use_rm_reward)
+
     def _compile(self, task):
         tables = compile_larm(task.larm)
         if task.embeddings.ndim != 2 or len(task.embeddings) != len(tables.states):
@@ -318,8 +342,11 @@ class LARMVectorEnv(gym.vector.VectorEnv):
         if self.with_larm:
             holds = self.labels(self._label_input(env_state))
             u_next, r_rm, fired = batch_step(next_state, reward, priority, u, holds, xp=jnp)
+            labels = (holds.astype(jnp.int32)
+                      << jnp.arange(holds.shape[1], dtype=jnp.int32)).sum(axis=1)
         else:
             u_next, r_rm, fired = u, jnp.zeros(self.num_envs), jnp.full(self.num_envs, -1)
+            labels = jnp.zeros(self.num_envs, jnp.int32)
         u_next = jnp.where(is_reset, initial, u_next)
         r_rm = jnp.where(is_reset, 0.0, r_rm)
         fired = jnp.where(is_reset, -1, fired)
@@ -328,6 +355,7 @@ class LARMVectorEnv(gym.vector.VectorEnv):
         out.update({"larm": emb[rows_all, u_next],
                     "reward": out["reward_env"] + (r_rm if self.use_rm_reward else 0.0),
                     "larm_state": u_next, "larm_event": fired,
+                    "larm_labels": jnp.where(is_reset, 0, labels),
                     "larm_final": final[rows_all, u_next],
                     "reward_rm": r_rm if self.use_rm_reward else jnp.zeros_like(r_rm)})
         return (_strong(env_state), u_next, key), out

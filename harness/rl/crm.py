@@ -70,19 +70,27 @@ class CRMMachines:
             if w.variant not in CRM_VARIANTS:
                 raise CRMError(f"variant {w.variant}: counterfactual experience applies to "
                                f"{' and '.join(CRM_VARIANTS)} (the policy must see z_u)")
-        ids = tuple(w.task_id for w in wrappers)
+        return cls.build(tuple(w.task_id for w in wrappers), [w.tables for w in wrappers],
+                         [w.embeddings for w in wrappers], bool(wrappers[0].use_rm_reward),
+                         [None if w.shaping_gamma is None else w.shaping_gamma * w.values
+                          for w in wrappers])
+
+    @classmethod
+    def build(cls, task_ids: Sequence[str], tables: Sequence, embeddings: Sequence[np.ndarray],
+              use_rm_reward: bool, terminal_bonus: Sequence | None = None) -> "CRMMachines":
+        """From each task's compiled tables and z_u rows [U, dim] (and, with potential
+        shaping, gamma V*(u) per state)."""
+        ids = tuple(task_ids)
         if len(set(ids)) != len(ids):
             raise CRMError(f"task ids repeat: {sorted(ids)}")
-        u_max = max(len(w.tables.states) for w in wrappers)
-        dim = wrappers[0].embeddings.shape[1]
-        z = np.zeros((len(wrappers), u_max, dim), np.float32)
-        bonus = np.zeros((len(wrappers), u_max), np.float32)
-        for b, w in enumerate(wrappers):
-            z[b, :len(w.tables.states)] = w.embeddings
-            if w.shaping_gamma is not None:
-                bonus[b, :len(w.tables.states)] = w.shaping_gamma * w.values
-        return cls(ids, stack_tables([w.tables for w in wrappers]), z,
-                   bool(wrappers[0].use_rm_reward), bonus)
+        u_max = max(len(t.states) for t in tables)
+        z = np.zeros((len(ids), u_max, embeddings[0].shape[1]), np.float32)
+        bonus = np.zeros((len(ids), u_max), np.float32)
+        for b, (t, e) in enumerate(zip(tables, embeddings)):
+            z[b, :len(t.states)] = e
+            if terminal_bonus is not None and terminal_bonus[b] is not None:
+                bonus[b, :len(t.states)] = terminal_bonus[b]
+        return cls(ids, stack_tables(list(tables)), z, bool(use_rm_reward), bonus)
 
     @property
     def max_states(self) -> int:

@@ -147,6 +147,7 @@ class VectorTrainEnv(gym.vector.VectorWrapper):
                                 "success": self._success.astype(np.float64)}
             infos["_episode"] = ended
         self._after_end = ended
+        infos["task_id"] = self.task_ids  # what counterfactual experience keys machines by
         return obs, reward, terminated, truncated, infos
 
 

@@ -109,10 +109,8 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     variant = cfg.variant
     family = triples[0][0].kind
     vectorized = family.vectorized  # one compiled vector env for every task (XLand)
-    if cfg.crm and vectorized:
-        raise TrainError(f"--crm on {taskset.name}: counterfactual experience is built for "
-                         "envs stepped one by one (MiniGrid, BabyAI); the compiled vector envs "
-                         "do not export their labels yet")
+    if cfg.crm and not cfg.with_larm:
+        raise TrainError("--crm needs the LARM: with_larm=False has no machine to expand")
     if cfg.shaping != "none" and vectorized:
         raise TrainError(f"--shaping {cfg.shaping} on {taskset.name}: shaping is built for envs "
                          "stepped one by one; the compiled vector envs pay the machine's rewards")
@@ -158,7 +156,8 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     if cfg.crm:
         from .crm import CRMMachines
 
-        config.counterfactual(CRMMachines.of(env.larm_wrappers()))
+        config.counterfactual(env.env.crm_machines() if vectorized else
+                              CRMMachines.of(env.larm_wrappers()))
     env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
@@ -188,6 +187,7 @@ def _scalar_metrics(result: dict) -> dict[str, float]:
            if isinstance(v, (int, float)) and not math.isnan(v) and (
                k.startswith(("return_", "success")) or k == "episode_return_mean")}
     out["env_steps"] = float(runners.get("num_env_steps_sampled_lifetime", 0))
+    out["episodes"] = float(runners.get("num_episodes_lifetime", 0))  # how full the window is
     module = result.get("learners", {}).get("default_policy", {})
     out.update({f"learner.{k}": float(v) for k, v in module.items()  # losses, Q-values, entropy
                 if isinstance(v, (int, float)) and not math.isnan(v)
