@@ -15,8 +15,8 @@ for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap int
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+potential`` with potential-based shaping (``--shaping potential``);
-``steps_to_success_0.9`` gives, per run, the env steps at which training success (the mean
-over the last 100 episodes, once 100 have ended) first reached 0.9. ``--paper-table`` keeps the preset as printed.
+``steps_to_success_0.9`` gives, per run, the env steps at which training success over the last
+100 episodes first reached 0.9 (:func:`steps_to`). ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
 again (to add seeds or variants to a plot). The last line is one JSON object with the final
 figures per run and the wall time.
@@ -60,11 +60,26 @@ SUCCESS_BAR = 0.9
 
 
 def steps_to(curve: list[dict], bar: float, window: int = 100) -> float | None:
-    """The env steps at which training success, the mean over the last ``window`` episodes,
-    first reaches ``bar`` once that many episodes have ended (before, a few lucky early
-    episodes would do); None if it never does."""
-    return next((m["env_steps"] for m in curve if m.get("success", 0.0) >= bar
-                 and m.get("episodes", 0) >= window), None)
+    """The env steps at which training success over the last ``window`` episodes first
+    reaches ``bar``; None if it never does. An iteration's success point is the mean over the
+    few episodes that ended in it (a DoorKey-8x8 episode lasts up to 640 steps, an iteration
+    64), so points are weighted by those episodes (the lifetime count's increase) and pooled
+    back until ``window`` episodes are covered; before that many have ended, nothing counts."""
+    pooled, before = [], 0.0  # (episodes, successes) per iteration, newest last
+    for m in curve:
+        ended = m.get("episodes", 0.0) - before
+        before = m.get("episodes", before)
+        if "success" not in m or ended <= 0:
+            continue
+        pooled.append((ended, ended * m["success"]))
+        total, wins = 0.0, 0.0
+        for n, s in reversed(pooled):
+            total, wins = total + n, wins + s
+            if total >= window:
+                break
+        if total >= window and wins / total >= bar:
+            return m["env_steps"]
+    return None
 
 
 def reused(cfg) -> dict | None:

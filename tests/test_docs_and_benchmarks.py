@@ -114,3 +114,20 @@ def test_gpu_check_script_parses_and_names_every_gpu_path():
     for needle in ("num_gpus=1", "ppo_anchor.py", "XLandVectorEnv", "@ray.remote(num_gpus=1)",
                    "from vllm import LLM"):
         assert needle in text, needle
+
+
+def test_steps_to_success_pools_iterations_until_a_window_of_episodes():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from learning_check import steps_to
+
+    # one episode per iteration, all won after iteration 150: 90 of the last 100 at 240
+    curve = [{"env_steps": 64 * i, "episodes": float(i), "success": float(i > 150)}
+             for i in range(1, 400)]
+    assert steps_to(curve, 0.9) == 64 * 240
+    # a lucky first episode is no success rate; nor is a run with fewer than 100 episodes
+    assert steps_to([{"env_steps": 64, "episodes": 1.0, "success": 1.0}], 0.9) is None
+    # iterations in which no episode ended carry no weight
+    sparse = [{"env_steps": 64 * i, "episodes": float(i // 3), "success": 1.0}
+              for i in range(1, 400)]
+    assert steps_to(sparse, 0.9) == 64 * 300
+    assert steps_to(curve, 1.01) is None
