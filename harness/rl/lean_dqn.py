@@ -10,7 +10,8 @@ checkpoints and metrics) and replaces only the glue:
 - a transition ring buffer in numpy (:class:`TransitionReplay`) with n-step returns formed as
   transitions arrive and proportional prioritized replay on a sum tree; each distinct z_u is
   stored once and transitions keep its index, so a 1M-transition MiniGrid buffer takes about
-  300 MB instead of 3.4 GB;
+  300 MB instead of 3.4 GB; with counterfactual experience (``--crm``) every record stands for
+  one transition per machine state (:mod:`harness.rl.crm`);
 - the batch goes straight to ``Learner._update`` as tensors (no connector pipeline), and the
   learner's metrics are reduced once per training step, not per update;
 - with a local env runner (``num_env_runners=0``, the default here) the runner acts with the
@@ -91,6 +92,11 @@ class TransitionReplay:
     chunk is the first of the next. A transition is emitted once n rewards are known, or at the
     episode's end with the rewards left (``n_step`` then says how many); a truncated episode is
     bootstrapped, a terminated one is not.
+
+    With ``crm`` (:class:`harness.rl.crm.CRMMachines`) a record also keeps, per step of its
+    window, the env reward and every event's labels (from the episode's infos), and sampling
+    draws (record, machine state) pairs, each expanded to its counterfactual transition; the
+    returned indices are then the pairs' leaves (record * max_states + u).
     """
 
     def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
@@ -104,7 +110,7 @@ class TransitionReplay:
         obs_space = observation_space["obs"] if self.product else observation_space
         shape, dtype = (self.capacity, *obs_space.shape), obs_space.dtype
         self.obs, self.next_obs = np.zeros(shape, dtype), np.zeros(shape, dtype)
-        if self.product:  # z_u: an index into self.larm_table
+        if self.product and crm is None:  # z_u: an index into self.larm_table
             self.larm_table: list[np.ndarray] = []
             self._larm_ids: dict[bytes, int] = {}
             self.larm = np.zeros(self.capacity, np.int32)
@@ -143,7 +149,7 @@ class TransitionReplay:
         if not self.product:
             return np.asarray(observations), None
         if self.crm is not None:  # z_u comes from (task, u) at sampling
-            return np.asarray(observations["obs"]), [0] * len(observations["larm"])
+            return np.asarray(observations["obs"]), None
         return np.asarray(observations["obs"]), [self._larm_id(z) for z in observations["larm"]]
 
     def add_episodes(self, episodes) -> int:
@@ -190,7 +196,7 @@ class TransitionReplay:
         ret = sum(self.gamma ** k * item[4] for k, item in enumerate(pending))
         i = self.cursor
         self.obs[i], self.next_obs[i] = obs, next_obs
-        if self.product:
+        if self.product and self.crm is None:
             self.larm[i], self.next_larm[i] = larm, next_larm
         self.actions[i], self.rewards[i] = action, ret
         self.terminated[i], self.steps[i] = float(terminated), len(pending)
