@@ -255,7 +255,7 @@ def test_the_compiled_vector_envs_labels_step_every_machine_as_the_env_did(embed
 
     env = vector_train_env(task_larms(load_taskset("xland-3"), "reference"), embedder, "full",
                            6)
-    machines = env.env.crm_machines()
+    machines = CRMMachines.build(*env.env.machines())
     assert machines.task_ids == tuple(dict.fromkeys(env.task_ids))
     row = np.array([machines.index()[t] for t in env.task_ids])
     _, info = env.reset(seed=0)

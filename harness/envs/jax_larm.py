@@ -289,23 +289,23 @@ class LARMVectorEnv(gym.vector.VectorEnv):
         self._carry = None
         self._done = np.zeros(self.num_envs, bool)
 
-    def crm_machines(self):
-        """Each task's machine once, for counterfactual experience (:mod:`harness.rl.crm`)."""
-        from harness.rl.crm import CRMError, CRMMachines
-
+    def machines(self) -> tuple[tuple[str, ...], list, list[np.ndarray], bool]:
+        """Each task's machine once, as counterfactual experience takes them
+        (``harness.rl.crm.CRMMachines.build``): task ids, compiled tables, the z_u rows the
+        policy sees, and whether R_RM is paid."""
         if not self.with_larm:
-            raise CRMError("counterfactual experience needs the LARM (with_larm=True)")
+            raise self.Error("counterfactual experience needs the LARM (with_larm=True)")
         if self.tables.priority.shape[2] > MAX_LABEL_BITS:
-            raise CRMError(f"a machine has {self.tables.priority.shape[2]} events; the labels "
-                           f"of at most {MAX_LABEL_BITS} fit the compiled step's bitmask")
+            raise self.Error(f"a machine has {self.tables.priority.shape[2]} events; the "
+                             f"labels of at most {MAX_LABEL_BITS} fit the compiled step's "
+                             "bitmask")
         first = {}
         for b, t in enumerate(self.tasks):
             first.setdefault(t.task_id, b)
         emb = np.asarray(self._consts[5])
-        return CRMMachines.build(
-            tuple(first), [self._compile(self.tasks[b]) for b in first.values()],
-            [emb[b, :int(self.tables.n_states[b])] for b in first.values()],
-            self.use_rm_reward)
+        return (tuple(first), [self._compile(self.tasks[b]) for b in first.values()],
+                [emb[b, :int(self.tables.n_states[b])] for b in first.values()],
+                self.use_rm_reward)
 
     def _compile(self, task):
         tables = compile_larm(task.larm)

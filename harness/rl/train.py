@@ -156,7 +156,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     if cfg.crm:
         from .crm import CRMMachines
 
-        config.counterfactual(env.env.crm_machines() if vectorized else
+        config.counterfactual(CRMMachines.build(*env.env.machines()) if vectorized else
                               CRMMachines.of(env.larm_wrappers()))
     env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
