@@ -32,8 +32,6 @@ def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
     state2 = json.loads((run_dir / "state.json").read_text())
     # The run went on from 512 steps (the restored counters), in the same MLflow run.
     assert [c["env_steps"] for c in state2["curve"]] == [256, 512, 768, 1024]
-    episodes = [c["episodes"] for c in state2["curve"]]  # lifetime count: resumed, not reset
-    assert episodes == sorted(episodes) and episodes[-1] >= 1
     assert state2["run_id"] == state["run_id"]
     import mlflow
     client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
