@@ -289,6 +289,11 @@ def _cycle(graph: nx.DiGraph, states: list[str]) -> tuple[list[str], list[str], 
             sum((graph[a][b]["reward"] for a, b in pairs), Decimal(0)))
 
 
+def _path(states: list[str], events: list[str]) -> str:
+    """``u0 (e) -> u1 (f) -> u0``: a cycle as the diagnostics print it."""
+    return " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
+
+
 def _graph(larm: LARM) -> list[Diagnostic]:
     out = []
     if larm.initial_state is None:
@@ -328,8 +333,8 @@ def _graph(larm: LARM) -> list[Diagnostic]:
     best = _best_edges(graph)
     cycles = positive_cycles(larm, best)
     for states, events, total in cycles:
-        path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
-        out.append(diagnostic("positive-reward-cycle", f"cycle {path} sums to {total} > 0",
+        out.append(diagnostic("positive-reward-cycle",
+                              f"cycle {_path(states, events)} sums to {total} > 0",
                               best[states[0]][states[1]]["line"], cycle=states, events=events,
                               sum=total))
     if not cycles and finals:
@@ -342,20 +347,22 @@ def _graph(larm: LARM) -> list[Diagnostic]:
 CYCLE_LIMIT = 20_000
 
 
-def discounted_positive_cycles(larm: LARM, gamma: float, limit: int = CYCLE_LIMIT
+def discounted_positive_cycles(larm: LARM, gamma: float, limit: int = CYCLE_LIMIT,
+                               best: nx.DiGraph | None = None
                                ) -> tuple[list[tuple[list[str], list[str], Decimal, Decimal]],
                                           bool]:
     """Cycles whose rewards sum to zero or less but pay under the discount ``gamma``: an agent
     that goes round them one transition per env step from their best state earns
     ``sum_i gamma^i r_i > 0`` a lap (DoorKey's pick up the key +r, drop it -r: r (1 - gamma)).
     Waiting before the paying-back transitions only earns more. Returns
-    ([(states, events, sum, discounted lap value)], whether the search stopped at ``limit``)."""
+    ([(states, events, sum, discounted lap value)], whether the search stopped at ``limit``).
+    ``best`` is ``_best_edges(transition_graph(larm))`` when the caller has it already."""
     import itertools
 
     if not 0 < gamma < 1:
         raise ValueError(f"gamma = {gamma}: a discount is in (0, 1)")
     g = Decimal(str(gamma))
-    best = _best_edges(transition_graph(larm))
+    best = best if best is not None else _best_edges(transition_graph(larm))
     order = {s: i for i, s in enumerate(larm.referenced_states)}
     found = []
     cycles = itertools.islice(nx.simple_cycles(best), limit + 1)
@@ -379,13 +386,12 @@ def discounted_positive_cycles(larm: LARM, gamma: float, limit: int = CYCLE_LIMI
 def discounted_cycle_diagnostics(larm: LARM, gamma: float) -> list[Diagnostic]:
     if larm.initial_state is None:
         return []
-    cycles, stopped = discounted_positive_cycles(larm, gamma)
     best = _best_edges(transition_graph(larm))
+    cycles, stopped = discounted_positive_cycles(larm, gamma, best=best)
     out = []
     for states, events, total, lap in cycles:
-        path = " -> ".join(f"{a} ({e})" for a, e in zip(states, events)) + f" -> {states[-1]}"
         out.append(diagnostic(
-            "discounted-positive-cycle", f"cycle {path} sums to {total} but pays "
+            "discounted-positive-cycle", f"cycle {_path(states, events)} sums to {total} but pays "
             f"{float(lap):.4g} a lap at gamma {gamma} (more if it waits before paying back): "
             "the agent can farm it",
             best[states[0]][states[1]]["line"], cycle=states, events=events, sum=total,
