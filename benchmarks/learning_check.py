@@ -5,9 +5,10 @@
     python benchmarks/learning_check.py --taskset xland-10 --task '' --algo ppo --steps 3000000 \
         --variants full no-rm-reward no-embedding baseline --eval-episodes 16
 
-Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs, the whole
-train split when ``--task`` is empty); the plot shows the success rate and the env return of
-the episodes that ended in each training iteration against env steps, mean and std over seeds.
+Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs or --larms, the
+whole train split when ``--task`` is empty); the plot shows the success rate and the env return of
+the episodes that ended in each training iteration against env steps, mean and std over seeds
+(and the RM return: with ``--larms reference paper`` it shows a machine being farmed).
 "Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
 With ``--eval-episodes N`` (default 16) every trained policy is also evaluated as
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
@@ -110,6 +111,9 @@ def main() -> None:
                    help="the preset as printed (no shortened warm-up and exploration)")
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
                    help="z_u fusions to compare (each variant runs with each)")
+    p.add_argument("--larms", nargs="+", default=["reference"],
+                   help="LARM sources to compare: reference, paper (the paper's printed "
+                   "machines, as printed), or artifact folders")
     p.add_argument("--out", default="runs/learning-check")
     p.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
     p.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
@@ -127,7 +131,7 @@ def main() -> None:
 
     from harness.rl.train import TrainConfig, train
 
-    metrics = ("success", "return_env")
+    metrics = ("success", "return_env", "return_rm")
     curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
     finals: dict[str, dict[str, list]] = {m: {} for m in metrics}
     seconds: dict[str, list] = {}
@@ -138,15 +142,17 @@ def main() -> None:
     overrides.update(item.split("=", 1) for item in args.hp)
     name = args.task or args.taskset
     start = time.perf_counter()
-    runs = [(v, f) for v in args.variants for f in args.fusions]
+    runs = [(v, f, src) for v in args.variants for f in args.fusions for src in args.larms]
     reached: dict[str, list] = {}  # variant -> per run, env steps to success >= 0.9 (or None)
-    for arm, fusion in runs:
-        variant = arm if len(args.fusions) == 1 else f"{arm}/{fusion}"
+    for arm, fusion, larms in runs:
+        variant = arm + (f"/{fusion}" if len(args.fusions) > 1 else "") + (
+            f"@{os.path.basename(os.path.normpath(larms))}" if len(args.larms) > 1 else "")
         base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
         crm, shaping = "crm" in extras, "potential" if "potential" in extras else "none"
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
-                              algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
+                              larms=larms, algo=args.algo, variant=base_variant,
+                              steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
                               fusion=fusion, overrides=overrides, crm=crm, shaping=shaping)
             result = reused(cfg) if args.reuse else None
@@ -169,11 +175,12 @@ def main() -> None:
             took = result["seconds"]
             seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
             print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
-                  f"env return {finals['return_env'][variant][-1]:.2f}, success >= "
+                  f"env return {finals['return_env'][variant][-1]:.2f}, RM return "
+                  f"{finals['return_rm'][variant][-1]:.2f}, success >= "
                   f"{SUCCESS_BAR} at {reached[variant][-1]} steps "
                   f"({'reused' if took is None else f'{took:.0f} s'})", flush=True)
     grid = np.linspace(0, args.steps, 60)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4))
     for ax, metric in zip(axes, metrics):
         for variant, runs in curves[metric].items():
             ys = np.array([np.interp(grid, xs, smooth(ys)) for xs, ys in runs])
@@ -185,7 +192,8 @@ def main() -> None:
         ax.legend()
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].axhline(SUCCESS_BAR, ls=":", c="gray", lw=1)
-    fig.suptitle(f"{name}: {args.algo}, reference LARMs, mean ± std over seeds "
+    fig.suptitle(f"{name}: {args.algo}, {' / '.join(map(os.path.basename, args.larms))} LARMs, "
+                 f"mean ± std over seeds "
                  f"{', '.join(map(str, args.seeds))}")
     os.makedirs(args.out, exist_ok=True)
     suffix = "-fusions" if len(args.fusions) > 1 else ""

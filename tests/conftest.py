@@ -2,8 +2,7 @@ from pathlib import Path
 
 import pytest
 
-FIXTURES = Path(__file__).parent / "fixtures"
-PAPER = FIXTURES / "paper"
+PAPER = Path(__file__).parents[1] / "tasksets" / "paper"  # the paper's printed machines
 PAPER_MACHINES = sorted(p.stem for p in PAPER.glob("*.rm"))
 
 

@@ -114,10 +114,8 @@ def test_help_reads_like_the_readme():
 
 
 def test_check_probes_metaworld_labels():
-    from conftest import FIXTURES
-
     proc = run("larm", "check", str(PAPER / "metaworld.rm"), "--labels",
-               str(FIXTURES / "metaworld_labels.py"), "--env", "Meta-World/pick-place-v3",
+               str(PAPER / "metaworld_labels.py"), "--env", "Meta-World/pick-place-v3",
                "--samples", "4", "--json")
     diags = json.loads(proc.stdout)["files"][0]["diagnostics"]
     errors = [d["code"] for d in diags if d["severity"] == "error"]

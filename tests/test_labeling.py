@@ -239,13 +239,11 @@ def test_samples_include_states_where_predicates_hold():
 
 
 def test_metaworld_functions_take_obs_and_info_from_real_steps():
-    from conftest import FIXTURES
-
     samples = label_samples("Meta-World/pick-place-v3", n=6)
     obs, info = samples[0]
     assert obs.shape == (39,) and {"success", "near_object", "obj_to_target"} <= set(info)
     larm = load_larm(str(PAPER / "metaworld.rm"))
-    lab = load_labeling((FIXTURES / "metaworld_labels.py").read_text(), larm.events, METAWORLD,
+    lab = load_labeling((PAPER / "metaworld_labels.py").read_text(), larm.events, METAWORLD,
                         samples)
     assert set(lab.names) == set(larm.events)
     assert not [d for d in lab.diagnostics if d.severity == "error"]

@@ -20,8 +20,8 @@ def evaluate_cmd(
                                   "train`) or a training run folder."),
     taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
     split: str = typer.Option("held-out", "--split", help="train | held-out (zero-shot) | all"),
-    larms: Optional[str] = typer.Option(None, "--larms", help="'reference' or an FM's "
-                                        "artifact folder (default: the policy's)."),
+    larms: Optional[str] = typer.Option(None, "--larms", help="'reference', 'paper' "
+                                        "or an FM's artifact folder (default: the policy's)."),
     seeds_: str = typer.Option("0,1,2", "--seeds", help="Evaluation seeds, comma-separated."),
     episodes: int = typer.Option(10, "--episodes", min=1, help="Episodes per task and seed."),
     task: List[str] = typer.Option([], "--task", help="Only these tasks."),

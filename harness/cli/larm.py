@@ -1,4 +1,5 @@
-"""``harness larm check | show``: verify, summarise and draw LARM files."""
+"""``harness larm check | show | paper``: verify, summarise and draw LARM files, and the
+paper's printed machines with their findings."""
 
 from __future__ import annotations
 
@@ -137,3 +138,32 @@ def larm_show(
             out.print(f"wrote {escape(str(png))}", highlight=False)
     except (RenderError, OSError) as e:
         raise UsageError(f"cannot draw: {e}") from None
+
+
+@larm_app.command("paper")
+def larm_paper(
+    gamma: float | None = typer.Option(None, "--gamma", help="Also report cycles that pay "
+                                       "under this training discount."),
+) -> None:
+    """The paper's six printed machines (the ``--larms paper`` source): the tasks each is
+    for, whether it can be trained on as printed, and the verifier's findings on it."""
+    from harness.larm.verifier import discounted_cycle_diagnostics
+    from tasksets.paper_machines import paper_machines
+
+    if gamma is not None and not 0 < gamma < 1:
+        raise UsageError(f"--gamma {gamma}: a discount is in (0, 1)")
+    for m in paper_machines().values():
+        if m.runnable:
+            head = ("[bold yellow]trained as printed[/]" if m.errors
+                    else "[bold green]sound[/]")
+        else:
+            head = "[bold red]refused[/]" + ("" if m.labeling_source else
+                                             " (the paper prints no labeling functions)")
+        out.print(f"{head} {m.title} ({m.name}.rm) for {', '.join(m.tasks)}", highlight=False)
+        extra = discounted_cycle_diagnostics(m.larm, gamma) if gamma is not None else []
+        for d in [*m.findings, *extra]:
+            if d.severity == "info":
+                continue
+            where = f"line {d.line}: " if d.line else ""
+            out.print(f"  {where}[{STYLE[d.severity]}]{d.severity}[/] {escape(d.message)} "
+                      f"[dim]\\[{d.code}][/]", highlight=False)

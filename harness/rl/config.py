@@ -23,7 +23,7 @@ class TrainError(HarnessError, ValueError):
 @dataclass
 class TrainConfig:
     taskset: str
-    larms: str = "reference"  # or an artifact folder OUT/<fm> from `harness generate`
+    larms: str = "reference"  # "paper", or an artifact folder OUT/<fm> from `harness generate`
     algo: str = "dqn"
     variant: str = "full"
     steps: int = 100_000

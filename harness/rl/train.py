@@ -46,8 +46,11 @@ class TaskLARM(NamedTuple):
 def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "train"
                ) -> list[TaskLARM]:
     """A :class:`TaskLARM` for each task of ``split``; generated artifacts must be verified,
-    and a missing or broken one is an error naming the task."""
+    and a missing or broken one is an error naming the task. ``larms``: ``reference``,
+    ``paper`` (the paper's printed machines, run as printed: :mod:`tasksets.paper_machines`)
+    or a folder of generated artifacts."""
     from harness.generation.artifacts import ArtifactError, read_artifact
+    from tasksets.paper_machines import PaperMachineError, machine_for
 
     pool = taskset.split(split)
     unknown = set(only) - {t.id for t in pool}
@@ -59,6 +62,13 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
         if larms == "reference":
             ref = task.reference()
             out.append(TaskLARM(task, ref.larm, ref.labeling_source))
+            continue
+        if larms == "paper":
+            try:
+                machine = machine_for(task.id)
+            except PaperMachineError as e:
+                raise TrainError(str(e)) from None
+            out.append(TaskLARM(task, machine.larm, machine.labeling_source))
             continue
         folder = os.path.normpath(larms)
         try:
@@ -74,13 +84,21 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
     return out
 
 
-def discount_warnings(triples: Sequence[TaskLARM], gamma: float) -> list[str]:
-    """The verifier's discounted-positive-cycle findings for each task's LARM at the
-    training discount: cycles that sum to zero but still pay under it."""
+def larm_warnings(triples: Sequence[TaskLARM], gamma: float, larms: str) -> list[str]:
+    """What training should say about its LARMs: the verifier's discounted-positive-cycle
+    findings at the training discount (cycles that sum to zero but still pay under it), and
+    with ``--larms paper`` every finding on the printed machines, errors included (they are
+    trained on as printed)."""
     from harness.larm.verifier import discounted_cycle_diagnostics
+    from tasksets.paper_machines import findings_text, machine_for
 
-    return [f"task {task.id}: {d.message}" for task, larm, _ in triples
-            for d in discounted_cycle_diagnostics(larm, gamma)]
+    out = []
+    if larms == "paper":
+        machines = {machine_for(task.id).name: machine_for(task.id) for task, _, _ in triples}
+        for machine in machines.values():
+            out += findings_text(machine)
+    return out + [f"task {task.id}: {d.message}" for task, larm, _ in triples
+                  for d in discounted_cycle_diagnostics(larm, gamma)]
 
 
 def default_env_runners(algo: str) -> int:
@@ -90,9 +108,10 @@ def default_env_runners(algo: str) -> int:
     return 1 if algo in ("dqn", "rainbow") and (os.cpu_count() or 1) >= 2 else 0
 
 
-def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
+def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=None):
     """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name);
-    ``config_hook(config) -> config`` may change the RLlib config last, before the build."""
+    ``config_hook(config) -> config`` may change the RLlib config last, before the build;
+    ``triples``: the :func:`task_larms` of ``cfg`` when the caller has them already."""
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
 
@@ -103,7 +122,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None):
     from .envs import MultiTaskEnv, TableEmbedder, product_env, vector_train_env
 
     taskset = load_taskset(cfg.taskset)
-    triples = task_larms(taskset, cfg.larms, cfg.tasks)
+    triples = triples or task_larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
                              embedder or SentenceTransformerEmbedder())
     variant = cfg.variant
@@ -200,12 +219,15 @@ def train(cfg: TrainConfig, progress: bool = True,
     """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), seconds}.
     Third-party chatter goes to ``<run_dir>/third-party.log`` (:mod:`harness.quiet`)."""
     from harness.quiet import quiet
+    from tasksets.registry import load_taskset
 
+    # the LARMs first: a task without one is an error before anything is written
+    triples = task_larms(load_taskset(cfg.taskset), cfg.larms, cfg.tasks)
     with quiet(os.path.abspath(cfg.run_dir)):
-        return _train(cfg, progress, on_iteration)
+        return _train(cfg, progress, on_iteration, triples)
 
 
-def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
+def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str, Any]:
     import mlflow
     import ray
 
@@ -228,16 +250,19 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration) -> dict[str, Any]:
     if not ray.is_initialized():
         ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False,
                  ignore_reinit_error=True, logging_level="ERROR")
-    algo, taskset = build_algorithm(cfg)
+    algo, taskset = build_algorithm(cfg, triples=triples)
     hp = preset(taskset.tasks[0].kind.preset(cfg.algo), cfg.overrides)
-    found = discount_warnings(task_larms(taskset, cfg.larms, cfg.tasks), hp["gamma"])
+    found = larm_warnings(triples, hp["gamma"], cfg.larms)
     if found and progress:
         from rich.console import Console
         from rich.markup import escape
 
-        Console(stderr=True).print(f"[yellow]LARM warning[/] ({len(found)}): " + escape(
-            found[0]) + (f" (and {len(found) - 1} more: larm-warnings.txt in the MLflow run)"
-                         if len(found) > 1 else ""), highlight=False)
+        console, shown = Console(stderr=True), 6
+        for line in found[:shown]:
+            console.print(f"[yellow]LARM warning[/]: {escape(line)}", highlight=False)
+        if len(found) > shown:
+            console.print(f"[yellow]LARM warning[/]: and {len(found) - shown} more "
+                          "(larm-warnings.txt in the MLflow run)", highlight=False)
     if state.get("checkpoint"):
         algo.restore_from_path(state["checkpoint"])
     mlflow.set_tracking_uri(cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/"
