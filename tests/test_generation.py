@@ -228,6 +228,40 @@ def test_artifacts_are_read_as_untrusted(tmp_path):
         task_dir(out, "../escape", TASK.id)
 
 
+def test_a_full_disk_is_a_clear_error_that_leaves_nothing_a_rerun_would_trust(tmp_path):
+    """A real write fault: `harness generate` in a child whose files may not grow past 768 bytes
+    (RLIMIT_FSIZE; the kernel refuses the write with EFBIG, as a full disk refuses it with
+    ENOSPC). Its machine fits, its manifest (written last) does not: the task's folder must not appear,
+    no temporary folder may stay, and the earlier finished artifact must stay as it was."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    out = str(tmp_path)
+    write_result(out, "reference", reference_result(TASK), {})  # an earlier, finished one
+    before = read_artifact(out, "reference", TASK.id)
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG from write(), not a kill
+        resource.setrlimit(resource.RLIMIT_FSIZE, (768, 768))
+
+    script = ("import sys; from harness.cli import app; sys.argv = ['harness', 'generate', "
+              f"'--taskset', 'minigrid-doorkey', '--fm', 'reference', '--out', {out!r}]; app()")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300, preexec_fn=limit)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert "cannot write task" in proc.stderr and "EFBIG" in proc.stderr, proc.stderr[-2000:]
+    assert "a re-run generates the task again" in proc.stderr
+    fm_dir = os.path.dirname(task_dir(out, "reference", TASK.id))
+    assert not [n for n in os.listdir(fm_dir) if ".tmp-" in n]  # nothing half-written
+    assert sorted(os.listdir(fm_dir)) == [TASK.id]  # no folder for the task that failed
+    assert read_artifact(out, "reference", TASK.id) == before  # the finished one, untouched
+    # and a re-run without the limit writes every task
+    [summary] = generate(DOORKEY, ["reference"], out, progress=False)
+    assert set(summary.written) == {t.id for t in DOORKEY.tasks} - {TASK.id}
+
+
 def test_reference_fm_via_the_cli_writes_every_task_of_xland_and_minigrid(tmp_path):
     runner = CliRunner()
     for name in ("xland-3", "minigrid-doorkey"):

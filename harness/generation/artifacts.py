@@ -21,6 +21,7 @@ and a re-run skips exactly the finished tasks. Artifacts are read back as untrus
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -44,6 +45,11 @@ _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 class ArtifactError(HarnessError, ValueError):
     """An artifact folder that cannot be read; the message names the file."""
+
+
+class ArtifactWriteError(HarnessError, OSError):
+    """Artifacts that could not be written (a full disk, a file-size limit, no permission):
+    nothing half-written is left where a re-run would trust it."""
 
 
 def _name(part: str, what: str) -> str:
@@ -111,6 +117,14 @@ def write_result(out: str, fm: str, result: GenerationResult, manifest: dict[str
             else:
                 shutil.rmtree(final)
         os.replace(tmp, final)
+    except OSError as e:
+        shutil.rmtree(tmp, ignore_errors=True)
+        kept = " (the earlier finished one is kept)" if os.path.isfile(
+            os.path.join(final, MANIFEST)) else ""
+        raise ArtifactWriteError(
+            f"{final}: cannot write task {result.task_id}'s artifacts: "
+            f"{e.strerror or e} ({errno.errorcode.get(e.errno, 'OSError')}); nothing of this "
+            f"write was kept{kept}, and a re-run generates the task again") from e
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
