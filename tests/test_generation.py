@@ -232,7 +232,8 @@ def test_a_full_disk_is_a_clear_error_that_leaves_nothing_a_rerun_would_trust(tm
     """A real write fault: `harness generate` in a child whose files may not grow past 768 bytes
     (RLIMIT_FSIZE; the kernel refuses the write with EFBIG, as a full disk refuses it with
     ENOSPC). Its machine fits, its manifest (written last) does not: the task's folder must
-    not appear, no temporary folder may stay, and the earlier finished artifact must stay as it was."""
+    not appear, no temporary folder may stay, and the earlier finished artifact must stay
+    as it was."""
     import resource
     import signal
     import subprocess
