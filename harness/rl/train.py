@@ -235,6 +235,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     from harness.provenance import provenance
 
     from .policy import PolicySpec, export_policy
+    from .tracking import DRAIN_WAIT_S, MetricLog, tolerate_outages
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     run_dir = os.path.abspath(cfg.run_dir)
@@ -265,13 +266,16 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                           "(larm-warnings.txt in the MLflow run)", highlight=False)
     if state.get("checkpoint"):
         algo.restore_from_path(state["checkpoint"])
-    mlflow.set_tracking_uri(cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/"
-                            "mlflow.db")
+    uri = cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/mlflow.db"
+    if uri.startswith(("http://", "https://")):
+        tolerate_outages()
+    mlflow.set_tracking_uri(uri)
     mlflow.set_experiment(f"train/{taskset.name}")
     curve: list[dict] = list(state.get("curve", []))
     earlier_s = float(state.get("seconds", 0.0))  # training time before a resume
     start = time.perf_counter()
     run = mlflow.start_run(run_id=state.get("run_id"))
+    log = MetricLog(mlflow.MlflowClient(), run.info.run_id)
     try:
         if not state:
             mlflow.log_params({k: v for k, v in asdict(cfg).items()
@@ -296,8 +300,9 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                 steps = metrics["env_steps"]
                 metrics["env_steps_per_s"] = rate
                 curve.append(metrics)
-                mlflow.log_metrics(metrics, step=int(steps))
-                bar.update(steps, note=f"{rate:,.0f}/s")
+                sent = log.log(metrics, step=int(steps))
+                bar.update(steps, note=f"{rate:,.0f}/s" + (
+                    "" if sent else f", MLflow unreachable: {len(log.pending):,} queued"))
                 if on_iteration:
                     on_iteration(metrics)
                 if iteration % cfg.checkpoint_every == 0 or steps >= cfg.steps:
@@ -315,11 +320,27 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
             seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping),
             os.path.join(run_dir, "policy"))
+        if log.pending and progress:
+            from rich.console import Console
+
+            Console(stderr=True).print(f"[yellow]MLflow[/] {uri} unreachable, "
+                                       f"{len(log.pending):,} metrics queued: waiting up to "
+                                       f"{DRAIN_WAIT_S:.0f} s", highlight=False)
+        if not log.drain():
+            raise TrainError(
+                f"the MLflow tracking server at {uri} did not come back within "
+                f"{DRAIN_WAIT_S:.0f} s ({log.last_error}); {len(log.pending):,} metrics did not "
+                f"reach run {run.info.run_id}. Nothing else is lost: every iteration's metrics "
+                f"are in {state_path}, the policy in {policy_dir}")
         mlflow.log_artifact(state_path)
         mlflow.log_artifacts(policy_dir, "policy")
     finally:
-        mlflow.end_run()
         algo.stop()
+        try:
+            mlflow.end_run()
+        except Exception:  # noqa: BLE001 - the server is gone; the error above says so
+            if not log.pending:
+                raise
     return {"run_dir": run_dir, "checkpoint": checkpoint, "run_id": run.info.run_id,
             "curve": curve, "seconds": time.perf_counter() - start, "policy": policy_dir}
 
