@@ -286,9 +286,11 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
 def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
-        console=None, crm: bool | None = None) -> RunResult:
+        console=None, crm: bool | None = None, address: str | None = None) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
-    Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`)."""
+    Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
+    ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
+    and learner, evaluation tasks); default a local Ray."""
     from rich.console import Console
 
     from harness.quiet import quiet
@@ -305,7 +307,15 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"--variant {', '.join(bad)}: use {', '.join(VARIANTS)}")
     out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
     os.makedirs(out, exist_ok=True)
+    if address is not None and not isinstance(address, str):  # from a --config file
+        raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
     with quiet(out):
+        if address:
+            import ray
+
+            # every stage uses the Ray it finds initialised: this one
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                     ignore_reinit_error=True, logging_level="ERROR")
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
                     console or Console(), BUDGETS[budget].crm if crm is None else crm)
 

@@ -30,10 +30,12 @@ def run_cmd(
     crm: Optional[bool] = typer.Option(None, "--crm/--no-crm", help="Counterfactual experience "
                                        "where it applies (dqn / rainbow, variants with z_u); "
                                        "default: the budget's."),
+    address: Optional[str] = typer.Option(None, "--address", help="A Ray cluster to run every "
+                                          "stage on (default: a local Ray)."),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
-                                          "steps, algo, tracking_uri, models, crm); the "
-                                          "command line's own options win."),
+                                          "steps, algo, tracking_uri, models, crm, address); "
+                                          "the command line's own options win."),
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
     from harness.pipeline import PipelineError, run
@@ -41,14 +43,14 @@ def run_cmd(
     opts = with_config(ctx, config, {
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
         "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models,
-        "crm": crm},
+        "crm": crm, "address": address},
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
     result = run(str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
                  str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
                  tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
-                 tuple(opts["models"]), console=out, crm=opts["crm"])
+                 tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"])
     print_summary(result)
 
 
