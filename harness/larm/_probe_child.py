@@ -73,28 +73,32 @@ def main() -> None:
     def alarm(signum, frame):
         raise _CallTimeout()
 
-    signal.signal(signal.SIGALRM, alarm)
+    # CPU time, not wall clock: a function must not fail because the machine is busy (a
+    # JAX function's first eager call compiles; under load that took over a second of wall
+    # clock and failed reference functions). A hang inside one C call is the parent's to cut.
+    signal.signal(signal.SIGPROF, alarm)
     for name in names:
         _emit(start=name)
         fn, values, failure = namespace.get(name), set(), None
         answers: list[bool] = []
         for i, snapshot in enumerate(snapshots):
             args = pickle.loads(snapshot)  # a fresh copy: no call sees another's mutation
-            signal.setitimer(signal.ITIMER_REAL, limits.call_seconds)
+            signal.setitimer(signal.ITIMER_PROF, limits.call_seconds)
             try:
                 value = fn(*args)
-                signal.setitimer(signal.ITIMER_REAL, 0)
+                signal.setitimer(signal.ITIMER_PROF, 0)
             except _CallTimeout:
-                failure = dict(kind="timeout", detail=f"no answer within {limits.call_seconds}s")
+                failure = dict(kind="timeout",
+                               detail=f"no answer within {limits.call_seconds}s of CPU")
             except MemoryError:
-                signal.setitimer(signal.ITIMER_REAL, 0)
+                signal.setitimer(signal.ITIMER_PROF, 0)
                 failure = dict(kind="memory", detail=f"exceeded {limits.memory_mb} MB")
             except RecursionError as e:
-                signal.setitimer(signal.ITIMER_REAL, 0)
+                signal.setitimer(signal.ITIMER_PROF, 0)
                 failure = dict(kind="exception", detail=f"RecursionError: {e}",
                                line=_model_line(e.__traceback__))
             except BaseException as e:  # noqa: BLE001 - everything model code can raise
-                signal.setitimer(signal.ITIMER_REAL, 0)
+                signal.setitimer(signal.ITIMER_PROF, 0)
                 failure = dict(kind="exception", detail=f"{type(e).__name__}: {str(e)[:300]}",
                                line=_model_line(e.__traceback__))
             else:

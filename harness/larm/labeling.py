@@ -377,7 +377,7 @@ class LabelingFunctions:
 
 @dataclass(frozen=True)
 class ProbeLimits:
-    call_seconds: float = 1.0  # wall clock per call
+    call_seconds: float = 1.0  # CPU time per call (a busy machine does not shorten it)
     total_seconds: float = 60.0  # wall clock per child process
     cpu_seconds: int = 30  # CPU per child process
     memory_mb: int = 256  # address space a child may add after loading its inputs
