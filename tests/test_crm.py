@@ -300,6 +300,7 @@ def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
         algo.stop()
 
 
+@pytest.mark.slow  # 2-3 min; CI keeps the DoorKey CRM training and the XLand label check
 def test_a_short_crm_training_on_the_compiled_xland_env(local_ray, tmp_path):
     """Rainbow on xland-3's vector env in one process: labels and task ids reach the replay
     through RLlib's episodes, and updates run on counterfactual pairs."""

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from harness.larm.diagnostics import CODES
 
 ROOT = Path(__file__).parent.parent
@@ -77,6 +79,7 @@ def test_train_throughput_benchmark_prints_ratios_last():
     assert result["params"]["cleanrl"] == result["params"]["dqn_one_process"]
 
 
+@pytest.mark.slow  # compiles the anchor's whole training step (about a minute)
 def test_ppo_anchor_trains_on_the_harness_xland_step_and_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_anchor.py"), "--taskset",
                            "xland-3", "--num-envs", "6", "--rollout-steps", "16",
@@ -87,6 +90,7 @@ def test_ppo_anchor_trains_on_the_harness_xland_step_and_prints_json_last():
     assert result["steps_per_s"] > 0 and 0 <= result["success"] <= 1
 
 
+@pytest.mark.slow  # two PPO steps on XLand, each compiled and profiled (about 1.5 min)
 def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_profile.py"),
                            "--iterations", "1", "--warmup", "1", "--num-envs", "20",
