@@ -43,12 +43,14 @@ def make_network(n_actions: int):
     import flax.linen as nn
     import jax.numpy as jnp
 
+    from harness.rl.encoders import N_COLOURS, N_TILES
+
     class ActorCritic(nn.Module):
         @nn.compact
         def __call__(self, obs, larm):
             obs = obs.astype(jnp.int32)
-            tiles = nn.Embed(13, 8)(jnp.clip(obs[..., 0], 0, 12))
-            colours = nn.Embed(12, 8)(jnp.clip(obs[..., 1], 0, 11))
+            tiles = nn.Embed(N_TILES, 8)(jnp.clip(obs[..., 0], 0, N_TILES - 1))
+            colours = nn.Embed(N_COLOURS, 8)(jnp.clip(obs[..., 1], 0, N_COLOURS - 1))
             x = jnp.concatenate([tiles, colours], -1)
             x = nn.relu(nn.Conv(32, (2, 2), padding="VALID")(x))
             x = nn.relu(nn.Conv(64, (2, 2), padding="VALID")(x))
@@ -151,7 +153,7 @@ def make_train(env, rollout_steps: int, minibatches: int, epochs: int, lr: float
         key, k_net, k_env = jax.random.split(key, 3)
         carry = env._reset_fn(consts, k_env)
         timestep, u, _ = carry
-        obs = timestep.observation
+        obs = env._observe(timestep)
         larm = consts[5][jnp.arange(n), u]
         params = net.init(k_net, obs, larm)
         return (params, tx.init(params), carry, obs, larm, jnp.zeros(n, bool), key)

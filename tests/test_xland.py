@@ -302,7 +302,7 @@ def test_every_task_of_every_xland_set_steps_in_one_vector_env_and_random_play_s
              _set_tasks("xland-10", "xland-zeroshot", "xland-1000")]
     venv = XLandVectorEnv(tasks)
     obs, _ = venv.reset(seed=0)
-    assert obs["obs"].shape == (len(tasks), 5, 5, 2)
+    assert obs["obs"].shape == (len(tasks), 6, 5, 2)  # the 5x5 view and the heading row
     rng = np.random.default_rng(1)
     for _ in range(15):
         obs, reward, term, trunc, infos = venv.step(rng.integers(0, 6, len(tasks)))
@@ -361,5 +361,32 @@ def test_single_env_is_a_gymnasium_env():
     env = XLandEnv(load_taskset("xland-1").tasks[0].ruleset)
     check_env(env, skip_render_check=True)
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (5, 5, 2) and env.state.grid.shape == (9, 9, 2)
+    assert obs.shape == (6, 5, 2) and env.state.grid.shape == (9, 9, 2)
     assert isinstance(env.state.grid, jax.Array)
+
+
+def test_the_observation_shows_the_heading_and_the_pocket_the_view_hides():
+    """Row 5 of the observation: (HEADING_TILE + direction, 0), then the pocket's (tile,
+    colour); the 5x5 view above it is xminigrid's own."""
+    from harness.envs.xland import HEADING_TILE
+    from harness.envs.xland_solver import solve
+
+    ruleset = load_taskset("xland-1").tasks[0].ruleset
+    scout = XLandEnv(ruleset)
+    scout.reset(seed=0)
+    for action in (1, 1, 1, 1):
+        scout.step(action)
+    actions = [1, 1, 1, 1] + solve(scout)  # replayed below on the same episode
+    env = XLandEnv(ruleset)
+    env.reset(seed=0)
+    headings, pockets = set(), set()
+    for action in actions:
+        obs, *_ = env.step(action)
+        np.testing.assert_array_equal(obs[:5], np.asarray(env.timestep.observation))
+        assert obs[5, 0, 0] == HEADING_TILE + int(env.state.agent.direction)
+        assert obs[5, 0, 1] == 0 and not obs[5, 2:].any()
+        np.testing.assert_array_equal(obs[5, 1], np.asarray(env.state.agent.pocket))
+        headings.add(int(obs[5, 0, 0]))
+        pockets.add(tuple(obs[5, 1].tolist()))
+    assert len(headings) == 4  # four right turns: every heading shown
+    assert len(pockets) > 1  # the solver picks something up: the pocket shows it

@@ -42,6 +42,30 @@ while the agent carries the blue key.
 """
 
 
+#: The observation is xminigrid's egocentric view plus one row below it for what the view
+#: hides and a policy needs: the heading (XLand's goals and rules use absolute directions,
+#: which an egocentric view cannot tell apart) and the pocket (xminigrid leaves the carried
+#: object out of the view, where MiniGrid draws it at the agent's cell). In that row cell 0
+#: is (HEADING_TILE + direction, 0) and cell 1 the pocket's (tile, colour); the rest is empty.
+#: xland-minigrid's own baselines feed the direction to their network for the same reason
+#: (its DirectionObservationWrapper).
+HEADING_TILE = 13  # after xminigrid's 13 tiles: 13 up, 14 right, 15 down, 16 left
+
+
+def observe(timestep) -> jax.Array:
+    """The observation of ``timestep`` (batched or not): the view and the heading/pocket row."""
+    view, agent = timestep.observation, timestep.state.agent
+    row = jnp.zeros(view.shape[:-3] + (1,) + view.shape[-2:], view.dtype)
+    row = row.at[..., 0, 0, 0].set((HEADING_TILE + agent.direction).astype(view.dtype))
+    row = row.at[..., 0, 1, :].set(agent.pocket.astype(view.dtype))
+    return jnp.concatenate([view, row], axis=-3)
+
+
+def observation_space(env, params) -> gym.spaces.Box:
+    h, w, c = env.observation_shape(params)
+    return gym.spaces.Box(0, 255, (h + 1, w, c), np.uint8)
+
+
 class XLandTaskError(VectorTaskError):
     """A task the XLand env cannot run; the message names the task."""
 
@@ -89,7 +113,8 @@ def _ruleset_arrays(ruleset: Ruleset, n_rules: int | None = None, n_tiles: int |
 class XLandVectorEnv(LARMVectorEnv):
     """``len(tasks)`` XLand sub-envs, sub-env ``b`` running ``tasks[b]``
     (:class:`~harness.envs.jax_larm.LARMVectorEnv`, whose observation here is
-    ``obs=uint8 [B, 5, 5, 2]``, the symbolic view).
+    ``obs=uint8 [B, 6, 5, 2]``: the symbolic 5x5 view and the heading/pocket row,
+    :func:`observe`).
 
     Example:
         >>> from harness.envs.xland_rules import Goal, Ruleset, Tile
@@ -101,7 +126,7 @@ class XLandVectorEnv(LARMVectorEnv):
         >>> env = XLandVectorEnv([task, task])
         >>> obs, infos = env.reset(seed=0)
         >>> obs["obs"].shape, obs["larm"].shape, infos["larm_state"].tolist()
-        ((2, 5, 5, 2), (2, 2), [0, 0])
+        ((2, 6, 5, 2), (2, 2), [0, 0])
 
     Warning:
         Sub-envs share the env id (grid size) and the compiled step; rules, goals, object
@@ -127,8 +152,7 @@ class XLandVectorEnv(LARMVectorEnv):
             rules=jnp.asarray(np.stack([e["rules"] for e in encoded])),
             init_tiles=jnp.asarray(np.stack([e["init_tiles"] for e in encoded]))))
         self._setup(tasks, variant, reset_slots, with_larm,
-                    gym.spaces.Box(0, 255, tuple(self.env.observation_shape(params)), np.uint8),
-                    self.env.num_actions(params))
+                    observation_space(self.env, params), self.env.num_actions(params))
 
     # -- the env's part (an env state is an xminigrid TimeStep)
     def _label_shape(self):
@@ -145,12 +169,12 @@ class XLandVectorEnv(LARMVectorEnv):
         return jax.vmap(self.env.step)(self.params, timestep, actions)
 
     def _observe(self, timestep):
-        return timestep.observation
+        return observe(timestep)
 
     def _outcome(self, timestep):
         last = timestep.step_type == 2
         terminated = last & (timestep.discount == 0)
-        return {"obs": timestep.observation, "reward_env": timestep.reward,
+        return {"obs": observe(timestep), "reward_env": timestep.reward,
                 "terminated": terminated, "truncated": last & ~terminated,
                 "success": terminated & (timestep.reward > 0)}
 
@@ -176,8 +200,7 @@ class XLandEnv(gym.Env):
     def __init__(self, ruleset: Ruleset, env_id: str = DEFAULT_ENV):
         self.ruleset = ruleset
         self.env, self.params = _make(env_id, ruleset)
-        self.observation_space = gym.spaces.Box(
-            0, 255, tuple(self.env.observation_shape(self.params)), np.uint8)
+        self.observation_space = observation_space(self.env, self.params)
         self.action_space = gym.spaces.Discrete(self.env.num_actions(self.params))
         self._reset, self._step = _jitted(env_id)
         self.timestep = None
@@ -189,7 +212,7 @@ class XLandEnv(gym.Env):
     def reset_from(self, timestep):
         """Continue from an existing xminigrid TimeStep (e.g. one sub-env of a vector env)."""
         self.timestep = timestep
-        return np.asarray(timestep.observation), {}
+        return np.asarray(observe(timestep)), {}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """``options={"timestep": ts}`` continues from ``ts`` instead of a fresh episode."""
@@ -206,7 +229,7 @@ class XLandEnv(gym.Env):
         ts = self.timestep
         last = bool(ts.step_type == 2)
         terminated = last and float(ts.discount) == 0.0
-        return (np.asarray(ts.observation), float(ts.reward), terminated,
+        return (np.asarray(observe(ts)), float(ts.reward), terminated,
                 last and not terminated, {})
 
 

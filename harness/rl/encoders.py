@@ -5,7 +5,8 @@ their heads; only the encoder is ours, plugged in through a catalog (:mod:`harne
 because RLlib has no default encoder for a Dict observation. One encoder per env family:
 
 - ``image``: MiniGrid's symbolic 7x7x3 view, the torch-ac CNN (the paper's DQN network);
-- ``tiles``: XLand's 5x5x2 (tile, colour) view, an embedding per channel then a small CNN;
+- ``tiles``: XLand's (tile, colour) view with its heading/pocket row, an embedding per channel
+  then a small CNN;
 - ``vector``: Meta-World's 39 floats, an MLP.
 
 z_u is fused with the observation's features by concatenation (default) or FiLM (z_u scales
@@ -28,7 +29,8 @@ from torch import nn
 from harness.errors import HarnessError
 
 FUSIONS = ("concat", "film")
-N_TILES, N_COLOURS = 13, 12  # xminigrid's tile and colour vocabularies
+# xminigrid's 13 tiles and 4 heading codes (harness.envs.xland.HEADING_TILE), its 12 colours
+N_TILES, N_COLOURS = 17, 12
 
 
 class EncoderError(HarnessError, ValueError):
