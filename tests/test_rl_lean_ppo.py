@@ -92,7 +92,8 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
         success
 
 
-STEPS = 256 * 16 * 60  # 246k env steps (164k gave 0.80 against the untrained 0.32)
+STEPS = 256 * 16 * 80  # 328k env steps: 0.83 against the untrained 0.33 (246k gave 0.69 once the
+# observation gained its heading/pocket row; 164k had given 0.80 without it)
 
 
 def test_minigrid_ppo_takes_the_lean_step_on_rllib_s_sync_vector_env(local_ray, tmp_path):
