@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import yaml
 
 from harness.errors import HarnessError
+from harness.generation.checks import function_names
 from harness.larm.diagnostics import ERROR, Diagnostic
 from harness.larm.model import LARM
 from harness.larm.text import load_larm
@@ -61,12 +62,6 @@ class PaperMachine:
         return self.labeling_source is not None and not self.blocking
 
 
-def _function_names(source: str) -> list[str]:
-    import ast
-
-    return [n.name for n in ast.parse(source).body if isinstance(n, ast.FunctionDef)]
-
-
 @functools.cache
 def paper_machines() -> dict[str, PaperMachine]:
     """The six machines, in the paper's order, each with the verifier's findings."""
@@ -80,7 +75,7 @@ def paper_machines() -> dict[str, PaperMachine]:
         if entry.get("labels"):
             with open(os.path.join(HERE, entry["labels"])) as f:
                 source = f.read()
-        names = _function_names(source) if source is not None else None
+        names = function_names(source) if source is not None else None
         out[name] = PaperMachine(name, entry["title"], larm, source, tuple(entry["tasks"]),
                                  tuple(verify(larm, labeling_functions=names)))
     return out

@@ -88,12 +88,17 @@ def _check(files, labels, env, n_samples, as_json, gamma=None) -> int:
                       f"{sum(d.severity == 'warning' for d in r['diagnostics'])} warning(s)",
                       highlight=False)
             for d in r["shown"]:
-                where = f"{path}:{d.line}" if d.line else path
-                out.print(f"  {where}: [{STYLE[d.severity]}]{d.severity}[/] {escape(d.message)} "
-                          f"[dim]\\[{d.code}][/]", highlight=False)
+                _print_finding(d, f"{path}:{d.line}" if d.line else path)
             for code, n in r["omitted"].items():
                 out.print(f"  {path}: [dim]... and {n:,} more \\[{code}][/]", highlight=False)
     return 1 if failed else 0
+
+
+def _print_finding(d, where: str | None) -> None:
+    """One diagnostic as ``  WHERE: severity message [code]`` (``where`` already escaped)."""
+    lead = f"{where}: " if where else ""
+    out.print(f"  {lead}[{STYLE[d.severity]}]{d.severity}[/] {escape(d.message)} "
+              f"[dim]\\[{d.code}][/]", highlight=False)
 
 
 @larm_app.command("show")
@@ -164,6 +169,4 @@ def larm_paper(
         for d in [*m.findings, *extra]:
             if d.severity == "info":
                 continue
-            where = f"line {d.line}: " if d.line else ""
-            out.print(f"  {where}[{STYLE[d.severity]}]{d.severity}[/] {escape(d.message)} "
-                      f"[dim]\\[{d.code}][/]", highlight=False)
+            _print_finding(d, f"line {d.line}" if d.line else None)

@@ -94,7 +94,7 @@ def larm_warnings(triples: Sequence[TaskLARM], gamma: float, larms: str) -> list
 
     out = []
     if larms == "paper":
-        machines = {machine_for(task.id).name: machine_for(task.id) for task, _, _ in triples}
+        machines = {m.name: m for m in (machine_for(task.id) for task, _, _ in triples)}
         for machine in machines.values():
             out += findings_text(machine)
     return out + [f"task {task.id}: {d.message}" for task, larm, _ in triples
