@@ -311,11 +311,9 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
     with quiet(out):
         if address:
-            import ray
+            from harness.cluster import init_ray
 
-            # every stage uses the Ray it finds initialised: this one
-            ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                     ignore_reinit_error=True, logging_level="ERROR")
+            init_ray(address)  # every stage uses the Ray it finds initialised: this one
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
                     console or Console(), BUDGETS[budget].crm if crm is None else crm)
 

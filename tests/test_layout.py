@@ -20,7 +20,8 @@ PACKAGES = ("harness", "llm_serving", "tasksets", "leaderboards")
 #: Lowest first. A module may import from its own layer or a lower one; within a layer, the
 #: groups may import each other as long as no cycle forms.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("harness", "harness.errors", "harness.provenance", "harness.progress", "harness.quiet"),
+    ("harness", "harness.errors", "harness.provenance", "harness.progress", "harness.quiet",
+     "harness.cluster"),
     ("harness.larm",),
     ("harness.envs", "harness.families"),
     ("llm_serving",),

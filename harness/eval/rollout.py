@@ -226,6 +226,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     (task, seed)."""
     import ray
 
+    from harness.cluster import init_ray
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
@@ -264,9 +265,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
         files.state()  # submission fails here and not in every Ray task
     except PolicyError as e:
         raise EvalError(str(e)) from None
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 ignore_reinit_error=True, logging_level="ERROR")
+    init_ray(address)
     remote = ray.remote(num_cpus=1)(rollout)
     policy_ref, table_ref = ray.put(files), ray.put(table)
     flat = [(s, task, larm, src) for s, (task, larm, src) in pairs]

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+from harness.cluster import init_ray
 from harness.larm.diagnostics import has_errors
 from harness.larm.verifier import verify
 from llm_serving.base import FMError
@@ -69,14 +70,8 @@ class GenerationWorker:
 
 
 def _init_ray(address: str | None) -> None:
-    import ray
-
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, ignore_reinit_error=True,
-                 log_to_driver=False, logging_level="ERROR",
-                 runtime_env={"env_vars": {"JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS",
-                                                                           "cpu")}}
-                 if address is None else None)
+    init_ray(address, runtime_env={"env_vars": {
+        "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}} if address is None else None)
 
 
 def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: int,

@@ -229,8 +229,8 @@ def train(cfg: TrainConfig, progress: bool = True,
 
 def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str, Any]:
     import mlflow
-    import ray
 
+    from harness.cluster import init_ray
     from harness.progress import progress_bar
     from harness.provenance import provenance
 
@@ -248,9 +248,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
         with open(state_path) as f:
             state = json.load(f)
     os.makedirs(run_dir, exist_ok=True)
-    if not ray.is_initialized():
-        ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False,
-                 ignore_reinit_error=True, logging_level="ERROR")
+    init_ray(cfg.address)
     algo, taskset = build_algorithm(cfg, triples=triples)
     hp = preset(taskset.tasks[0].kind.preset(cfg.algo), cfg.overrides)
     found = larm_warnings(triples, hp["gamma"], cfg.larms)

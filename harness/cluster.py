@@ -1,0 +1,57 @@
+"""Connecting to Ray: one place for every stage's ``--address``.
+
+``ray.init(address="host:port")`` on an address where no cluster listens retries for minutes
+and prints its connection warnings the while. A cluster's address is first tried with one TCP
+connection, so a typo or a cluster that is down is one clear error within seconds.
+"""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+from harness.errors import HarnessError
+
+#: How long the TCP check waits for the cluster's head.
+CONNECT_TIMEOUT_S = 5.0
+
+
+class ClusterError(HarnessError, ConnectionError):
+    """A Ray cluster that cannot be reached; the message names the address."""
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of ``host:port`` or ``ray://host:port``; None for ``auto`` and the like."""
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_reachable(address: str) -> None:
+    """A :class:`ClusterError` unless something answers at ``address`` (a ``host:port``)."""
+    where = _host_port(address)
+    if where is None:
+        return
+    try:
+        with socket.create_connection(where, timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise ClusterError(f"--address {address}: no Ray cluster answers there "
+                           f"({e.strerror or e}); start one with `ray start --head`, or leave "
+                           "--address out for a local Ray") from None
+
+
+def init_ray(address: str | None = None, **kwargs: Any) -> None:
+    """``ray.init`` unless Ray is up already (a caller, e.g. ``harness run``, connected it):
+    quiet, no dashboard, and a named cluster checked first."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if address:
+        check_reachable(address)
+    options = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
+                   logging_level="ERROR")
+    ray.init(address=address, **{**options, **kwargs})
