@@ -7,6 +7,7 @@ connection, so a typo or a cluster that is down is one clear error within second
 
 from __future__ import annotations
 
+import os
 import socket
 from typing import Any
 
@@ -55,3 +56,19 @@ def init_ray(address: str | None = None, **kwargs: Any) -> None:
     options = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
                    logging_level="ERROR")
     ray.init(address=address, **{**options, **kwargs})
+
+
+def where() -> dict[str, str | int | None]:
+    """Where this process runs: the host, the process id and, inside Ray, the Ray node's id
+    (what ``ray.get_runtime_context().get_node_id()`` and ``ray.nodes()`` call it).
+    Artifacts, evaluation results and training runs record it, so a cluster run shows where
+    its work went."""
+    node = None
+    try:
+        import ray
+
+        if ray.is_initialized():
+            node = ray.get_runtime_context().get_node_id()
+    except Exception:  # noqa: BLE001 - outside Ray there is no node, only the host
+        node = None
+    return {"host": socket.gethostname(), "pid": os.getpid(), "ray_node": node}

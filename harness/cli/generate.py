@@ -126,11 +126,12 @@ def generate_cmd(
                          human=_human_critic if o["human"] else None, tasks=tasks,
                          models=[str(m) for m in o["models"]])
     table = Table("FM", "written", "skipped", "verified", "invalid", "no LARM", "lost",
-                  "FM s", "harness s", "wall s")
+                  "retried", "FM s", "harness s", "wall s")
     for s in summaries:
         table.add_row(escape(s.fm), str(len(s.written)), str(len(s.skipped)),
                       str(s.statuses["verified"]), str(s.statuses["invalid"]),
-                      str(s.statuses["no-larm"]), str(len(s.failed)), f"{s.fm_seconds:.1f}",
+                      str(s.statuses["no-larm"]), str(len(s.failed)), str(s.retried),
+                      f"{s.fm_seconds:.1f}",
                       f"{s.harness_seconds:.1f}", f"{s.wall_seconds:.1f}")
     out.print(table)
     out.print(f"artifacts: {escape(str(out_dir))}", highlight=False)

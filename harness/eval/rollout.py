@@ -19,6 +19,8 @@ import numpy as np
 from harness.errors import HarnessError
 
 SPLITS = ("train", "held-out", "all")
+#: Re-runs of a rollout whose worker or node was lost, before the evaluation gives up.
+RETRIES = 3
 
 
 class EvalError(HarnessError, ValueError):
@@ -49,6 +51,7 @@ class TaskResult:
     states: list[str] = field(default_factory=list)  # the LARM's states, in order
     # the env's own achievements each episode reached (Craftax), whatever the LARM says
     achievements: list[list[str]] = field(default_factory=list)
+    ran_on: dict = field(default_factory=dict)  # harness.cluster.where() of the rollout
 
     @property
     def success_rate(self) -> float:
@@ -112,11 +115,12 @@ def rollout(policy, pairs, table, seed: int, episodes: int,
     in one compiled vector env (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
     import torch
 
+    from harness.cluster import where
     from harness.rl.envs import product_env, vector_train_env
     from harness.rl.policy import load_policy
 
     torch.set_num_threads(1)
-    results = [TaskResult(task.id, split, seed, states=_states(larm))
+    results = [TaskResult(task.id, split, seed, states=_states(larm), ran_on=where())
                for split, task, larm, _ in pairs]
     variant = policy.spec.variant
     if pairs[0][1].kind.vectorized:
@@ -266,7 +270,9 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     except PolicyError as e:
         raise EvalError(str(e)) from None
     init_ray(address)
-    remote = ray.remote(num_cpus=1)(rollout)
+    # A rollout whose worker or node is lost runs again elsewhere (Ray retries a task on a
+    # system failure, not on an error of its own): episodes are seeded, so nothing changes.
+    remote = ray.remote(num_cpus=1, max_retries=RETRIES)(rollout)
     policy_ref, table_ref = ray.put(files), ray.put(table)
     flat = [(s, task, larm, src) for s, (task, larm, src) in pairs]
     # A vectorized family (XLand): one Ray task per seed (one compiled vector env for every
@@ -283,10 +289,12 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
             ready, _ = ray.wait(list(pending), num_returns=1)
             try:
                 done += ray.get(ready[0])
-            except ray.exceptions.RayTaskError as e:
+            except ray.exceptions.RayError as e:
                 what, seed = pending.pop(ready[0])
                 _drain(pending)
-                raise EvalError(f"task {what}, seed {seed}: {e.cause}") from None
+                why = e.cause if isinstance(e, ray.exceptions.RayTaskError) else (
+                    f"its worker was lost {RETRIES + 1} times ({type(e).__name__})")
+                raise EvalError(f"task {what}, seed {seed}: {why}") from None
             del pending[ready[0]]
             bar.advance()
     done.sort(key=lambda r: order[(r.task_id, r.seed)])

@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from harness.cluster import where
 from harness.errors import HarnessError
 from harness.larm.model import LARM
 from harness.larm.text import (LARMParseError, parse_larm, parse_larm_json, write_larm,
@@ -110,6 +111,7 @@ def write_result(out: str, fm: str, result: GenerationResult, manifest: dict[str
             "fm_seconds": round(result.fm_seconds, 3),
             "harness_seconds": round(result.harness_seconds, 3),
             "prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
+            "ran_on": result.ran_on or where(),
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
         if os.path.isdir(final):
             if os.path.isfile(os.path.join(final, MANIFEST)):

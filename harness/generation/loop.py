@@ -85,6 +85,7 @@ class GenerationResult:
     approved: dict[str, bool] = field(default_factory=dict)
     fm_seconds: float = 0.0
     harness_seconds: float = 0.0
+    ran_on: dict = field(default_factory=dict)  # harness.cluster.where() of the worker
 
     @property
     def tokens(self) -> tuple[int, int]:

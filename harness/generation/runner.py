@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-from harness.cluster import init_ray
+from harness.cluster import init_ray, where
 from harness.larm.diagnostics import has_errors
 from harness.larm.verifier import verify
 from llm_serving.base import FMError
@@ -29,6 +29,11 @@ from llm_serving.registry import ModelSpec, get_model, make_backend
 from .artifacts import is_done, write_result
 from .checks import function_names
 from .loop import GenerationConfig, HumanReview, GenerationResult, generate_tasks
+
+
+#: How long the run waits for a replacement worker when no other worker is left to run
+#: batches (a lost node whose CPUs the cluster cannot make up).
+REPLACEMENT_WAIT_S = 300.0
 
 
 @dataclass
@@ -66,7 +71,10 @@ class GenerationWorker:
         return os.getpid()
 
     def run(self, tasks: Sequence) -> list[GenerationResult]:
-        return list(generate_tasks(tasks, self.backend, self.cfg).values())
+        results = list(generate_tasks(tasks, self.backend, self.cfg).values())
+        for result in results:
+            result.ran_on = where()
+        return results
 
 
 def _init_ray(address: str | None) -> None:
@@ -106,13 +114,34 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
         on_start(actors)
     queue = collections.deque((tuple(tasks[i:i + batch_size]), 1)
                               for i in range(0, len(tasks), batch_size))
-    idle, inflight, failed, retried = list(actors), {}, {}, 0
+    # A replacement actor waits for a free CPU: with a node lost, that may be the end of
+    # another actor's batch, so it is only handed work once it has started.
+    idle, inflight, starting, failed, retried = list(actors), {}, {}, {}, 0
     while queue or inflight:
         while queue and idle:
             batch, tries = queue.popleft()
             actor = idle.pop()
             inflight[actor.run.remote(batch)] = (actor, batch, tries)
-        [ref], _ = ray.wait(list(inflight), num_returns=1)
+        if not inflight and not idle and starting:
+            ready, _ = ray.wait(list(starting), num_returns=1, timeout=REPLACEMENT_WAIT_S)
+            if not ready:
+                why = (f"no replacement worker started within {REPLACEMENT_WAIT_S:.0f} s "
+                       "(the cluster has no free CPU left for one)")
+                failed.update({t.id: why for batch, _ in queue for t in batch})
+                queue.clear()
+                break
+        [ref], _ = ray.wait(list(inflight) + list(starting), num_returns=1)
+        if ref in starting:
+            actor = starting.pop(ref)
+            try:
+                ray.get(ref)
+                idle.append(actor)
+            except (RayActorError, RayTaskError) as e:
+                if not (idle or inflight or starting):  # no worker is left to run the rest
+                    why = f"every worker was lost; the last replacement failed: {e}"
+                    failed.update({t.id: why for batch, _ in queue for t in batch})
+                    queue.clear()
+            continue
         actor, batch, tries = inflight.pop(ref)
         try:
             results = ray.get(ref)
@@ -121,7 +150,9 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
             why = "its worker died" if died else f"{type(e.cause or e).__name__}: {e.cause or e}"
             if died:
                 actor = new_actor()  # the replacement takes the dead one's place
-            idle.append(actor)
+                starting[actor.pid.remote()] = actor
+            else:
+                idle.append(actor)
             if tries < max_tries:
                 queue.append((batch, tries + 1))
                 retried += 1
@@ -131,7 +162,7 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
         idle.append(actor)
         for result in results:
             on_done(result)
-    for actor in actors + idle:
+    for actor in actors + idle + list(starting.values()):
         ray.kill(actor, no_restart=True)
     return failed, retried
 

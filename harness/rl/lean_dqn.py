@@ -369,7 +369,6 @@ class LeanDQN(DQN):
                                        buffer.get("alpha", 0.6) if prioritized else None,
                                        seed=self.config.seed or 0, crm=self.config.crm)
         self._owed_updates = 0.0
-        self._requested = 0  # remote sample requests in flight
         self._shared = self.config.num_env_runners == 0
         self._link_module()
 
@@ -427,19 +426,23 @@ class LeanDQN(DQN):
 
     def _sample_remote(self, timeout_s: float = 600.0):
         """The remote runners' last sample; their next one starts at once (with the weights as
-        they are now) and runs while this process learns on the last one."""
+        they are now) and runs while this process learns on the last one. A runner that died
+        (its node was lost) ends its request with an error, which RLlib drops and counts; the
+        others' samples are used, and RLlib restores the lost runner before a later step
+        (``restart_failed_env_runners``)."""
         group = self.env_runner_group
-        if not self._requested:
-            self._requested = group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
+        if not group.num_in_flight_async_reqs(tag="sample"):
+            group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
         results, deadline = [], time.monotonic() + timeout_s
-        while len(results) < self._requested:
+        while group.num_in_flight_async_reqs(tag="sample"):
             if time.monotonic() > deadline:
-                raise TimeoutError(f"env runners sent {len(results)} of {self._requested} "
-                                   f"samples in {timeout_s:.0f} s")
+                raise TimeoutError(f"env runners sent {len(results)} samples and kept "
+                                   f"{group.num_in_flight_async_reqs(tag='sample')} back "
+                                   f"for {timeout_s:.0f} s")
             results += [r for _, r in group.fetch_ready_async_reqs(tags="sample",
                                                                    timeout_seconds=1.0)]
         group.sync_weights(from_worker_or_learner_group=self.learner_group, inference_only=True)
-        self._requested = group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
+        group.foreach_env_runner_async(_sample_with_metrics, tag="sample")
         self.metrics.aggregate([m for _, m in results], key=ENV_RUNNER_RESULTS)
         return [e for episodes, _ in results for e in episodes]
 

@@ -199,7 +199,20 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     return config.build_algo(), taskset
 
 
-def _scalar_metrics(result: dict) -> dict[str, float]:
+def env_runner_nodes(algo) -> set[str]:
+    """The Ray nodes the healthy remote env runners are on now (empty without remote runners).
+    A runner answers between two samples, so this waits for one sample at most."""
+    group = algo.env_runner_group
+    if group is None or not group.num_remote_env_runners():
+        return set()
+    from harness.cluster import where
+
+    return {n for n in group.foreach_env_runner(lambda _: where()["ray_node"],
+                                                local_env_runner=False, healthy_only=True,
+                                                timeout_seconds=60) if n}
+
+
+def _scalar_metrics(result: dict, remote_runners: bool = False) -> dict[str, float]:
     runners = result.get("env_runners", {})
     # No episode ended in this iteration: RLlib reports NaN, which is no point on a curve.
     out = {k.replace("/", "."): float(v) for k, v in runners.items()
@@ -211,12 +224,17 @@ def _scalar_metrics(result: dict) -> dict[str, float]:
     out.update({f"learner.{k}": float(v) for k, v in module.items()  # losses, Q-values, entropy
                 if isinstance(v, (int, float)) and not math.isnan(v)
                 and k.endswith(("loss", "qf_mean", "entropy"))})
+    if remote_runners:  # a lost node shows here: fewer healthy runners, then a restart
+        faults = result.get("fault_tolerance", {})
+        out["env_runners_healthy"] = float(faults.get("num_healthy_workers", 0))
+        out["env_runner_restarts"] = float(faults.get("num_remote_worker_restarts", 0))
     return out
 
 
 def train(cfg: TrainConfig, progress: bool = True,
           on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
-    """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), seconds}.
+    """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), ran_on
+    (the driver's and the env runners' Ray nodes), seconds, policy}.
     Third-party chatter goes to ``<run_dir>/third-party.log`` (:mod:`harness.quiet`)."""
     from harness.quiet import quiet
     from tasksets.registry import load_taskset
@@ -230,7 +248,7 @@ def train(cfg: TrainConfig, progress: bool = True,
 def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str, Any]:
     import mlflow
 
-    from harness.cluster import init_ray
+    from harness.cluster import init_ray, where
     from harness.progress import progress_bar
     from harness.provenance import provenance
 
@@ -285,6 +303,9 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
                              "taskset": taskset.name, "algo": cfg.algo,
                              "variant": cfg.variant})
+        remote = bool(algo.env_runner_group and algo.env_runner_group.num_remote_env_runners())
+        ran_on = {"driver": where(), "env_runners": sorted(
+            set(state.get("ran_on", {}).get("env_runners", ())) | env_runner_nodes(algo))}
         steps = curve[-1]["env_steps"] if curve else 0.0
         iteration = len(curve)
         checkpoint = state.get("checkpoint")
@@ -292,7 +313,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                           "steps") as bar:
             while steps < cfg.steps:
                 t0 = time.perf_counter()
-                metrics = _scalar_metrics(algo.train())
+                metrics = _scalar_metrics(algo.train(), remote)
                 iteration += 1
                 rate = (metrics["env_steps"] - steps) / max(1e-9, time.perf_counter() - t0)
                 steps = metrics["env_steps"]
@@ -305,8 +326,10 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                     on_iteration(metrics)
                 if iteration % cfg.checkpoint_every == 0 or steps >= cfg.steps:
                     checkpoint = algo.save_to_path(os.path.join(ckpt_root, f"iter{iteration:06d}"))
+                    ran_on["env_runners"] = sorted(set(ran_on["env_runners"])
+                                                   | env_runner_nodes(algo))
                     state = {"run_id": run.info.run_id, "checkpoint": checkpoint,
-                             "curve": curve, "config": asdict(cfg),
+                             "curve": curve, "config": asdict(cfg), "ran_on": ran_on,
                              "seconds": earlier_s + time.perf_counter() - start}
                     tmp = state_path + ".tmp"
                     with open(tmp, "w") as f:
@@ -330,6 +353,8 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                 f"{DRAIN_WAIT_S:.0f} s ({log.last_error}); {len(log.pending):,} metrics did not "
                 f"reach run {run.info.run_id}. Nothing else is lost: every iteration's metrics "
                 f"are in {state_path}, the policy in {policy_dir}")
+        if ran_on["env_runners"]:
+            mlflow.set_tag("ray_nodes", ",".join(ran_on["env_runners"]))
         mlflow.log_artifact(state_path)
         mlflow.log_artifacts(policy_dir, "policy")
     finally:
@@ -340,7 +365,8 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             if not log.pending:
                 raise
     return {"run_dir": run_dir, "checkpoint": checkpoint, "run_id": run.info.run_id,
-            "curve": curve, "seconds": time.perf_counter() - start, "policy": policy_dir}
+            "curve": curve, "ran_on": ran_on, "seconds": time.perf_counter() - start,
+            "policy": policy_dir}
 
 
 def trained_module(algo):

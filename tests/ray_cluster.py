@@ -1,0 +1,172 @@
+"""A real multi-node Ray cluster on this machine, for the scale-out and fault tests.
+
+Each node is its own ``ray start`` (a head with ``--head``, the others with ``--address``),
+so the harness commands under test connect to it with ``--address`` as they would to a
+cluster of machines. Every node has one CPU and its own custom resource (``node_<name>``),
+which is how a test tells the nodes apart and pins work to one. The cluster's processes all
+carry its private ``--temp-dir`` in their command lines: teardown kills exactly those, and
+never another Ray on the machine (``ray stop`` would).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import psutil
+import secrets
+
+RAY = os.path.join(os.path.dirname(sys.executable), "ray")
+#: Start and teardown bounds; a node that is not up by then fails the fixture.
+START_TIMEOUT_S = 120
+#: The GCS declares a node dead after this many missed health checks of this period: a killed
+#: node is noticed within seconds, not Ray's default half a minute.
+HEALTH_ENV = {"RAY_health_check_period_ms": "1000", "RAY_health_check_failure_threshold": "3",
+              "RAY_health_check_initial_delay_ms": "1000", "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class LocalCluster:
+    temp_dir: str
+    port: int
+    #: Ray's token authentication (on by default for ``ray start``): every node and every
+    #: client of the cluster carries it, as on a real cluster.
+    token: str = field(default_factory=lambda: secrets.token_hex(32))
+    nodes: list[str] = field(default_factory=list)
+
+    @property
+    def env(self) -> dict[str, str]:
+        """What a process needs in its environment to join or use this cluster."""
+        return {"RAY_AUTH_TOKEN": self.token}
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+    def _start(self, name: str, head: bool) -> None:
+        cmd = [RAY, "start", "--num-cpus=1", "--num-gpus=0", "--object-store-memory=300000000",
+               f"--resources={json.dumps({f'node_{name}': 1})}", "--disable-usage-stats"]
+        cmd += (["--head", f"--port={self.port}", "--node-ip-address=127.0.0.1",
+                 f"--temp-dir={self.temp_dir}", "--include-dashboard=false"] if head else
+                [f"--address={self.address}", "--node-ip-address=127.0.0.1"])
+        env = {**os.environ, **HEALTH_ENV, **self.env, "JAX_PLATFORMS": "cpu",
+               "OMP_NUM_THREADS": "1"}
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True,
+                             timeout=START_TIMEOUT_S)
+        if out.returncode != 0:
+            raise RuntimeError(f"ray start for node {name} failed:\n{out.stdout}\n{out.stderr}")
+        self.nodes.append(name)
+
+    def add_node(self, name: str) -> None:
+        """Start node ``name`` (the head, when it is the first) and wait until it is up; a
+        lost node's name may be used again."""
+        self._start(name, head=not self.nodes)
+        self.wait_for(lambda alive: f"node_{name}" in alive, f"node {name} to join")
+
+    def alive(self) -> dict[str, str]:
+        """{custom resource: Ray node id} of the nodes the head's GCS sees alive (the state
+        API would need the dashboard, which these nodes leave out)."""
+        from ray._raylet import GcsClient
+
+        os.environ.update(self.env)  # a client of the cluster too
+        out = {}
+        for info in GcsClient(address=self.address).get_all_node_info(timeout=10).values():
+            if info.state == 0:  # GcsNodeInfo.ALIVE
+                out.update({r: info.node_id.hex() for r in info.resources_total
+                            if r.startswith("node_")})
+        return out
+
+    def wait_for(self, condition, what: str, timeout_s: float = START_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if condition(self.alive()):
+                    return
+            except Exception:  # noqa: BLE001 - the head's state API is not up yet
+                pass
+            time.sleep(0.5)
+        raise TimeoutError(f"waited {timeout_s:.0f} s for {what}")
+
+    def _processes(self, marker: str) -> list[psutil.Process]:
+        found = []
+        for p in psutil.process_iter(["cmdline"]):
+            try:
+                if marker in " ".join(p.info["cmdline"] or ()):
+                    found.append(p)
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass
+        return found
+
+    def _raylets(self, name: str) -> list[psutil.Process]:
+        return [p for p in self._processes(f"--static_resource_list=node_{name},")
+                if p.name() == "raylet"]
+
+    def running(self, name: str, what: str) -> bool:
+        """Whether a worker process of node ``name`` runs ``what`` (Ray titles a worker
+        ``ray::<task or Actor.method>``)."""
+        for raylet in self._raylets(name):
+            for p in raylet.children(recursive=True):
+                try:
+                    if " ".join(p.cmdline()).startswith(f"ray::{what}"):
+                        return True
+                except (psutil.NoSuchProcess, psutil.AccessDenied):
+                    pass
+        return False
+
+    def wait_running(self, name: str, what: str, timeout_s: float = 300) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not self.running(name, what):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"node {name} ran no {what} within {timeout_s:.0f} s")
+            time.sleep(0.2)
+
+    def kill_node(self, name: str) -> None:
+        """SIGKILL a node's raylet and every process under it: the node is lost, not drained."""
+        raylets = self._raylets(name)
+        if not raylets:
+            raise RuntimeError(f"node {name}: no raylet found")
+        victims = [q for p in raylets for q in [p, *p.children(recursive=True)]]
+        for p in victims:
+            try:
+                p.send_signal(signal.SIGKILL)
+            except psutil.NoSuchProcess:
+                pass
+        psutil.wait_procs(victims, timeout=10)
+        self.wait_for(lambda alive: f"node_{name}" not in alive, f"node {name} to be seen dead",
+                      timeout_s=60)
+
+    def shutdown(self) -> None:
+        victims = self._processes(self.temp_dir)
+        for p in victims:
+            try:
+                p.send_signal(signal.SIGKILL)
+            except psutil.NoSuchProcess:
+                pass
+        psutil.wait_procs(victims, timeout=15)
+        shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+def start_cluster(names=("a", "b")) -> LocalCluster:
+    # A short path: Ray's unix sockets live under it and their names are limited to 107 bytes.
+    cluster = LocalCluster(tempfile.mkdtemp(prefix="rc", dir="/tmp"), _free_port())
+    try:
+        for name in names:
+            cluster.add_node(name)
+    except BaseException:
+        cluster.shutdown()
+        raise
+    return cluster
