@@ -139,7 +139,7 @@ class LocalCluster:
         raylets = self._raylets(name)
         if not raylets:
             raise RuntimeError(f"node {name}: no raylet found")
-        victims = [q for p in raylets for q in [p, *p.children(recursive=True)]]
+        victims = [q for p in raylets for q in [p, *_children(p)]]
         for p in victims:
             try:
                 p.send_signal(signal.SIGKILL)
@@ -150,7 +150,9 @@ class LocalCluster:
                       timeout_s=60)
 
     def shutdown(self) -> None:
-        victims = self._processes(self.temp_dir)
+        # Ray's workers and agents retitle themselves (``ray::IDLE``): found as children.
+        found = self._processes(self.temp_dir)
+        victims = list({p.pid: p for q in found for p in [q, *_children(q)]}.values())
         for p in victims:
             try:
                 p.send_signal(signal.SIGKILL)
@@ -158,6 +160,13 @@ class LocalCluster:
                 pass
         psutil.wait_procs(victims, timeout=15)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+def _children(p: psutil.Process) -> list[psutil.Process]:
+    try:
+        return p.children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
 
 
 def start_cluster(names=("a", "b")) -> LocalCluster:
