@@ -204,18 +204,17 @@ def main() -> None:
                for metric in metrics for stat, fn in (("mean", np.mean), ("std", np.std))}
     evaluated = {}
     if evals:
-        from harness.eval.stats import iqm
+        from harness.eval.stats import iqm, mean_sd
 
         for variant, mats in evals.items():
             # rows: (training seed, eval seed), columns: tasks
             est = iqm(np.concatenate(mats, 0))
             per_seed = [float(m.mean()) for m in mats]
+            spread = mean_sd(per_seed)  # the sample sd (ddof 1), as the boards keep it
             evaluated[variant] = {"success_iqm": est.point, "ci95": [est.low, est.high],
-                                  "mean": float(np.mean(per_seed)),
-                                  "sd": float(np.std(per_seed)), "per_seed": per_seed}
-            print(f"{variant}: evaluated success IQM {est.point:.3f} [{est.low:.3f}, "
-                  f"{est.high:.3f}], mean ± sd over seeds {np.mean(per_seed):.2f} ± "
-                  f"{np.std(per_seed):.2f}", flush=True)
+                                  "mean": spread.mean, "sd": spread.sd, "per_seed": per_seed}
+            print(f"{variant}: evaluated success IQM {est}, mean ± sd over training seeds "
+                  f"{spread}", flush=True)
     print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
                       "overrides": overrides, "final": finals, **summary,

@@ -24,6 +24,7 @@ from rich.markup import escape
 
 from harness.envs.product import VARIANTS
 from harness.errors import HarnessError
+from harness.larm.embeddings import DEFAULT_MODEL
 
 
 @dataclass(frozen=True)
@@ -70,20 +71,6 @@ def _digest(*parts: str) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
-def _merge(evals: list) -> Any:
-    """One EvalResult over several training seeds: rows become (train seed, eval seed)."""
-    from harness.eval.rollout import EvalResult
-
-    if len(evals) == 1:
-        return evals[0]
-    results = []
-    for k, ev in enumerate(evals):
-        for r in ev.results:
-            results.append(replace(r, seed=k * 1000 + r.seed))
-    return EvalResult(",".join(e.policy for e in evals), evals[0].taskset, evals[0].split,
-                      results)
-
-
 @dataclass
 class Generated:
     """Stages 1-2: the FM's artifacts for the task set, and which of them verified."""
@@ -123,6 +110,8 @@ class SplitResult:
     progress: dict[str, float]  # task -> mean share of its LARM's states reached
     # task -> {achievement: share of episodes that reached it}, where the env reports them
     achievements: dict[str, dict[str, float]] = field(default_factory=dict)
+    # success over training seeds, as the paper prints it: mean, sd, n
+    success_mean_sd: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -226,7 +215,7 @@ def uses_crm(crm: bool, algo: str, variant: str) -> bool:
 
 def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
                 hp: dict, out: str, tasks: Sequence[str], uri: str,
-                crm: bool = False) -> list[dict]:
+                crm: bool = False, embedder: str = DEFAULT_MODEL) -> list[dict]:
     """One run per training seed of the budget; a finished run is resumed, not redone."""
     from harness.rl.train import TrainConfig, train
 
@@ -235,20 +224,22 @@ def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budge
         cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
                           steps=steps, seed=seed, out=os.path.join(out, "train"),
                           tasks=list(tasks), overrides=hp, tracking_uri=uri,
-                          checkpoint_every=50, crm=crm)
+                          checkpoint_every=50, crm=crm, embedder=embedder)
         cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
         runs.append(train(cfg))
     return runs
 
 
 def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
-                   splits: dict[str, list[str]]) -> dict[str, Any]:
+                   splits: dict[str, list[str]], embedder: str | None = None
+                   ) -> dict[str, Any]:
     """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed)."""
-    from harness.eval.rollout import evaluate
+    from harness.eval.rollout import EvalResult, evaluate
 
-    return {split: _merge([evaluate(r["policy"], taskset, split, larms, budget.eval_seeds,
+    return {split: EvalResult.merge([evaluate(r["policy"], taskset, split, larms, budget.eval_seeds,
                                     budget.episodes, tasks=ids,
-                                    max_steps=budget.eval_max_steps) for r in runs])
+                                    max_steps=budget.eval_max_steps,
+                                    embedder_model=embedder) for r in runs])
             for split, ids in splits.items() if ids}
 
 
@@ -268,6 +259,8 @@ def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any],
 def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> VariantResult:
     import numpy as np
 
+    from harness.eval.stats import mean_sd
+
     from leaderboards import metrics as names
 
     curves = [r["curve"] for r in runs]
@@ -278,7 +271,8 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
         splits[split] = SplitResult({"point": point, "low": low, "high": high},
                                     float(np.mean(ev.matrix("return_env"))),
                                     float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev),
-                                    _achievements(ev))
+                                    _achievements(ev),
+                                    mean_sd(ev.per_train_seed("success")).to_json())
     return VariantResult(recorded.entry, recorded.run_id, sum(r["seconds"] for r in runs),
                          splits, _ends(curves, "return_rm"), _ends(curves, "success"))
 
@@ -286,11 +280,13 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
 def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
-        console=None, crm: bool | None = None, address: str | None = None) -> RunResult:
+        console=None, crm: bool | None = None, address: str | None = None,
+        embedder: str = DEFAULT_MODEL) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
     Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
     ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
-    and learner, evaluation tasks); default a local Ray."""
+    and learner, evaluation tasks); default a local Ray. ``embedder``: phi of the
+    instructions (``harness train --embedder``)."""
     from rich.console import Console
 
     from harness.quiet import quiet
@@ -315,12 +311,13 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
 
             init_ray(address)  # every stage uses the Ray it finds initialised: this one
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
-                    console or Console(), BUDGETS[budget].crm if crm is None else crm)
+                    console or Console(), BUDGETS[budget].crm if crm is None else crm,
+                    str(embedder))
 
 
 def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,
          variants: tuple[str, ...], steps: int | None, algo: str | None,
-         models: tuple[str, ...], console, crm: bool) -> RunResult:
+         models: tuple[str, ...], console, crm: bool, embedder: str) -> RunResult:
     from harness.rl.train import task_larms
     from leaderboards.store import Store, board_name, default_uri
 
@@ -360,11 +357,11 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
         learner = f"{algo}+crm" if counterfactual else algo  # the entry names how it learned
         with timer(f"train {learner}/{variant}"):
             runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri,
-                               crm=counterfactual)
+                               crm=counterfactual, embedder=embedder)
         curves[variant] = [r["curve"] for r in runs]
         with timer(f"evaluate {learner}/{variant}"):
             evals = evaluate_stage(taskset, runs, larms, b,
-                                   {"train": train_ids, "held-out": held_ids})
+                                   {"train": train_ids, "held-out": held_ids}, embedder)
             recorded = record_stage(store, ts, f"{fm}/{learner}/{variant}/{budget}", runs, evals,
                                     gen.info, budget)
             if recorded.created:
@@ -376,7 +373,8 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
         triples = task_larms(ts, larms, train_ids) + (
             task_larms(ts, larms, held_ids, "held-out") if held_ids else [])
         result.plots = plots_stage(store, ts, fm, algo, budget, curves,
-                                   [larm for _, larm, _ in triples], os.path.join(out, "plots"))
+                                   [larm for _, larm, _ in triples], os.path.join(out, "plots"),
+                                   embedder)
         for rid in new_entries:
             for path in result.plots:
                 store.client.log_artifact(rid, path, "plots")
@@ -384,7 +382,7 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
 
 
 def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, list],
-                larms: list, folder: str) -> list[str]:
+                larms: list, folder: str, embedder: str = DEFAULT_MODEL) -> list[str]:
     """Learning curves per metric, the paper's success-against-tasks bars (over every task
     set this store has run with this FM, algorithm and budget), the instructions' PCA."""
     from harness.eval import plots
@@ -399,7 +397,7 @@ def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, li
     out.append(plots.success_vs_tasks(
         by_tasks, os.path.join(folder, "success-vs-tasks.png"),
         f"{fm}, {algo}, budget {budget}: success against training tasks"))
-    out.append(plots.embedding_pca(larms, SentenceTransformerEmbedder(),
+    out.append(plots.embedding_pca(larms, SentenceTransformerEmbedder(embedder),
                                    os.path.join(folder, "instruction-pca.png"),
                                    f"{ts.name}: state instructions"))
     return out

@@ -1,8 +1,8 @@
 """The names of the metrics a board entry carries: built here and nowhere else.
 
 - policy entries: ``<split>.<metric>.<stat>`` (split ``train`` / ``held-out``; metric
-  ``success`` / ``return_env``; stat ``iqm`` / ``low`` / ``high``), ``<split>.length.mean`` and
-  ``<split>.episodes``;
+  ``success`` / ``return_env``; stat ``iqm`` / ``low`` / ``high``, and ``mean`` / ``sd`` over
+  training seeds), ``<split>.length.mean``, ``<split>.episodes`` and ``<split>.train_seeds``;
 - correctness entries: ``<check>.rate|low|high`` and ``tasks``, and with a judge
   ``judge.<check>.kappa|agreement``.
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Iterable, Mapping
 
 INTERVAL = ("iqm", "low", "high")
+MEAN_SD = ("mean", "sd")  # over training seeds (each seed's mean), as papers print them
 
 
 def policy(split: str, metric: str, stat: str = "iqm") -> str:
@@ -27,6 +28,10 @@ def length(split: str) -> str:
 
 def episodes(split: str) -> str:
     return f"{split}.episodes"
+
+
+def train_seeds(split: str) -> str:
+    return f"{split}.train_seeds"
 
 
 def check(name: str, stat: str = "rate") -> str:

@@ -17,11 +17,12 @@ def _sha() -> str:
 
 
 def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict, dict]:
-    """Headline metrics (per split: IQM and 95% interval of success and env return, mean
-    length, episode count) and the raw score matrices, from {split: EvalResult}."""
+    """Headline metrics (per split: IQM and 95% interval of success and env return, their
+    mean ± sd over training seeds, mean length, episode count) and the raw score matrices,
+    from {split: EvalResult}."""
     import numpy as np
 
-    from harness.eval.stats import REPS, iqm
+    from harness.eval.stats import REPS, iqm, mean_sd
 
     metrics, scores = {}, {}
     for split, ev in evals.items():
@@ -33,6 +34,10 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
                 est = iqm(m, reps=reps or REPS)
                 metrics.update({names.policy(split, metric, stat): value for stat, value in
                                 zip(names.INTERVAL, (est.point, est.low, est.high))})
+                spread = mean_sd(ev.per_train_seed(metric))
+                metrics.update({names.policy(split, metric, stat): value for stat, value in
+                                zip(names.MEAN_SD, (spread.mean, spread.sd))})
+                metrics[names.train_seeds(split)] = float(spread.n)
         metrics[names.length(split)] = float(np.mean(per["length"]))
         metrics[names.episodes(split)] = float(sum(len(r.success) for r in ev.results))
         scores[split] = {**per, "tasks": ev.tasks, "seeds": ev.seeds,
@@ -54,7 +59,7 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     source=source, harness_sha=_sha(),
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
                            "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
-                           "shaping": spec.shaping,
+                           "shaping": spec.shaping, "embedder": spec.embedder,
                            **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)
@@ -89,11 +94,13 @@ def record_correctness(store: Store, taskset, fm: str, family: str, size_b: floa
 
 def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
            larms: str = "reference", seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
-           progress: bool = True) -> tuple[str, bool, dict[str, Any]]:
+           progress: bool = True, embedder: str | None = None
+           ) -> tuple[str, bool, dict[str, Any]]:
     """Evaluate a submitted policy folder with the harness and record it on
     ``policy/<taskset>``. The submitter's numbers are never read: only the spec and weights,
-    loaded without executing anything (see :mod:`harness.rl.policy`). Returns (run id,
-    created, {split: EvalResult})."""
+    loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
+    the packaged one is loaded only when the board's keeper names it (``embedder``). Returns
+    (run id, created, {split: EvalResult})."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import read_policy
     from tasksets.registry import load_taskset
@@ -113,8 +120,8 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
     if store.find(board, entry=name) is not None:
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
     splits = [s for s in ("train", "held-out") if taskset.split(s)]
-    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress)
-             for s in splits}
+    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
+                         embedder_model=embedder) for s in splits}
     recorded = record_policy(store, taskset, name, evals, files.spec, ident, source="submission",
                              fm=larms)
     return recorded.run_id, recorded.created, evals

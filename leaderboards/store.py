@@ -361,6 +361,15 @@ def policy_order_key(success_iqm: float | None, scores: dict) -> tuple[float, ..
             round(float(np.mean(progress)), 6) if progress else float("-inf"))
 
 
+def _mean_sd_cell(metrics: dict, split: str) -> str:
+    """``0.342 ± 0.021 (3)``; ``-`` for an entry recorded before boards kept it."""
+    mean = metrics.get(names.policy(split, "success", "mean"))
+    if mean is None:
+        return "-"
+    return (f"{mean:.3f} ± {metrics.get(names.policy(split, 'success', 'sd'), 0.0):.3f} "
+            f"({int(metrics.get(names.train_seeds(split), 1))})")
+
+
 def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
     """(columns, rows) of ``board``, best first. Policy boards rank by the IQM of success on
     the held-out split (train when there is none), with its interval and the probability that
@@ -381,7 +390,7 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                  ((r.info.run_id, r.data.metrics) for r in runs)}
         runs.sort(key=lambda r: order[r.info.run_id], reverse=True)
         cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
-                "95% CI", "return IQM", "episodes", "P(> next)"]
+                "95% CI", "mean ± sd (seeds)", "return IQM", "episodes", "P(> next)"]
         rows = []
         for i, r in enumerate(runs):
             m, t = r.data.metrics, r.data.tags
@@ -401,6 +410,7 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
                          f"[{m.get(names.policy(split, 'success', 'low'), nan):.3f}, "
                          f"{m.get(names.policy(split, 'success', 'high'), nan):.3f}]",
+                         _mean_sd_cell(m, split),
                          f"{m.get(names.policy(split, 'return_env'), nan):.3f}",
                          int(m.get(names.episodes(split), 0)), poi])
         return cols, rows

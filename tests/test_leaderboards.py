@@ -330,3 +330,41 @@ def test_equal_success_iqms_rank_by_the_documented_second_keys_and_exact_ties_sh
     assert [r[cols.index("entry")] for r in rows[:2]] == ["solves", "climbs"]
     assert by_entry["tied-a"][0] == by_entry["tied-b"][0] == 3
     assert by_entry["climbs"][0] == 2 and by_entry["solves"][0] == 1
+
+
+def test_an_entry_over_three_training_seeds_carries_mean_and_sd_as_the_paper_prints(tmp_path,
+                                                                                     tiny):
+    """Three training seeds merged into one entry: each seed's mean success (over tasks,
+    evaluation seeds and episodes), then their mean and sample sd, on the board and in its
+    table; one seed has sd 0 and says n=1."""
+    from harness.eval.rollout import EvalResult, TaskResult
+    from leaderboards.records import record_policy
+    from tasksets.registry import load_taskset
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+    spec = read_spec(tiny["policy"])
+    ts = load_taskset("xland-1")
+    (task,) = ts.split("train")
+
+    def policy_eval(successes):  # one training seed's evaluation, two eval seeds
+        return EvalResult("p", ts.name, "train", [
+            TaskResult(task.id, "train", s, success=list(x), return_env=[0.0] * len(x),
+                       return_rm=[0.0] * len(x), length=[5] * len(x), reached=[["u0"]] * len(x),
+                       states=["u0"]) for s, x in enumerate(successes)])
+
+    evals = [policy_eval([[1, 1], [1, 0]]), policy_eval([[0, 0], [1, 0]]),
+             policy_eval([[1, 1], [1, 1]])]
+    merged = EvalResult.merge(evals)
+    assert merged.per_train_seed("success") == [0.75, 0.25, 1.0]
+    assert sorted({r.seed for r in merged.results}) == [0, 1, 1000, 1001, 2000, 2001]
+    recorded = record_policy(store, ts, "three-seeds", {"train": merged}, spec, "d3",
+                             fm="reference")
+    expected = np.array([0.75, 0.25, 1.0])
+    assert recorded.metrics["train.success.mean"] == pytest.approx(expected.mean())
+    assert recorded.metrics["train.success.sd"] == pytest.approx(expected.std(ddof=1))
+    assert recorded.metrics["train.train_seeds"] == 3
+    record_policy(store, ts, "one-seed", {"train": evals[0]}, spec, "d1", fm="reference")
+    cols, rows = ranked(store, "policy/xland-1")
+    cell = {r[cols.index("entry")]: r[cols.index("mean ± sd (seeds)")] for r in rows}
+    assert cell == {"three-seeds": f"{expected.mean():.3f} ± {expected.std(ddof=1):.3f} (3)",
+                    "one-seed": "0.750 ± 0.000 (1)"}

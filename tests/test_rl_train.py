@@ -139,3 +139,61 @@ def test_rainbow_trains_on_xland_with_a_sampling_runner(local_ray, tmp_path):
     assert seen[-1]["env_steps"] >= 1200
     assert any(math.isfinite(m.get("learner.qf_loss", math.nan)) for m in seen), seen
     assert os.path.isdir(result["checkpoint"])
+
+
+@pytest.fixture(scope="module")
+def embedder_32d(tmp_path_factory) -> str:
+    """Another phi: the packaged MiniLM with a seeded 384 -> 32 dense layer on top, saved as a
+    sentence-transformers folder (what a user's local model is)."""
+    import torch
+    from sentence_transformers import SentenceTransformer
+    from sentence_transformers.sentence_transformer.modules import Dense
+
+    from harness.larm.embeddings import DEFAULT_MODEL, resolve_model_path
+
+    torch.manual_seed(0)
+    base = SentenceTransformer(resolve_model_path(DEFAULT_MODEL), device="cpu",
+                               local_files_only=True)
+    dense = Dense(384, 32, activation_function=torch.nn.Tanh())
+    model = SentenceTransformer(modules=[*base, dense])
+    folder = tmp_path_factory.mktemp("phi") / "minilm-32d"
+    model.save(str(folder))
+    return str(folder)
+
+
+def test_another_embedder_trains_is_recorded_and_is_loaded_only_when_named(local_ray, tmp_path,
+                                                                        embedder_32d):
+    from harness.eval.rollout import EvalError, evaluate
+    from harness.larm.embeddings import SentenceTransformerEmbedder
+    from harness.rl.policy import read_policy
+
+    assert SentenceTransformerEmbedder(embedder_32d).dim == 32
+    result = CliRunner().invoke(app, [
+        "train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "ppo",
+        "--steps", "256", "--hp", "num_envs=2", "--hp", "rollout_steps=128",
+        "--embedder", embedder_32d, "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    # Its own run folder (another phi is another run), and the spec names the folder.
+    [policy] = list(tmp_path.rglob("policy"))
+    assert "ppo-minilm-32d" in str(policy)
+    files = read_policy(str(policy))
+    assert files.spec.embedder == embedder_32d
+    z = [v for k, v in files.state().items() if k.endswith("weight") and 32 in v.shape]
+    assert z, "no layer of the policy reads a 32-d embedding"
+    # A policy alone does not get a model loaded: the user names it.
+    with pytest.raises(EvalError, match=f"pass --embedder {embedder_32d}"):
+        evaluate(str(policy), split="train", seeds=(0,), episodes=1, progress=False)
+    with pytest.raises(EvalError, match="trained with"):
+        evaluate(str(policy), split="train", seeds=(0,), episodes=1, progress=False,
+                 embedder_model="all-MiniLM-L6-v2")
+    ev = evaluate(str(policy), split="train", seeds=(0,), episodes=2, progress=False,
+                  embedder_model=embedder_32d)
+    assert [len(r.success) for r in ev.results] == [2] * len(ev.tasks) and len(ev.tasks) == 4
+
+
+def test_an_embedder_that_is_not_there_is_an_error_before_anything_is_written(tmp_path):
+    result = CliRunner().invoke(app, ["train", "--taskset", "minigrid-doorkey", "--embedder",
+                                      str(tmp_path / "no-such-model"), "--out",
+                                      str(tmp_path / "out")])
+    assert result.exit_code != 0 and "nothing is downloaded" in result.output, result.output
+    assert not (tmp_path / "out").exists()

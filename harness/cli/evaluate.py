@@ -27,19 +27,22 @@ def evaluate_cmd(
     task: List[str] = typer.Option([], "--task", help="Only these tasks."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
     as_json: Optional[Path] = typer.Option(None, "--json", help="Write every episode here."),
+    embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's instruction "
+                                           "embedder, when it is not the packaged MiniLM: a "
+                                           "model is loaded only when named here."),
 ) -> None:
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
     success, return, length and LARM progress, with the IQM of success and its 95% CI."""
     from harness.eval.rollout import evaluate
-    from harness.eval.stats import iqm
+    from harness.eval.stats import iqm, mean_sd
 
     folder = policy / "policy" if (policy / "policy").is_dir() else policy
     ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
-                  address=address)
+                  address=address, embedder_model=embedder)
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
-    out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks",
-              highlight=False)
+    out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
+              f"mean {mean_sd(ev.per_train_seed('success')).mean:.3f}", highlight=False)
     if as_json:
         as_json.write_text(json.dumps(ev.to_json(), indent=1))
 
@@ -109,6 +112,9 @@ def submit_cmd(
     seeds_: str = typer.Option("0,1,2", "--seeds"),
     episodes: int = typer.Option(10, "--episodes", min=1),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's embedder, "
+                                           "when not the packaged MiniLM (loaded only when "
+                                           "named here)."),
 ) -> None:
     """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
@@ -116,7 +122,7 @@ def submit_cmd(
     from leaderboards.records import submit
 
     rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
-                                 seeds(seeds_), episodes)
+                                 seeds(seeds_), episodes, embedder=embedder)
     if not created:
         out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
                   highlight=False)

@@ -32,25 +32,30 @@ def run_cmd(
                                        "default: the budget's."),
     address: Optional[str] = typer.Option(None, "--address", help="A Ray cluster to run every "
                                           "stage on (default: a local Ray)."),
+    embedder: Optional[str] = typer.Option(None, "--embedder", help="phi of the instructions "
+                                           "(harness train --embedder); default the packaged "
+                                           "MiniLM."),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
-                                          "steps, algo, tracking_uri, models, crm, address); "
-                                          "the command line's own options win."),
+                                          "steps, algo, tracking_uri, models, crm, address, "
+                                          "embedder); the command line's own options win."),
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
+    from harness.larm.embeddings import DEFAULT_MODEL
     from harness.pipeline import PipelineError, run
 
     opts = with_config(ctx, config, {
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
         "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models,
-        "crm": crm, "address": address},
+        "crm": crm, "address": address, "embedder": embedder},
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
     result = run(str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
                  str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
                  tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
-                 tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"])
+                 tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"],
+                 embedder=opts["embedder"] or DEFAULT_MODEL)
     print_summary(result)
 
 
@@ -59,8 +64,9 @@ def print_summary(s) -> None:
     LARM states reached and the training RM return's rise."""
     out.rule("[bold]summary")
     table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}")
-    for c in ("variant", "split", "success IQM [95% CI]", "env return", "RM return",
-              "LARM states reached", "train RM return (first -> last tenth)"):
+    for c in ("variant", "split", "success IQM [95% CI]", "mean ± sd (train seeds)",
+              "env return", "RM return", "LARM states reached",
+              "train RM return (first -> last tenth)"):
         table.add_column(c)
     for variant, row in s.variants.items():
         first, last = row.train_return_rm
@@ -69,8 +75,11 @@ def print_summary(s) -> None:
             if split in row.splits:
                 r = row.splits[split]
                 e = r.success
+                m = r.success_mean_sd
                 table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
-                              f"{e['high']:.3f}]", f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
+                              f"{e['high']:.3f}]",
+                              f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-",
+                              f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
                               f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise)
     out.print(table)
     c = s.correctness

@@ -80,6 +80,10 @@ def train_cmd(
     shaping: str = typer.Option(_default("shaping"), "--shaping", help="none | potential: "
                                 "R_RM as potential-based shaping (Ng et al. 1999) at the "
                                 "preset's gamma, which keeps the env's optimal policies."),
+    embedder: str = typer.Option(_default("embedder"), "--embedder", help="phi of the "
+                                 "instructions: the packaged MiniLM, a local "
+                                 "sentence-transformers folder, or a model in the local "
+                                 "Hugging Face cache (nothing is downloaded)."),
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
     tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
@@ -93,7 +97,7 @@ def train_cmd(
                       num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
                       out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
                       fusion=fusion, overrides=overrides_of(config, hp),
-                      tracking_uri=tracking_uri, crm=crm, shaping=shaping)
+                      tracking_uri=tracking_uri, crm=crm, shaping=shaping, embedder=embedder)
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}
     out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "

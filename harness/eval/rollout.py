@@ -11,7 +11,7 @@ episodes that reach each state.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -80,10 +80,35 @@ class TaskResult:
 
 @dataclass
 class EvalResult:
+    """Every (task, seed) of an evaluation. Merged over several training seeds
+    (:meth:`merge`), a row's seed is ``train_index * SEED_STRIDE + eval_seed``."""
+
     policy: str
     taskset: str
     split: str
     results: list[TaskResult]
+
+    SEED_STRIDE = 1000
+
+    @classmethod
+    def merge(cls, evals: Sequence["EvalResult"]) -> "EvalResult":
+        """One result over several training seeds' policies: rows become (train seed, eval
+        seed)."""
+        if len(evals) == 1:
+            return evals[0]
+        results = [replace(r, seed=k * cls.SEED_STRIDE + r.seed)
+                   for k, ev in enumerate(evals) for r in ev.results]
+        return cls(",".join(e.policy for e in evals), evals[0].taskset, evals[0].split,
+                   results)
+
+    def per_train_seed(self, metric: str = "success") -> list[float]:
+        """Each training seed's mean of ``metric`` over its tasks, evaluation seeds and
+        episodes (one value for one policy)."""
+        groups: dict[int, list[float]] = {}
+        for r in self.results:
+            groups.setdefault(r.seed // self.SEED_STRIDE, []).append(
+                float(np.mean(getattr(r, metric))))
+        return [float(np.mean(v)) for _, v in sorted(groups.items())]
 
     @property
     def tasks(self) -> list[str]:
@@ -205,6 +230,23 @@ def _vector_episodes(pol, env, results: list[TaskResult], seed: int,
     env.close()
 
 
+def _check_embedder(trained_with: str, chosen: str | None, folder: str) -> None:
+    """The policy's phi, loaded only as its user asks: a model folder is code and pickles, and
+    a policy folder (a submission) is untrusted, so a phi other than the packaged one must be
+    named on the command line too."""
+    from harness.larm.embeddings import DEFAULT_MODEL, embedder_id
+
+    named = embedder_id(chosen) if chosen else None
+    if named is not None and named != trained_with:
+        raise EvalError(f"--embedder {chosen}: the policy in {folder} was trained with "
+                        f"{trained_with!r}; its instruction embeddings would not be the ones "
+                        "it learned on")
+    if trained_with != DEFAULT_MODEL and named is None:
+        raise EvalError(f"{folder}: the policy was trained with the embedder {trained_with!r}. "
+                        "Loading a model runs its files, so one named by a policy is loaded "
+                        f"only when you name it too: pass --embedder {trained_with}")
+
+
 def _drain(pending) -> None:
     """Cancel the other tasks and collect what they ended with, so that Ray prints no
     "Unhandled error" for them after the one error the caller reports."""
@@ -222,12 +264,14 @@ def _drain(pending) -> None:
 def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
-             progress: bool = True, embedder=None) -> EvalResult:
+             progress: bool = True, embedder=None, embedder_model: str | None = None
+             ) -> EvalResult:
     """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
     :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
     ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
     ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
-    (task, seed)."""
+    (task, seed). ``embedder_model``: the user's ``--embedder``, which must name the policy's
+    own when that is not the packaged default (a policy file alone never loads a model)."""
     import ray
 
     from harness.cluster import init_ray
@@ -244,6 +288,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
     files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
     spec = files.spec
+    _check_embedder(spec.embedder, embedder_model, files.folder)
     taskset = taskset or spec.taskset
     if not taskset:
         raise EvalError(f"{files.folder}: the policy names no task set; pass --taskset")

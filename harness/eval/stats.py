@@ -4,7 +4,8 @@ A score matrix is ``[runs, tasks]`` (runs: training seeds x evaluation seeds); t
 estimate is the interquartile mean over all its entries, the interval a stratified bootstrap
 (tasks are the strata) at 95%; the probability of improvement P(X > Y) compares two entries
 task by task. All three are rliable's own functions; this module only shapes the input and
-names the output.
+names the output. Beside them, :func:`mean_sd` gives the mean and standard deviation over
+training seeds, as papers (ARM-FM among them) print them.
 
 Example:
     >>> import numpy as np
@@ -39,6 +40,33 @@ class Estimate:
 
     def to_json(self) -> dict[str, float]:
         return {"point": self.point, "low": self.low, "high": self.high}
+
+
+@dataclass(frozen=True)
+class MeanSD:
+    """Mean and sample standard deviation (ddof 1; 0 for one seed) over ``n`` seeds."""
+
+    mean: float
+    sd: float
+    n: int
+
+    def __str__(self) -> str:
+        return f"{self.mean:.3f} ± {self.sd:.3f} (n={self.n})"
+
+    def to_json(self) -> dict[str, float]:
+        return {"mean": self.mean, "sd": self.sd, "n": self.n}
+
+
+def mean_sd(per_seed) -> MeanSD:
+    """Mean ± sd of one score per seed (e.g. each training seed's mean success).
+
+    >>> str(mean_sd([0.5, 0.7, 0.9]))
+    '0.700 ± 0.200 (n=3)'
+    """
+    x = np.asarray(per_seed, dtype=float).ravel()
+    if x.size == 0 or not np.isfinite(x).all():
+        raise StatsError(f"mean ± sd needs one finite score per seed; got {x.tolist()}")
+    return MeanSD(float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0, int(x.size))
 
 
 def _matrix(scores) -> np.ndarray:

@@ -54,6 +54,14 @@ def resolve_model_path(model: str) -> str:
             f"packaged default {DEFAULT_MODEL!r}") from None
 
 
+def embedder_id(model: str) -> str:
+    """What a policy records for ``model``: the default's name, a folder's absolute path, or
+    a cached model's name; the same model always gives the same id."""
+    if model in (DEFAULT_MODEL, f"sentence-transformers/{DEFAULT_MODEL}"):
+        return DEFAULT_MODEL
+    return os.path.abspath(model) if Path(model).is_dir() else model
+
+
 class SentenceTransformerEmbedder:
     """Batched, cached by text, offline.
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from harness.errors import HarnessError
+from harness.larm.embeddings import DEFAULT_MODEL
 
 from .presets import ALGOS
 
@@ -42,6 +43,8 @@ class TrainConfig:
     with_larm: bool = True  # False: the bare env (XLand only), a throughput baseline
     crm: bool = False  # counterfactual experience (DQN / Rainbow, variants with z_u)
     shaping: str = "none"  # "potential": R_RM as potential-based shaping (envs/product.py)
+    # phi of z_u: the packaged MiniLM, a local sentence-transformers folder or a cached name
+    embedder: str = DEFAULT_MODEL
 
     def __post_init__(self) -> None:
         from harness.envs.product import VARIANTS
@@ -79,4 +82,6 @@ class TrainConfig:
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
         algo = self.algo + ("-crm" if self.crm else "") + (
             f"-{self.shaping}" if self.shaping != "none" else "")
+        if self.embedder != DEFAULT_MODEL:  # another phi is another run
+            algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

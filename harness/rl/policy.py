@@ -69,7 +69,6 @@ class PolicySpec:
     @classmethod
     def from_json(cls, data: Any, where: str) -> "PolicySpec":
         from harness.envs.product import VARIANTS
-        from harness.larm.embeddings import DEFAULT_MODEL
 
         from .config import SHAPINGS
         from .encoders import FUSIONS
@@ -85,8 +84,10 @@ class PolicySpec:
         checks = {"algo": (lambda v: v in ALGOS, f"one of {', '.join(ALGOS)}"),
                   "variant": (lambda v: v in VARIANTS, f"one of {', '.join(VARIANTS)}"),
                   "fusion": (lambda v: v in FUSIONS, f"one of {', '.join(FUSIONS)}"),
-                  # A model folder is code and pickles too: only the harness's own embedder.
-                  "embedder": (lambda v: v == DEFAULT_MODEL, f"{DEFAULT_MODEL!r}"),
+                  # Only a name: a model folder is code and pickles too, so evaluation
+                  # loads another embedder than the default only when its user names it.
+                  "embedder": (lambda v: isinstance(v, str) and 0 < len(v) <= 500
+                               and v.isprintable(), "a model name or folder path"),
                   "crm": (lambda v: isinstance(v, bool), "true or false"),
                   "shaping": (lambda v: v in SHAPINGS, f"one of {', '.join(SHAPINGS)}"),
                   "overrides": (lambda v: isinstance(v, dict) and all(

@@ -124,7 +124,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     taskset = load_taskset(cfg.taskset)
     triples = triples or task_larms(taskset, cfg.larms, cfg.tasks)
     table = TableEmbedder.of([larm for _, larm, _ in triples],
-                             embedder or SentenceTransformerEmbedder())
+                             embedder or SentenceTransformerEmbedder(cfg.embedder))
     variant = cfg.variant
     family = triples[0][0].kind
     vectorized = family.vectorized  # one compiled vector env for every task (XLand)
@@ -239,8 +239,11 @@ def train(cfg: TrainConfig, progress: bool = True,
     from harness.quiet import quiet
     from tasksets.registry import load_taskset
 
-    # the LARMs first: a task without one is an error before anything is written
+    from harness.larm.embeddings import resolve_model_path
+
+    # the LARMs and the embedder first: an error before anything is written
     triples = task_larms(load_taskset(cfg.taskset), cfg.larms, cfg.tasks)
+    resolve_model_path(cfg.embedder)
     with quiet(os.path.abspath(cfg.run_dir)):
         return _train(cfg, progress, on_iteration, triples)
 
@@ -249,6 +252,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     import mlflow
 
     from harness.cluster import init_ray, where
+    from harness.larm.embeddings import embedder_id
     from harness.progress import progress_bar
     from harness.provenance import provenance
 
@@ -339,7 +343,8 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
             variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
-            seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping),
+            seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping,
+            embedder=embedder_id(cfg.embedder)),
             os.path.join(run_dir, "policy"))
         if log.pending and progress:
             from rich.console import Console
