@@ -33,6 +33,17 @@ HEALTH_ENV = {"RAY_health_check_period_ms": "1000", "RAY_health_check_failure_th
               "RAY_health_check_initial_delay_ms": "1000", "RAY_USAGE_STATS_ENABLED": "0"}
 
 
+_ALIVE = """
+import json, sys
+from ray._raylet import GcsClient
+alive = {}
+for info in GcsClient(address=sys.argv[1]).get_all_node_info(timeout=10).values():
+    if info.state == 0:  # GcsNodeInfo.ALIVE
+        alive.update({r: info.node_id.hex() for r in info.resources_total if r.startswith("node_")})
+print(json.dumps(alive))
+"""
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -53,6 +64,12 @@ class LocalCluster:
         """What a process needs in its environment to join or use this cluster."""
         return {"RAY_AUTH_TOKEN": self.token}
 
+    def environ(self) -> dict[str, str]:
+        """This process's environment for a child of the cluster: its token, and none of
+        the Ray settings an earlier local Ray of this process left behind."""
+        base = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+        return {**base, **self.env}
+
     @property
     def address(self) -> str:
         return f"127.0.0.1:{self.port}"
@@ -63,8 +80,7 @@ class LocalCluster:
         cmd += (["--head", f"--port={self.port}", "--node-ip-address=127.0.0.1",
                  f"--temp-dir={self.temp_dir}", "--include-dashboard=false"] if head else
                 [f"--address={self.address}", "--node-ip-address=127.0.0.1"])
-        env = {**os.environ, **HEALTH_ENV, **self.env, "JAX_PLATFORMS": "cpu",
-               "OMP_NUM_THREADS": "1"}
+        env = {**self.environ(), **HEALTH_ENV, "JAX_PLATFORMS": "cpu", "OMP_NUM_THREADS": "1"}
         out = subprocess.run(cmd, env=env, capture_output=True, text=True,
                              timeout=START_TIMEOUT_S)
         if out.returncode != 0:
@@ -78,28 +94,27 @@ class LocalCluster:
         self.wait_for(lambda alive: f"node_{name}" in alive, f"node {name} to join")
 
     def alive(self) -> dict[str, str]:
-        """{custom resource: Ray node id} of the nodes the head's GCS sees alive (the state
-        API would need the dashboard, which these nodes leave out)."""
-        from ray._raylet import GcsClient
-
-        os.environ.update(self.env)  # a client of the cluster too
-        out = {}
-        for info in GcsClient(address=self.address).get_all_node_info(timeout=10).values():
-            if info.state == 0:  # GcsNodeInfo.ALIVE
-                out.update({r: info.node_id.hex() for r in info.resources_total
-                            if r.startswith("node_")})
-        return out
+        """{custom resource: Ray node id} of the nodes the head's GCS sees alive. Asked from a
+        child process: Ray caches its auth token once per process, so this one (whose
+        earlier tests ran their own Rays) must never become a client of the cluster. (The
+        state API would need the dashboard, which these nodes leave out.)"""
+        out = subprocess.run([sys.executable, "-c", _ALIVE, self.address],
+                             env=self.environ(), capture_output=True, text=True,
+                             timeout=60)
+        if out.returncode != 0:
+            raise RuntimeError(f"listing the nodes failed: {out.stderr[-2000:]}")
+        return json.loads(out.stdout.strip().splitlines()[-1])
 
     def wait_for(self, condition, what: str, timeout_s: float = START_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline, last = time.monotonic() + timeout_s, None
         while time.monotonic() < deadline:
             try:
                 if condition(self.alive()):
                     return
-            except Exception:  # noqa: BLE001 - the head's state API is not up yet
-                pass
+            except Exception as e:  # noqa: BLE001 - the head's GCS is not up yet
+                last = e
             time.sleep(0.5)
-        raise TimeoutError(f"waited {timeout_s:.0f} s for {what}")
+        raise TimeoutError(f"waited {timeout_s:.0f} s for {what} (last error: {last})")
 
     def _processes(self, marker: str) -> list[psutil.Process]:
         found = []
@@ -160,6 +175,7 @@ class LocalCluster:
                 pass
         psutil.wait_procs(victims, timeout=15)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+
 
 
 def _children(p: psutil.Process) -> list[psutil.Process]:

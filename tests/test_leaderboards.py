@@ -97,7 +97,8 @@ def _copy_policy(tiny, name, spec=None):
 @pytest.mark.parametrize("change,match", [
     ({"algo": "a2c"}, "algo = 'a2c'"),
     ({"format": "pickle"}, "format"),
-    ({"embedder": "/tmp/evil-model"}, "embedder"),
+    ({"embedder": "evil\nmodel"}, "embedder"),
+    ({"embedder": ""}, "embedder"),
     ({"overrides": {"lr": [1, 2]}}, "overrides"),
     ({"extra": 1}, "unknown keys"),
     ({"preset": "rainbow"}, "preset = 'rainbow'"),
@@ -108,6 +109,22 @@ def test_a_bad_policy_spec_is_an_error_naming_the_file_and_key(tiny, change, mat
     with pytest.raises(PolicyError, match=match) as e:
         read_spec(str(folder))
     assert SPEC_FILE in str(e.value)
+
+
+def test_a_submission_naming_its_own_embedder_is_refused_before_anything_loads(tiny, tmp_path):
+    """A spec may name an embedder folder, but a model folder is code and pickles: the board
+    evaluates it only when its keeper names the same embedder, and otherwise opens nothing."""
+    from harness.eval.rollout import EvalError
+
+    evil = tmp_path / "evil-model"  # a folder that fails in its own way if anything opens it
+    evil.mkdir()
+    (evil / "modules.json").write_text("not json")
+    spec = {**read_spec(tiny["policy"]).to_json(), "embedder": str(evil)}
+    folder = _copy_policy(tiny, "own-embedder", spec)
+    assert read_spec(str(folder)).embedder == str(evil)  # a name is only a name
+    with pytest.raises(EvalError, match="pass --embedder"):
+        submit(str(folder), tiny["taskset"], "own-embedder", f"sqlite:///{tmp_path}/m.db",
+               progress=False)
 
 
 def test_a_hostile_pickle_checkpoint_is_refused_without_running(tiny, tmp_path):

@@ -44,7 +44,7 @@ def harness(cluster, *args, wait: bool = True):
     ``wait=False``, the running process."""
     cmd = [HARNESS, *args] + (["--address", cluster.address] if cluster else [])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, **(cluster.env if cluster else {}),
+                            env={**(cluster.environ() if cluster else os.environ),
                                  "COLUMNS": "200"})  # tables wide enough to read back
     return finish(proc) if wait else proc
 
