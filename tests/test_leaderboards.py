@@ -98,7 +98,7 @@ def _copy_policy(tiny, name, spec=None):
     ({"algo": "a2c"}, "algo = 'a2c'"),
     ({"format": "pickle"}, "format"),
     ({"embedder": "evil\nmodel"}, "embedder"),
-    ({"embedder": ""}, "embedder"),
+    ({"embedder": ""}, "embedder = ''"),
     ({"overrides": {"lr": [1, 2]}}, "overrides"),
     ({"extra": 1}, "unknown keys"),
     ({"preset": "rainbow"}, "preset = 'rainbow'"),
