@@ -24,7 +24,7 @@ from rich.markup import escape
 
 from harness.envs.product import VARIANTS
 from harness.errors import HarnessError
-from harness.larm.embeddings import DEFAULT_MODEL
+from harness.larm.embeddings import DEFAULT_MODEL, resolve_model_path
 
 
 @dataclass(frozen=True)
@@ -236,11 +236,10 @@ def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
     """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed)."""
     from harness.eval.rollout import EvalResult, evaluate
 
-    return {split: EvalResult.merge([evaluate(r["policy"], taskset, split, larms, budget.eval_seeds,
-                                    budget.episodes, tasks=ids,
-                                    max_steps=budget.eval_max_steps,
-                                    embedder_model=embedder) for r in runs])
-            for split, ids in splits.items() if ids}
+    return {split: EvalResult.merge([
+        evaluate(r["policy"], taskset, split, larms, budget.eval_seeds, budget.episodes,
+                 tasks=ids, max_steps=budget.eval_max_steps, embedder_model=embedder)
+        for r in runs]) for split, ids in splits.items() if ids}
 
 
 def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any], info,
@@ -260,7 +259,6 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
     import numpy as np
 
     from harness.eval.stats import mean_sd
-
     from leaderboards import metrics as names
 
     curves = [r["curve"] for r in runs]
@@ -296,6 +294,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
     if crm is not None and not isinstance(crm, bool):  # from a --config file
         raise PipelineError(f"crm = {crm!r}: expected true or false")
+    resolve_model_path(str(embedder))  # a missing embedder: an error before any stage runs
     ts = load_taskset(taskset)
     variants = tuple(variants or BUDGETS[budget].variants)
     bad = [v for v in variants if v not in VARIANTS]

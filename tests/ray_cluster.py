@@ -154,35 +154,30 @@ class LocalCluster:
         raylets = self._raylets(name)
         if not raylets:
             raise RuntimeError(f"node {name}: no raylet found")
-        victims = [q for p in raylets for q in [p, *_children(p)]]
-        for p in victims:
-            try:
-                p.send_signal(signal.SIGKILL)
-            except psutil.NoSuchProcess:
-                pass
-        psutil.wait_procs(victims, timeout=10)
+        _kill_trees(raylets, timeout_s=10)
         self.wait_for(lambda alive: f"node_{name}" not in alive, f"node {name} to be seen dead",
                       timeout_s=60)
 
     def shutdown(self) -> None:
         # Ray's workers and agents retitle themselves (``ray::IDLE``): found as children.
-        found = self._processes(self.temp_dir)
-        victims = list({p.pid: p for q in found for p in [q, *_children(q)]}.values())
-        for p in victims:
-            try:
-                p.send_signal(signal.SIGKILL)
-            except psutil.NoSuchProcess:
-                pass
-        psutil.wait_procs(victims, timeout=15)
+        _kill_trees(self._processes(self.temp_dir), timeout_s=15)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
 
 
-
-def _children(p: psutil.Process) -> list[psutil.Process]:
-    try:
-        return p.children(recursive=True)
-    except psutil.NoSuchProcess:
-        return []
+def _kill_trees(roots: list[psutil.Process], timeout_s: float) -> None:
+    """SIGKILL ``roots`` and every process under them, and wait until they are gone."""
+    victims = {}
+    for root in roots:
+        try:
+            victims.update({p.pid: p for p in [root, *root.children(recursive=True)]})
+        except psutil.NoSuchProcess:
+            pass
+    for p in victims.values():
+        try:
+            p.send_signal(signal.SIGKILL)
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(list(victims.values()), timeout=timeout_s)
 
 
 def start_cluster(names=("a", "b")) -> LocalCluster:

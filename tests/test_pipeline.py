@@ -115,6 +115,14 @@ def test_harness_run_names_a_bad_budget(tmp_path):
     assert result.exit_code == 2 and "--budget huge" in result.output
 
 
+def test_harness_run_names_a_missing_embedder_before_any_stage(tmp_path):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--embedder",
+                                      str(tmp_path / "no-model"), "--out", str(out)])
+    assert result.exit_code == 2 and "nothing is downloaded" in result.output, result.output
+    assert not out.exists()
+
+
 def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
     root, _, _ = smoke
     out = tmp_path / "verdicts.json"

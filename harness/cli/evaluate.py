@@ -34,7 +34,7 @@ def evaluate_cmd(
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
     success, return, length and LARM progress, with the IQM of success and its 95% CI."""
     from harness.eval.rollout import evaluate
-    from harness.eval.stats import iqm, mean_sd
+    from harness.eval.stats import iqm
 
     folder = policy / "policy" if (policy / "policy").is_dir() else policy
     ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
@@ -42,7 +42,7 @@ def evaluate_cmd(
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
     out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
-              f"mean {mean_sd(ev.per_train_seed('success')).mean:.3f}", highlight=False)
+              f"mean {ev.matrix('success').mean():.3f}", highlight=False)
     if as_json:
         as_json.write_text(json.dumps(ev.to_json(), indent=1))
 

@@ -117,6 +117,11 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
     # A replacement actor waits for a free CPU: with a node lost, that may be the end of
     # another actor's batch, so it is only handed work once it has started.
     idle, inflight, starting, failed, retried = list(actors), {}, {}, {}, 0
+
+    def give_up_on_the_rest(why: str) -> None:
+        failed.update({t.id: why for batch, _ in queue for t in batch})
+        queue.clear()
+
     while queue or inflight:
         while queue and idle:
             batch, tries = queue.popleft()
@@ -125,10 +130,9 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
         if not inflight and not idle and starting:
             ready, _ = ray.wait(list(starting), num_returns=1, timeout=REPLACEMENT_WAIT_S)
             if not ready:
-                why = (f"no replacement worker started within {REPLACEMENT_WAIT_S:.0f} s "
-                       "(the cluster has no free CPU left for one)")
-                failed.update({t.id: why for batch, _ in queue for t in batch})
-                queue.clear()
+                give_up_on_the_rest(f"no replacement worker started within "
+                                    f"{REPLACEMENT_WAIT_S:.0f} s (the cluster has no free CPU "
+                                    "left for one)")
                 break
         [ref], _ = ray.wait(list(inflight) + list(starting), num_returns=1)
         if ref in starting:
@@ -138,9 +142,8 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
                 idle.append(actor)
             except (RayActorError, RayTaskError) as e:
                 if not (idle or inflight or starting):  # no worker is left to run the rest
-                    why = f"every worker was lost; the last replacement failed: {e}"
-                    failed.update({t.id: why for batch, _ in queue for t in batch})
-                    queue.clear()
+                    give_up_on_the_rest(f"every worker was lost; the last replacement "
+                                        f"failed: {e}")
             continue
         actor, batch, tries = inflight.pop(ref)
         try:

@@ -199,17 +199,22 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     return config.build_algo(), taskset
 
 
+def has_remote_runners(algo) -> bool:
+    group = algo.env_runner_group
+    return group is not None and group.num_remote_env_runners() > 0
+
+
 def env_runner_nodes(algo) -> set[str]:
     """The Ray nodes the healthy remote env runners are on now (empty without remote runners).
     A runner answers between two samples, so this waits for one sample at most."""
-    group = algo.env_runner_group
-    if group is None or not group.num_remote_env_runners():
+    if not has_remote_runners(algo):
         return set()
     from harness.cluster import where
 
-    return {n for n in group.foreach_env_runner(lambda _: where()["ray_node"],
-                                                local_env_runner=False, healthy_only=True,
-                                                timeout_seconds=60) if n}
+    nodes = algo.env_runner_group.foreach_env_runner(
+        lambda _: where()["ray_node"], local_env_runner=False, healthy_only=True,
+        timeout_seconds=60)
+    return {n for n in nodes if n}
 
 
 def _scalar_metrics(result: dict, remote_runners: bool = False) -> dict[str, float]:
@@ -307,7 +312,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             mlflow.set_tags({**{k: str(v) for k, v in provenance().items()},
                              "taskset": taskset.name, "algo": cfg.algo,
                              "variant": cfg.variant})
-        remote = bool(algo.env_runner_group and algo.env_runner_group.num_remote_env_runners())
+        remote = has_remote_runners(algo)
         ran_on = {"driver": where(), "env_runners": sorted(
             set(state.get("ran_on", {}).get("env_runners", ())) | env_runner_nodes(algo))}
         steps = curve[-1]["env_steps"] if curve else 0.0
