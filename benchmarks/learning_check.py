@@ -15,7 +15,9 @@ With ``--eval-episodes N`` (default 16) every trained policy is also evaluated a
 for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
-``VARIANT+potential`` with potential-based shaping (``--shaping potential``);
+``VARIANT+potential`` with potential-based shaping (``--shaping potential``), and
+``VARIANT+icm`` / ``+rnd`` / ``+disagreement`` with that exploration bonus (``--intrinsic``;
+``--hp intrinsic_coef=C`` sets its weight);
 ``steps_to_success_0.9`` gives, per run, the env steps at which training success over the last
 100 episodes first reached 0.9 (:func:`steps_to`). ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
@@ -106,7 +108,8 @@ def main() -> None:
     p.add_argument("--variants", nargs="+", default=["full", "baseline"],
                    help="variants to compare; VARIANT+crm trains it with counterfactual "
                         "experience (harness train --crm), VARIANT+potential with potential "
-                        "shaping (--shaping potential)")
+                        "shaping (--shaping potential), VARIANT+icm|rnd|disagreement with "
+                        "that exploration bonus (--intrinsic)")
     p.add_argument("--paper-table", action="store_true",
                    help="the preset as printed (no shortened warm-up and exploration)")
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
@@ -130,6 +133,7 @@ def main() -> None:
     import torch
 
     from harness.rl.train import TrainConfig, train
+    from harness.rl.presets import INTRINSICS
 
     metrics = ("success", "return_env", "return_rm")
     curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
@@ -149,12 +153,14 @@ def main() -> None:
             f"@{os.path.basename(os.path.normpath(larms))}" if len(args.larms) > 1 else "")
         base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
         crm, shaping = "crm" in extras, "potential" if "potential" in extras else "none"
+        bonus = next((e for e in extras if e in INTRINSICS), None)  # baseline+icm, ...
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
                               larms=larms, algo=args.algo, variant=base_variant,
                               steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
-                              fusion=fusion, overrides=overrides, crm=crm, shaping=shaping)
+                              fusion=fusion, overrides=overrides, crm=crm, shaping=shaping,
+                              intrinsic=bonus)
             result = reused(cfg) if args.reuse else None
             if result is None:
                 torch.set_num_threads(1)

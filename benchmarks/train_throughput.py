@@ -1,6 +1,7 @@
 """Training throughput: env steps/s including learning, as ratios measured in one command.
 
-    python benchmarks/train_throughput.py [--steps 6000] [--repeats 5] [--part dqn|crm|ppo|all]
+    python benchmarks/train_throughput.py [--steps 6000] [--repeats 5]
+        [--part dqn|crm|intrinsic|ppo|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
 per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
@@ -22,6 +23,9 @@ per-repeat ratios) and ``ppo_larm_ratio``; ``xland_ppo_shared_steps_per_s`` and
 ``xland_ppo_shared_vs_anchor`` for ``--hp share_encoder=true``, the anchor's own network shape
 (one encoder for actor and critic; the preset keeps RLlib's two). Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
 the anchor, LARM ratio >= 0.9.
+
+Intrinsic part: ``harness train --algo dqn --intrinsic icm|rnd|disagreement`` against plain DQN,
+interleaved; keys ``intrinsic_<name>_dqn_ratio`` (with the bonus over plain).
 
 CRM part: ``harness train --algo dqn --crm`` (counterfactual experience, DoorKey-8x8's four-state
 machine) against the same run without it, interleaved; key ``crm_dqn_ratio`` (CRM over plain).
@@ -134,13 +138,13 @@ HARNESS_RUNS = {
 
 
 def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = None,
-                crm: bool = False) -> dict:
+                crm: bool = False, intrinsic: str | None = None) -> dict:
     """``harness train --algo dqn|rainbow [--crm]`` for ``steps`` env steps; the rate after
     learning starts (RLlib's own step when ``lean`` is False)."""
     from harness.rl.train import TrainConfig, build_algorithm
 
     cfg = TrainConfig(taskset=TASKSET, tasks=[TASK], algo=algo, steps=steps,
-                      num_env_runners=runners, crm=crm,
+                      num_env_runners=runners, crm=crm, intrinsic=intrinsic,
                       overrides={"learning_starts": LEARNING_STARTS})
     algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
         lean_step=lean, total_timesteps=c.total_timesteps))
@@ -194,7 +198,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--repeats", type=int, default=5, help="interleaved pairs per figure")
     p.add_argument("--ppo-steps", type=int, default=163840)
-    p.add_argument("--part", choices=["dqn", "crm", "ppo", "all"], default="all")
+    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "ppo", "all"], default="all")
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
     args = p.parse_args()
@@ -229,6 +233,18 @@ def main() -> None:
         out["plain_dqn_steps_per_s"] = statistics.median(p for _, p in pairs)
         out["crm_dqn_ratio"] = statistics.median(c / p for c, p in pairs)
         out["crm_dqn_ratio_spread"] = spread(c / p for c, p in pairs)
+    if args.part in ("intrinsic", "all"):  # DQN with each exploration bonus over plain DQN
+        pairs = {name: [] for name in ("icm", "rnd", "disagreement")}
+        for r in range(args.repeats):
+            plain = harness_dqn(args.steps, "dqn")["steps_per_s"]
+            for name in pairs:
+                rate = harness_dqn(args.steps, "dqn", intrinsic=name)["steps_per_s"]
+                pairs[name].append((rate, plain))
+                print(f"repeat {r} DQN + {name}: {rate:.0f} steps/s, plain {plain:.0f}",
+                      flush=True)
+        for name, runs in pairs.items():
+            out[f"intrinsic_{name}_dqn_ratio"] = statistics.median(b / p for b, p in runs)
+            out[f"intrinsic_{name}_dqn_ratio_spread"] = spread(b / p for b, p in runs)
     if args.part in ("ppo", "all"):
         larm_ratios, anchor_ratios, shared_ratios = [], [], []
         for r in range(args.repeats):  # bare, full and the anchor back to back per repeat

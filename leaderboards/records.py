@@ -60,7 +60,7 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
                            "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
                            "shaping": spec.shaping, "embedder": spec.embedder,
-                           **(extra or {})})
+                           "intrinsic": spec.intrinsic, **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)
 
@@ -125,6 +125,22 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
     recorded = record_policy(store, taskset, name, evals, files.spec, ident, source="submission",
                              fm=larms)
     return recorded.run_id, recorded.created, evals
+
+
+def record_react(store: Store, taskset, fm_spec, evals: dict[str, Any], stats,
+                 agent_digest: str, larms: str = "reference") -> Recorded:
+    """The ReAct agent of ``fm_spec`` (a registered model) on ``policy/<taskset>`` as
+    ``react/<fm>`` (``-2``, ... when that name holds another agent), with what it cost per
+    episode. ``agent_digest`` names the agent (model, prompt, grammar, settings): the same
+    agent again is the entry already there."""
+    from harness.eval.react import ReActSpec
+
+    summary = {k: f"{v:.6g}" for k, v in stats.summary().items()}
+    return record_policy(store, taskset, f"react/{fm_spec.name}", evals,
+                         ReActSpec(larms=larms, fm=fm_spec.name), agent_digest,
+                         source="harness", fm=fm_spec.name, family=fm_spec.family,
+                         size_b=fm_spec.params_b, rename=True,
+                         extra={"agent": "react", **summary})
 
 
 def success_by_tasks(store: Store, boards: Sequence[str] | None = None, **match: str

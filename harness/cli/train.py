@@ -84,6 +84,12 @@ def train_cmd(
                                  "instructions: the packaged MiniLM, a local "
                                  "sentence-transformers folder, or a model in the local "
                                  "Hugging Face cache (nothing is downloaded)."),
+    intrinsic: Optional[str] = typer.Option(
+        _default("intrinsic"), "--intrinsic", help="none | icm | rnd | disagreement: an "
+        "exploration bonus added to the reward (default: the preset's; SAC's table has rnd)."),
+    intrinsic_coef: Optional[float] = typer.Option(
+        _default("intrinsic_coef"), "--intrinsic-coef",
+        help="The bonus's weight after normalising it to unit sd (default: the preset's, 0.01)."),
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
     tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
@@ -97,7 +103,8 @@ def train_cmd(
                       num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
                       out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
                       fusion=fusion, overrides=overrides_of(config, hp),
-                      tracking_uri=tracking_uri, crm=crm, shaping=shaping, embedder=embedder)
+                      tracking_uri=tracking_uri, crm=crm, shaping=shaping, embedder=embedder,
+                      intrinsic=intrinsic, intrinsic_coef=intrinsic_coef)
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}
     out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "

@@ -10,7 +10,7 @@ from typing import Any
 from harness.errors import HarnessError
 from harness.larm.embeddings import DEFAULT_MODEL
 
-from .presets import ALGOS
+from .presets import ALGOS, INTRINSICS, PRESETS
 
 
 #: What ``--shaping`` takes: the machine's own rewards, or potential-based shaping of them.
@@ -45,6 +45,11 @@ class TrainConfig:
     shaping: str = "none"  # "potential": R_RM as potential-based shaping (envs/product.py)
     # phi of z_u: the packaged MiniLM, a local sentence-transformers folder or a cached name
     embedder: str = DEFAULT_MODEL
+    # the exploration bonus (harness.rl.intrinsic) and its coefficient; None: the preset's
+    # (only SAC's table has one: rnd, 0.01). Kept in overrides, where the policy spec and the
+    # boards read them.
+    intrinsic: str | None = None
+    intrinsic_coef: float | None = None
 
     def __post_init__(self) -> None:
         from harness.envs.product import VARIANTS
@@ -63,6 +68,16 @@ class TrainConfig:
         if self.shaping != "none" and self.variant not in ("full", "no-embedding"):
             raise TrainError(f"--shaping {self.shaping} with --variant {self.variant}: shaping "
                              "changes R_RM, which this variant does not pay")
+        if self.intrinsic is not None:
+            if str(self.intrinsic).lower() not in INTRINSICS:
+                raise TrainError(f"--intrinsic {self.intrinsic}: use one of "
+                                 f"{', '.join(INTRINSICS)}")
+            self.overrides = {**self.overrides, "intrinsic_reward": self.intrinsic.lower()}
+        if self.intrinsic_coef is not None:
+            if not 0 <= self.intrinsic_coef < float("inf"):
+                raise TrainError(f"--intrinsic-coef {self.intrinsic_coef}: give a finite "
+                                 "number >= 0")
+            self.overrides = {**self.overrides, "intrinsic_coef": float(self.intrinsic_coef)}
         if self.crm:
             from .crm import CRM_ALGOS, CRM_VARIANTS
 
@@ -82,6 +97,9 @@ class TrainConfig:
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
         algo = self.algo + ("-crm" if self.crm else "") + (
             f"-{self.shaping}" if self.shaping != "none" else "")
+        bonus = str(self.overrides.get("intrinsic_reward", PRESETS[self.algo]["intrinsic_reward"]))
+        if bonus.lower() != PRESETS[self.algo]["intrinsic_reward"]:  # another bonus: another run
+            algo += f"-{bonus.lower()}"
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

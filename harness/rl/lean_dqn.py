@@ -46,6 +46,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
 
 from .crm import CRMError, CRMMachines
 from .encoders import is_product_space
+from .intrinsic import IntrinsicError, make_intrinsic
 from .tensors import to_torch
 
 TD_ERROR_KEY = "td_error"
@@ -323,14 +324,17 @@ class LeanDQNConfig(DQNConfig):
         self.total_timesteps = 0  # the run's length, for beta's schedule
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
+        self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
 
     def get_default_learner_class(self):
         return LeanDQNTorchLearner if self.lean_step else super().get_default_learner_class()
 
     def lean(self, *, lean_step: bool = True, total_timesteps: int = 0,
-             beta_final: float = 1.0) -> "LeanDQNConfig":
+             beta_final: float = 1.0, intrinsic_reward: str = "none",
+             intrinsic_coef: float = 0.0) -> "LeanDQNConfig":
         self.lean_step, self.total_timesteps, self.beta_final = (lean_step, total_timesteps,
                                                                  beta_final)
+        self.intrinsic_reward, self.intrinsic_coef = intrinsic_reward, float(intrinsic_coef)
         return self
 
     def counterfactual(self, crm: CRMMachines | None) -> "LeanDQNConfig":
@@ -350,6 +354,9 @@ class LeanDQN(DQN):
         if not self._lean and self.config.crm is not None:
             raise CRMError("counterfactual experience lives in the lean DQN step "
                            "(lean_step=True)")
+        if not self._lean and self.config.intrinsic_reward != "none":
+            raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
+                                 "DQN step (lean_step=True)")
         if not self._lean:
             return
         buffer = self.config.replay_buffer_config
@@ -358,6 +365,9 @@ class LeanDQN(DQN):
         if self._learner is None and self.config.crm is not None:
             raise CRMError("counterfactual experience lives in the lean DQN step, which needs "
                            "a local learner (num_learners=0)")
+        if self._learner is None and self.config.intrinsic_reward != "none":
+            raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
+                                 "DQN step, which needs a local learner (num_learners=0)")
         if self._learner is None:  # remote learners (num_learners > 0): RLlib's own step
             logger.warning("the lean DQN step needs a local learner (num_learners=0); "
                            "using RLlib's own DQN training step")
@@ -368,6 +378,10 @@ class LeanDQN(DQN):
                                        self.config.gamma,
                                        buffer.get("alpha", 0.6) if prioritized else None,
                                        seed=self.config.seed or 0, crm=self.config.crm)
+        module = self._learner.module[DEFAULT_MODULE_ID]
+        self.intrinsic = make_intrinsic(self.config.intrinsic_reward, space,
+                                        module.action_space, self.config.intrinsic_coef,
+                                        seed=self.config.seed or 0, device=self._learner._device)
         self._owed_updates = 0.0
         self._shared = self.config.num_env_runners == 0
         self._link_module()
@@ -406,9 +420,16 @@ class LeanDQN(DQN):
         beta = self._beta(now)
         updates = int(self._owed_updates)
         self._owed_updates -= updates
+        bonuses: list[float] = []
         for _ in range(updates):
             index, batch = self.replay.sample(batch_size, beta)
-            learner._update({DEFAULT_MODULE_ID: to_torch(batch, device)})
+            batch = to_torch(batch, device)
+            if self.intrinsic is not None:  # the bonus of the transition's first step
+                bonus = self.intrinsic.bonus(batch[Columns.OBS], batch[Columns.ACTIONS],
+                                             batch[Columns.NEXT_OBS])
+                batch[Columns.REWARDS] = batch[Columns.REWARDS] + bonus
+                bonuses.append(float(bonus.mean()))
+            learner._update({DEFAULT_MODULE_ID: batch})
             if self.replay.tree is not None:
                 td = learner.metrics.peek((DEFAULT_MODULE_ID, TD_ERROR_KEY), compile=False)
                 self.replay.update_priorities(index, torch.as_tensor(td[-1]).cpu().numpy())
@@ -417,6 +438,9 @@ class LeanDQN(DQN):
             learner.metrics.delete(DEFAULT_MODULE_ID, TD_ERROR_KEY, key_error=False)
             learner.metrics.log_value(NUM_ENV_STEPS_TRAINED_LIFETIME, updates * batch_size,
                                       reduce="lifetime_sum")
+            if bonuses:
+                learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_reward_mean"),
+                                          float(np.mean(bonuses)), window=1)
             self.metrics.aggregate([learner.metrics.reduce()], key=LEARNER_RESULTS)
 
     def _sample_local(self):

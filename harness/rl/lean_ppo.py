@@ -39,6 +39,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_SAMPLED_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
+from .intrinsic import IntrinsicError, make_intrinsic
 from .tensors import map_nested, to_torch
 
 ADVANTAGES, VALUE_TARGETS = "advantages", "value_targets"
@@ -87,13 +88,19 @@ class LeanPPOConfig(PPOConfig):
         super().__init__(algo_class=algo_class or LeanPPO)
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.torch_threads = 0  # torch's threads during the training step (0: leave as set)
+        self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
 
-    def lean(self, *, lean_step: bool | None = None,
-             torch_threads: int | None = None) -> "LeanPPOConfig":
+    def lean(self, *, lean_step: bool | None = None, torch_threads: int | None = None,
+             intrinsic_reward: str | None = None,
+             intrinsic_coef: float | None = None) -> "LeanPPOConfig":
         if lean_step is not None:
             self.lean_step = lean_step
         if torch_threads is not None:
             self.torch_threads = torch_threads
+        if intrinsic_reward is not None:
+            self.intrinsic_reward = intrinsic_reward
+        if intrinsic_coef is not None:
+            self.intrinsic_coef = float(intrinsic_coef)
         return self
 
 
@@ -117,10 +124,17 @@ class LeanPPO(PPO):
             self._env = vector_env_of(self.env_runner)
             if self._env is None:
                 why = "the env runner has no NEXT_STEP-autoreset gymnasium vector env"
+        if why and self.config.intrinsic_reward != "none":
+            raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
+                                 f"PPO step, which is off: {why}")
         if why:
             logger.warning("the lean PPO step is off (%s); using RLlib's own PPO step", why)
             self._lean = False
             return
+        module = self.module
+        self.intrinsic = make_intrinsic(self.config.intrinsic_reward, module.observation_space,
+                                        module.action_space, self.config.intrinsic_coef,
+                                        seed=self.config.seed or 0, device=self._learner._device)
         self._obs = None
         self._ended = np.zeros(self._env.num_envs, bool)  # the last step ended that sub-env
         self._episode_return = np.zeros(self._env.num_envs)
@@ -177,7 +191,22 @@ class LeanPPO(PPO):
                                int(steps * n), reduce="lifetime_sum")
         return {"obs": obs_buf, "actions": actions, "logp": logp, "values": values,
                 "logits": logits, "rewards": rewards, "terminated": terminated, "ended": ended,
-                "valid": valid, "last_values": last_values}
+                "valid": valid, "last_values": last_values, "last_obs": self._obs}
+
+    def _bonus(self, roll: dict, rows: np.ndarray) -> np.ndarray:
+        """``[T, B]``: the intrinsic reward of each transition row (0 on reset rows); the
+        module learns one step on the rollout's transitions. Row t's next observation is row
+        t + 1's (after an episode's last step, that episode's last observation)."""
+        steps, n = roll["actions"].shape
+        next_obs = _shifted(roll["obs"], roll["last_obs"])
+        flat = lambda a: a.reshape(-1, *a.shape[2:])[rows]  # noqa: E731
+        bonus = self.intrinsic.bonus(map_nested(roll["obs"], flat),
+                                     flat(roll["actions"]), map_nested(next_obs, flat))
+        out = np.zeros(steps * n, np.float32)
+        out[rows] = bonus.cpu().numpy()
+        self._learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_reward_mean"),
+                                        float(out[rows].mean()), window=1)
+        return out.reshape(steps, n)
 
     def _record_episodes(self, infos: dict, ended: np.ndarray) -> None:
         """Keep the ended episodes' summaries in rolling windows (see _log_windows)."""
@@ -228,10 +257,12 @@ class LeanPPO(PPO):
             else max(1, cfg.train_batch_size_per_learner // self._env.num_envs)
         roll = self._rollout(steps)
         t1 = time.perf_counter()
+        rows = np.flatnonzero(roll["valid"].reshape(-1))
+        if self.intrinsic is not None:
+            roll["rewards"] = roll["rewards"] + self._bonus(roll, rows)
         adv = gae(roll["rewards"], roll["values"], roll["last_values"],
                   roll["terminated"].astype(np.float32), roll["ended"].astype(np.float32),
                   cfg.gamma, cfg.lambda_)
-        rows = np.flatnonzero(roll["valid"].reshape(-1))
         flat = lambda a: a.reshape(-1, *a.shape[2:])[rows]  # noqa: E731
         obs = map_nested(roll["obs"], flat)
         advantages = flat(adv)
@@ -269,6 +300,13 @@ class LeanPPO(PPO):
 
 def _reshape(value, lead: tuple[int, int]):
     return map_nested(value, lambda a: a.reshape(*lead, *a.shape[1:]))
+
+
+def _shifted(obs, last):
+    """Rows 1..T-1 of a ``[T, B]`` buffer (nested or not), then ``last``: each row's next."""
+    if isinstance(obs, dict):
+        return {k: _shifted(obs[k], last[k]) for k in obs}
+    return np.concatenate([obs[1:], np.asarray(last)[None]])
 
 
 def _write(buf, t: int, obs) -> None:

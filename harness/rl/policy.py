@@ -58,6 +58,15 @@ class PolicySpec:
     def preset_name(self) -> str:
         return self.preset or self.algo
 
+    @property
+    def intrinsic(self) -> str:
+        """The exploration bonus it was trained with: ``none`` or ``NAME:COEF``."""
+        from .presets import preset
+
+        p = preset(self.preset_name, self.overrides)
+        name = p["intrinsic_reward"]
+        return name if name == "none" else f"{name}:{p['intrinsic_coef']:g}"
+
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,
                 "variant": self.variant,

@@ -14,8 +14,12 @@ translation into RLlib 2.61 (new API stack) configs.
   value-loss clipping RLlib's ``vf_clip_param``. ``ppo-xland`` is not the paper's: PPO on
   XLand takes xland-minigrid's own baseline settings (``Family.presets``), with the same keys.
   Both run the lean PPO step (:mod:`harness.rl.lean_ppo`).
-- SAC's delayed policy updates (policy every 2 critic updates) and its RND intrinsic reward
-  have no RLlib counterpart: listed in ``UNSUPPORTED``, not applied.
+- Every preset has ``intrinsic_reward`` (none, icm, rnd or disagreement:
+  :mod:`harness.rl.intrinsic`) and ``intrinsic_coef``; only the SAC table names one (RND, 0.01). ``--intrinsic`` and
+  ``--intrinsic-coef`` override them.
+- SAC's delayed policy updates (the policy and the temperature step on every
+  ``policy_frequency``-th critic update) and its RND reward run in the harness's SAC learner
+  (:mod:`harness.rl.lean_sac`).
 """
 
 from __future__ import annotations
@@ -25,8 +29,13 @@ from typing import Any, Mapping
 from harness import families
 from harness.errors import HarnessError
 
+#: What ``--intrinsic`` takes (harness.rl.intrinsic: the exploration bonus).
+INTRINSICS = ("none", "icm", "rnd", "disagreement")
 #: The algorithms ``--algo`` takes; each is also the name of its paper preset.
 ALGOS = ("dqn", "rainbow", "ppo", "sac")
+
+#: The tables without an exploration bonus; the coefficient is the SAC table's, for --intrinsic.
+NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments
@@ -34,20 +43,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         "learning_starts": 80_000, "batch_size": 32, "gamma": 0.99,
         "target_update_freq": 2_500, "tau": 1.0, "train_freq": 4, "epsilon_start": 1.0,
         "epsilon_end": 0.01, "exploration_fraction": 0.35, "double_q": False,
+        **NO_INTRINSIC,
     },
     "rainbow": {  # Table: Rainbow DQN hyperparameters, XLand-MiniGrid
         "total_timesteps": 5_000_000, "lr": 6.25e-5, "buffer_size": 1_000_000,
         "learning_starts": 80_000, "batch_size": 32, "gamma": 0.99,
         "target_update_freq": 5_000, "train_freq": 4, "epsilon_start": 1.0,
         "epsilon_end": 0.05, "exploration_fraction": 0.1, "n_step": 3, "per_alpha": 0.5,
-        "per_beta0": 0.4, "atoms": 51, "v_min": -10.0, "v_max": 10.0,
+        "per_beta0": 0.4, "atoms": 51, "v_min": -10.0, "v_max": 10.0, **NO_INTRINSIC,
     },
     "ppo": {  # Table: PPO hyperparameters (the paper's Craftium runs)
         "total_timesteps": 10_000_000, "num_envs": 4, "rollout_steps": 128,
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 1, "share_encoder": False, "head_hidden": 0,
+        "torch_threads": 1, "share_encoder": False, "head_hidden": 0, **NO_INTRINSIC,
     },
     # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
     # 8,192 envs x 16 steps, 1 epoch, 16 minibatches, lr 1e-3 annealed, clip 0.2, entropy
@@ -64,18 +74,18 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 2, "share_encoder": False, "head_hidden": 0,
+        "torch_threads": 2, "share_encoder": False, "head_hidden": 0, **NO_INTRINSIC,
     },
     "sac": {  # Table: SAC hyperparameters, Meta-World
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
         "learning_starts": 5_000, "batch_size": 512, "gamma": 0.99, "tau": 0.005,
-        "policy_frequency": 2, "critic_frequency": 1, "intrinsic_reward": "RND",
+        "policy_frequency": 2, "critic_frequency": 1, "intrinsic_reward": "rnd",
         "intrinsic_coef": 0.01,
     },
 }
-UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"],
-               "sac": ["policy_frequency (no delayed policy updates in RLlib's SAC)",
-                       "intrinsic_reward RND"]}
+UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"]}
+#: Hyperparameters that take one of a few words.
+CHOICES = {"intrinsic_reward": INTRINSICS}
 
 
 #: Bounds of the sizes a spec may ask for (a submission's policy.json is untrusted: 10**9
@@ -84,7 +94,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "atoms": (1, 1001), "num_envs": (1, 1 << 16), "rollout_steps": (1, 1 << 16),
     "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000), "batch_size": (1, 1 << 16),
     "buffer_size": (1, 1 << 27), "n_step": (1, 1000), "torch_threads": (0, 512),
-    "head_hidden": (0, 4096),
+    "head_hidden": (0, 4096), "policy_frequency": (1, 1000), "intrinsic_coef": (0, 1e6),
 }
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
@@ -115,6 +125,11 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
             if word not in BOOL_WORDS:
                 raise PresetError(f"preset {name}: {key} must be true or false, not {value!r}")
             value = BOOL_WORDS[word]
+        elif key in CHOICES:
+            value = str(value).strip().lower()
+            if value not in CHOICES[key]:
+                raise PresetError(f"preset {name}: {key} must be one of "
+                                  f"{', '.join(CHOICES[key])}, not {value!r}")
         elif kind in (int, float):
             try:
                 value = kind(float(value)) if kind is int else kind(value)
@@ -133,6 +148,10 @@ def _epsilon(p: dict, total: int) -> list[list[float]]:
     return [[0, p["epsilon_start"]], [int(p["exploration_fraction"] * total), p["epsilon_end"]]]
 
 
+def _intrinsic(p: dict) -> dict[str, Any]:
+    return {"intrinsic_reward": p["intrinsic_reward"], "intrinsic_coef": p["intrinsic_coef"]}
+
+
 def rllib_config(name: str, total_timesteps: int | None = None,
                  overrides: Mapping[str, Any] | None = None):
     """An RLlib AlgorithmConfig (no env, no module yet) carrying the preset's values."""
@@ -148,7 +167,7 @@ def rllib_config(name: str, total_timesteps: int | None = None,
         # 8 envs x 8 steps, then 16 updates: the table's ratio, with one training step (and,
         # with a remote runner, one round trip) per 64 env steps instead of per 4. Measured
         # in benchmarks/train_throughput.py: 1.25-1.4x the loop at 64 steps, ~1.0x at 32.
-        config = LeanDQNConfig().lean(total_timesteps=total).env_runners(
+        config = LeanDQNConfig().lean(total_timesteps=total, **_intrinsic(p)).env_runners(
             num_envs_per_env_runner=8, rollout_fragment_length=8)
         return config.training(
             lr=p["lr"], gamma=p["gamma"], train_batch_size_per_learner=p["batch_size"],
@@ -168,7 +187,7 @@ def rllib_config(name: str, total_timesteps: int | None = None,
             raise PresetError(f"preset {name}: num_minibatches = {p['num_minibatches']} is more "
                               f"than the batch (num_envs x rollout_steps = {batch})")
         lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
-        return (LeanPPOConfig().lean(torch_threads=p["torch_threads"])
+        return (LeanPPOConfig().lean(torch_threads=p["torch_threads"], **_intrinsic(p))
                 .env_runners(num_envs_per_env_runner=p["num_envs"],
                              rollout_fragment_length=p["rollout_steps"])
                 .rl_module(model_config={
@@ -182,9 +201,10 @@ def rllib_config(name: str, total_timesteps: int | None = None,
                           train_batch_size_per_learner=batch,
                           minibatch_size=batch // p["num_minibatches"],
                           vf_clip_param=10.0 if p["clip_vloss"] else float("inf")))
-    from ray.rllib.algorithms.sac import SACConfig
+    from .lean_sac import LeanSACConfig
 
-    return SACConfig().training(
+    return LeanSACConfig().lean(policy_frequency=p["policy_frequency"],
+                                **_intrinsic(p)).training(
         actor_lr=p["lr"], critic_lr=p["lr"], alpha_lr=p["lr"], gamma=p["gamma"],
         tau=p["tau"], train_batch_size_per_learner=p["batch_size"],
         # one critic update of batch_size transitions every critic_frequency env steps
