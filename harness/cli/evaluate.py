@@ -16,8 +16,8 @@ from .common import UsageError, app, eval_table, out, seeds
 
 @app.command("evaluate")
 def evaluate_cmd(
-    policy: Path = typer.Argument(..., help="A policy folder (<run>/policy from `harness "
-                                  "train`) or a training run folder."),
+    policy: Optional[Path] = typer.Argument(None, help="A policy folder (<run>/policy from "
+                                            "`harness train`) or a training run folder."),
     taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
     split: str = typer.Option("held-out", "--split", help="train | held-out (zero-shot) | all"),
     larms: Optional[str] = typer.Option(None, "--larms", help="'reference', 'paper' "
@@ -30,21 +30,77 @@ def evaluate_cmd(
     embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's instruction "
                                            "embedder, when it is not the packaged MiniLM: a "
                                            "model is loaded only when named here."),
+    agent: str = typer.Option("policy", "--agent", help="policy (a trained policy folder) | "
+                              "react (an FM acting from a text view: --fm, no policy)"),
+    fm: Optional[str] = typer.Option(None, "--fm", help="The model of --agent react."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
+                                            help="Cut every episode at this many steps."),
+    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="Where --agent "
+                                               "react is recorded (policy/<taskset>)."),
+    record: bool = typer.Option(True, "--record/--no-record", help="Record --agent react on "
+                                "the policy board as react/<fm>."),
 ) -> None:
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
-    success, return, length and LARM progress, with the IQM of success and its 95% CI."""
+    success, return, length and LARM progress, with the IQM of success and its 95% CI.
+    ``--agent react --fm F`` evaluates the FM itself as the agent, on the same episodes."""
     from harness.eval.rollout import evaluate
     from harness.eval.stats import iqm
 
-    folder = policy / "policy" if (policy / "policy").is_dir() else policy
-    ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
-                  address=address, embedder_model=embedder)
+    if agent == "react":
+        if policy is not None or fm is None or taskset is None:
+            raise UsageError("--agent react takes --fm and --taskset, and no policy folder")
+        ev = _react(fm, taskset, split, larms or "reference", seeds(seeds_), episodes, task,
+                    max_steps, models, tracking_uri, record)
+    elif agent != "policy":
+        raise UsageError(f"--agent {agent}: use policy or react")
+    elif policy is None:
+        raise UsageError("give a policy folder (or --agent react --fm F)")
+    else:
+        folder = policy / "policy" if (policy / "policy").is_dir() else policy
+        ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
+                      max_steps=max_steps, address=address, embedder_model=embedder)
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
     out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
               f"mean {ev.matrix('success').mean():.3f}", highlight=False)
     if as_json:
         as_json.write_text(json.dumps(ev.to_json(), indent=1))
+
+
+def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, models,
+           tracking_uri, record):
+    from harness import families
+    from harness.eval.react import agent_digest, evaluate_react
+    from harness.eval.rollout import EvalResult
+    from leaderboards.records import record_react
+    from leaderboards.store import Store
+    from llm_serving.base import FMError
+    from llm_serving.registry import get_model
+    from tasksets.registry import load_taskset
+
+    ev, stats = evaluate_react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps,
+                               models)
+    cost = stats.summary()
+    out.print(f"react/{escape(fm)}: {cost['tokens_per_episode']:,.0f} tokens and "
+              f"{cost['seconds_per_episode']:.1f} s per episode "
+              f"({cost['seconds_per_step']:.2f} s a step); "
+              f"{cost['invalid_answers']:.0f} answers without a legal action", highlight=False)
+    if record:
+        ts = load_taskset(taskset)
+        try:
+            spec = get_model(fm, models)
+        except FMError as e:
+            raise UsageError(f"--fm {fm}: {e}") from None
+        digest = agent_digest(spec.record(), families.get(ts.tasks[0].family))
+        by_split = {s: EvalResult(ev.policy, ev.taskset, s, [r for r in ev.results
+                                                             if r.split == s])
+                    for s in dict.fromkeys(r.split for r in ev.results)}
+        rec = record_react(Store(tracking_uri), ts, spec, by_split, stats, digest, larms)
+        out.print(f"{'recorded' if rec.created else 'already on the board:'} "
+                  f"{escape(rec.entry)} on policy/{escape(ts.name)} (run {rec.run_id})",
+                  highlight=False)
+    return ev
 
 
 @app.command("correctness")

@@ -34,6 +34,56 @@ Functions must return a bool, must not change env, and may not import anything.
 """
 
 
+def _steps(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
+def describe_view(env) -> str:
+    """The agent's view of an unwrapped MiniGrid env as text (the ReAct agent's observation):
+    the cell ahead, then every object it sees by position relative to it, then what it
+    carries. The view is MiniGrid's own (``gen_obs``): 7x7, the agent at the bottom middle
+    facing up, cells behind walls unseen."""
+    from minigrid.core.constants import IDX_TO_COLOR, IDX_TO_OBJECT
+
+    image = env.gen_obs()["image"]  # [x, y, (type, color, state)]
+    width, height = image.shape[:2]
+    ax, ay = width // 2, height - 1  # the agent's cell in its own view
+    door_state = {0: "open", 1: "closed", 2: "locked"}
+
+    def name(x: int, y: int) -> str:
+        kind, color, state = (int(v) for v in image[x, y])
+        obj = IDX_TO_OBJECT.get(kind, "unseen")
+        if obj in ("empty", "unseen", "floor"):
+            return obj if obj != "floor" else "empty"
+        if obj == "door":
+            return f"a {door_state.get(state, 'closed')} {IDX_TO_COLOR[color]} door"
+        if obj in ("wall", "lava"):
+            return obj
+        if obj == "goal":
+            return "the green goal square"
+        return f"a {IDX_TO_COLOR[color]} {obj}"
+
+    ahead = name(ax, ay - 1)
+    seen = []
+    for y in range(height - 1, -1, -1):
+        for x in range(width):
+            what = name(x, y)
+            if (x, y) == (ax, ay) or what in ("empty", "unseen", "wall"):
+                continue
+            forward, side = ay - y, x - ax
+            where = []
+            if forward:
+                where.append(_steps(forward, "step ahead", "steps ahead"))
+            if side:
+                where.append(_steps(abs(side), "step", "steps") + (" right" if side > 0
+                                                                    else " left"))
+            seen.append(f"{what} {' and '.join(where) or 'here'}")
+    carrying = env.carrying
+    held = f"a {carrying.color} {carrying.type}" if carrying is not None else "nothing"
+    return (f"Ahead of you: {ahead if ahead not in ('empty', 'unseen') else 'an empty cell'}. "
+            f"You see: {'; '.join(seen) if seen else 'no objects'}. You carry {held}.")
+
+
 class FixedLayout(gym.Wrapper):
     """Reset every episode with ``layout_seed``, whatever seed the caller passes, so that each
     episode starts from the same layout (the paper's fixed-layout DoorKey).

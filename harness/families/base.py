@@ -11,6 +11,7 @@ it (``family: xland``), and every layer above asks it instead of comparing names
   :meth:`reference` (the ground-truth LARM and its labeling source);
 - checks: :meth:`samples` (probe states), :meth:`solved_episode` (states along a solution),
   :meth:`extra_checks` (e.g. XLand's JAX tracing), :meth:`spec_text` (the judge's task spec);
+- ReAct: ``react_actions`` and :meth:`describe` (the observation as text for an FM agent);
 - RL: :meth:`rl_observation` (what the encoder reads), ``vectorized`` with :meth:`vector_env`
   (all tasks in one compiled vector env), ``algos`` (the algorithms it trains with),
   ``presets`` (an algorithm's family-specific preset), and ``budget_steps`` /
@@ -70,6 +71,20 @@ class Family:
     budget_steps: Mapping[str, int] = {}
     budget_algo: Mapping[str, str] = {}
     env_prefixes: tuple[str, ...] = ()  # env ids ``harness larm check --env`` probes
+    # The ReAct agent (harness.eval.react): the action names an FM picks from, in the env's
+    # action order (empty: the family has no text rendering for an FM to read), the no-op
+    # played for an answer with no legal action, one line about the world, a glossary of the
+    # actions, and :meth:`describe`.
+    # make_env(render_mode="rgb_array") renders frames (what --reward clip scores)
+    frames: bool = False
+    react_actions: tuple[str, ...] = ()
+    react_noop: str = ""
+    react_environment: str = ""
+    react_glossary: str = ""
+
+    def describe(self, env) -> str:
+        """What the agent sees now, in words, from the unwrapped env (ReAct's observation)."""
+        raise NotImplementedError(f"{self.title} has no text rendering")
 
     def env_samples(self, env_id: str, n: int, seed: int) -> list[tuple]:
         """Labeling inputs from ``env_id`` (one of ``env_prefixes``) along random walks."""

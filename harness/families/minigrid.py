@@ -24,6 +24,21 @@ class MiniGrid(FileTasks, Family):
     budget_steps = {"smoke": 2048, "small": 60_000, "paper": 10_000_000}
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "dqn"}
     env_prefixes = ("MiniGrid-", "BabyAI-")
+    frames = True
+    # MiniGrid's Actions enum, in order (BALROG's BabyAI wording for the glossary)
+    react_actions = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
+    react_noop = "done"
+    react_environment = ("You see the 7x7 cells in front of you; walls and closed doors block "
+                         "the view.")
+    react_glossary = ("left / right: turn in place; forward: move one cell ahead; pickup: "
+                      "pick up the object ahead; drop: drop what you carry ahead; toggle: open "
+                      "or close the door ahead (a locked door opens only while you carry its "
+                      "key); done: do nothing")
+
+    def describe(self, env) -> str:
+        from harness.envs.minigrid import describe_view
+
+        return describe_view(env)
 
     def api(self) -> str:
         from harness.envs.minigrid import MINIGRID_API
