@@ -60,7 +60,8 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                     extra={"fusion": spec.fusion, "train_seed": str(spec.seed),
                            "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
                            "shaping": spec.shaping, "embedder": spec.embedder,
-                           "intrinsic": spec.intrinsic, **(extra or {})})
+                           "intrinsic": spec.intrinsic, "reward": spec.reward,
+                           **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)
 

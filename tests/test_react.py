@@ -4,7 +4,6 @@ the embedded model (SmolLM2-135M through llama.cpp), recorded on the policy boar
 from __future__ import annotations
 
 import gymnasium as gym
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 

@@ -90,6 +90,15 @@ def train_cmd(
     intrinsic_coef: Optional[float] = typer.Option(
         _default("intrinsic_coef"), "--intrinsic-coef",
         help="The bonus's weight after normalising it to unit sd (default: the preset's, 0.01)."),
+    reward: str = typer.Option(_default("reward"), "--reward", help="env | clip: the env's "
+                               "reward, or CLIP's similarity of each frame and the mission "
+                               "(--variant baseline, MiniGrid)."),
+    clip_model: Optional[str] = typer.Option(_default("clip_model"), "--clip-model",
+                                             help="A local CLIP checkpoint folder "
+                                             "(--reward clip; nothing is downloaded)."),
+    clip_baseline: Optional[str] = typer.Option(
+        _default("clip_baseline"), "--clip-baseline", help="A baseline description for "
+        "CLIP's goal-baseline regularisation (Rocamonde et al. 2023)."),
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
     tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
@@ -104,7 +113,8 @@ def train_cmd(
                       out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
                       fusion=fusion, overrides=overrides_of(config, hp),
                       tracking_uri=tracking_uri, crm=crm, shaping=shaping, embedder=embedder,
-                      intrinsic=intrinsic, intrinsic_coef=intrinsic_coef)
+                      intrinsic=intrinsic, intrinsic_coef=intrinsic_coef, reward=reward,
+                      clip_model=clip_model, clip_baseline=clip_baseline)
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}
     out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "

@@ -13,6 +13,8 @@ from harness.larm.embeddings import DEFAULT_MODEL
 from .presets import ALGOS, INTRINSICS, PRESETS
 
 
+#: What ``--reward`` takes: the env's own, or CLIP's (harness.rl.clip_reward).
+REWARDS = ("env", "clip")
 #: What ``--shaping`` takes: the machine's own rewards, or potential-based shaping of them.
 SHAPINGS = ("none", "potential")
 
@@ -50,6 +52,11 @@ class TrainConfig:
     # boards read them.
     intrinsic: str | None = None
     intrinsic_coef: float | None = None
+    # "clip": the reward is CLIP's similarity of frame and mission (harness.rl.clip_reward),
+    # from the local checkpoint folder clip_model; clip_baseline: Rocamonde et al.'s baseline
+    reward: str = "env"
+    clip_model: str | None = None
+    clip_baseline: str | None = None
 
     def __post_init__(self) -> None:
         from harness.envs.product import VARIANTS
@@ -78,6 +85,14 @@ class TrainConfig:
                 raise TrainError(f"--intrinsic-coef {self.intrinsic_coef}: give a finite "
                                  "number >= 0")
             self.overrides = {**self.overrides, "intrinsic_coef": float(self.intrinsic_coef)}
+        if self.reward not in REWARDS:
+            raise TrainError(f"--reward {self.reward}: use one of {', '.join(REWARDS)}")
+        if self.reward == "clip" and self.variant != "baseline":
+            raise TrainError(f"--reward clip with --variant {self.variant}: CLIP's reward "
+                             "replaces the env's, so it trains the baseline variant (no "
+                             "machine reward, no z_u); pass --variant baseline")
+        if self.reward != "clip" and (self.clip_model or self.clip_baseline):
+            raise TrainError("--clip-model and --clip-baseline go with --reward clip")
         if self.crm:
             from .crm import CRM_ALGOS, CRM_VARIANTS
 
@@ -97,6 +112,8 @@ class TrainConfig:
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
         algo = self.algo + ("-crm" if self.crm else "") + (
             f"-{self.shaping}" if self.shaping != "none" else "")
+        if self.reward != "env":
+            algo += f"-{self.reward}"
         bonus = str(self.overrides.get("intrinsic_reward", PRESETS[self.algo]["intrinsic_reward"]))
         if bonus.lower() != PRESETS[self.algo]["intrinsic_reward"]:  # another bonus: another run
             algo += f"-{bonus.lower()}"

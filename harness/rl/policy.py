@@ -53,6 +53,7 @@ class PolicySpec:
     preset: str | None = None  # None: the algo's own
     crm: bool = False  # trained with counterfactual experience (how, not what to build)
     shaping: str = "none"  # trained on potential-shaped R_RM (how, not what to build)
+    reward: str = "env"  # trained on the env's reward or CLIP's (how, not what to build)
 
     @property
     def preset_name(self) -> str:
@@ -73,13 +74,13 @@ class PolicySpec:
                 "fusion": self.fusion, "overrides": dict(self.overrides),
                 "embedder": self.embedder, "taskset": self.taskset, "larms": self.larms,
                 "seed": self.seed, "steps": self.steps, "crm": self.crm,
-                "shaping": self.shaping}
+                "shaping": self.shaping, "reward": self.reward}
 
     @classmethod
     def from_json(cls, data: Any, where: str) -> "PolicySpec":
         from harness.envs.product import VARIANTS
 
-        from .config import SHAPINGS
+        from .config import REWARDS, SHAPINGS
         from .encoders import FUSIONS
         from .presets import ALGOS, PresetError, preset, presets_of
 
@@ -99,6 +100,7 @@ class PolicySpec:
                                and v.isprintable(), "a model name or folder path"),
                   "crm": (lambda v: isinstance(v, bool), "true or false"),
                   "shaping": (lambda v: v in SHAPINGS, f"one of {', '.join(SHAPINGS)}"),
+                  "reward": (lambda v: v in REWARDS, f"one of {', '.join(REWARDS)}"),
                   "overrides": (lambda v: isinstance(v, dict) and all(
                       isinstance(k, str) and isinstance(x, _SCALAR) for k, x in v.items()),
                       "an object of scalar hyperparameters")}

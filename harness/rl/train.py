@@ -162,14 +162,24 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     shaping_gamma = preset(family.preset(cfg.algo), cfg.overrides)["gamma"] \
         if cfg.shaping == "potential" else None
 
+    if cfg.reward == "clip" and not family.frames:
+        raise TrainError(f"--reward clip on {taskset.name}: {family.title} envs are not "
+                         "rendered to frames here (MiniGrid and BabyAI are)")
+
     def make_env(env_config=None):
         if vectorized:
             n = int((env_config or {}).get("num_envs", num_envs))
             return vector_train_env(triples, table, variant, n, with_larm=cfg.with_larm)
-        return MultiTaskEnv([product_env(t, table, variant, larm, src, all_labels=cfg.crm,
-                                         shaping_gamma=shaping_gamma)
-                             for t, larm, src in triples],
-                            [t.id for t, _, _ in triples])
+        frames = {"render_mode": "rgb_array"} if cfg.reward == "clip" else {}
+        envs = [product_env(t, table, variant, larm, src, all_labels=cfg.crm,
+                            shaping_gamma=shaping_gamma, **frames) for t, larm, src in triples]
+        if cfg.reward == "clip":
+            from .clip_reward import ClipReward, ClipScorer
+
+            scorer = ClipScorer(cfg.clip_model)  # one model per process, for every task
+            envs = [ClipReward(e, scorer, t.mission, cfg.clip_baseline)
+                    for e, (t, _, _) in zip(envs, triples)]
+        return MultiTaskEnv(envs, [t.id for t, _, _ in triples])
 
     env = make_env()  # fail here, with the task named, rather than inside an env runner
     if cfg.crm:
@@ -249,6 +259,10 @@ def train(cfg: TrainConfig, progress: bool = True,
     # the LARMs and the embedder first: an error before anything is written
     triples = task_larms(load_taskset(cfg.taskset), cfg.larms, cfg.tasks)
     resolve_model_path(cfg.embedder)
+    if cfg.reward == "clip":
+        from .clip_reward import check_clip_model
+
+        check_clip_model(cfg.clip_model)
     with quiet(os.path.abspath(cfg.run_dir)):
         return _train(cfg, progress, on_iteration, triples)
 
@@ -349,6 +363,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             variant=cfg.variant, fusion=cfg.fusion,
             overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
             seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping,
+            reward=cfg.reward,
             embedder=embedder_id(cfg.embedder)),
             os.path.join(run_dir, "policy"))
         if log.pending and progress:
