@@ -15,8 +15,8 @@ translation into RLlib 2.61 (new API stack) configs.
   XLand takes xland-minigrid's own baseline settings (``Family.presets``), with the same keys.
   Both run the lean PPO step (:mod:`harness.rl.lean_ppo`).
 - Every preset has ``intrinsic_reward`` (none, icm, rnd or disagreement:
-  :mod:`harness.rl.intrinsic`) and ``intrinsic_coef``; only the SAC table names one (RND, 0.01). ``--intrinsic`` and
-  ``--intrinsic-coef`` override them.
+  :mod:`harness.rl.intrinsic`) and ``intrinsic_coef``; only the SAC table names one (RND,
+  0.01). ``--intrinsic`` and ``--intrinsic-coef`` override them.
 - SAC's delayed policy updates (the policy and the temperature step on every
   ``policy_frequency``-th critic update) and its RND reward run in the harness's SAC learner
   (:mod:`harness.rl.lean_sac`).
