@@ -42,6 +42,9 @@ class Budget:
     # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u); off in
     # every budget until measured to pay (README).
     crm: bool = False
+    # Also run the family's exploration baselines (Family.paper_baselines: DQN + ICM, RND
+    # and Disagreement on MiniGrid, as the paper compares)
+    baselines: bool = False
 
 
 # PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
@@ -59,8 +62,19 @@ BUDGETS = {
     # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
-    "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4)),
+    "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4), baselines=True),
 }
+
+
+def parse_arm(arm: str) -> tuple[str, str | None]:
+    """An arm of a run: a variant, optionally with an exploration bonus (``baseline+icm``)."""
+    from harness.rl.presets import INTRINSICS
+
+    variant, _, bonus = str(arm).partition("+")
+    if variant not in VARIANTS or (bonus and bonus not in INTRINSICS[1:]):
+        raise PipelineError(f"--variant {arm}: use a variant ({', '.join(VARIANTS)}), "
+                            f"optionally +{'|+'.join(INTRINSICS[1:])} (an exploration bonus)")
+    return variant, bonus or None
 
 
 class PipelineError(HarnessError, ValueError):
@@ -213,9 +227,20 @@ def uses_crm(crm: bool, algo: str, variant: str) -> bool:
     return crm and algo in CRM_ALGOS and variant in CRM_VARIANTS
 
 
+def arms(budget: Budget, family, chosen: Sequence[str] | None = None) -> tuple[str, ...]:
+    """The arms a run trains: ``chosen`` (``--variant``), else the budget's variants and, where
+    the budget says so, the family's exploration baselines; each checked."""
+    out = tuple(chosen or budget.variants + (family.paper_baselines if budget.baselines
+                                             else ()))
+    for arm in out:
+        parse_arm(arm)
+    return out
+
+
 def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
                 hp: dict, out: str, tasks: Sequence[str], uri: str,
-                crm: bool = False, embedder: str = DEFAULT_MODEL) -> list[dict]:
+                crm: bool = False, embedder: str = DEFAULT_MODEL,
+                intrinsic: str | None = None) -> list[dict]:
     """One run per training seed of the budget; a finished run is resumed, not redone."""
     from harness.rl.train import TrainConfig, train
 
@@ -224,7 +249,8 @@ def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budge
         cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
                           steps=steps, seed=seed, out=os.path.join(out, "train"),
                           tasks=list(tasks), overrides=hp, tracking_uri=uri,
-                          checkpoint_every=50, crm=crm, embedder=embedder)
+                          checkpoint_every=50, crm=crm, embedder=embedder,
+                          intrinsic=intrinsic)
         cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
         runs.append(train(cfg))
     return runs
@@ -279,12 +305,15 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
         console=None, crm: bool | None = None, address: str | None = None,
-        embedder: str = DEFAULT_MODEL) -> RunResult:
+        embedder: str = DEFAULT_MODEL, per_task: bool = False) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
     Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
     ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
     and learner, evaluation tasks); default a local Ray. ``embedder``: phi of the
-    instructions (``harness train --embedder``)."""
+    instructions (``harness train --embedder``). ``per_task``: one policy per train task, each
+    evaluated on its own task (the paper's MiniGrid protocol), one board entry per arm.
+    ``variants`` are arms: a variant, or a variant with an exploration bonus
+    (``baseline+icm``); the ``paper`` budget adds the family's baselines."""
     from rich.console import Console
 
     from harness.quiet import quiet
@@ -296,10 +325,9 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"crm = {crm!r}: expected true or false")
     resolve_model_path(str(embedder))  # a missing embedder: an error before any stage runs
     ts = load_taskset(taskset)
-    variants = tuple(variants or BUDGETS[budget].variants)
-    bad = [v for v in variants if v not in VARIANTS]
-    if bad:
-        raise PipelineError(f"--variant {', '.join(bad)}: use {', '.join(VARIANTS)}")
+    variants = arms(BUDGETS[budget], ts.tasks[0].kind, variants)
+    if per_task and not isinstance(per_task, bool):  # from a --config file
+        raise PipelineError(f"per_task = {per_task!r}: expected true or false")
     out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
     os.makedirs(out, exist_ok=True)
     if address is not None and not isinstance(address, str):  # from a --config file
@@ -311,12 +339,13 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
             init_ray(address)  # every stage uses the Ray it finds initialised: this one
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
                     console or Console(), BUDGETS[budget].crm if crm is None else crm,
-                    str(embedder))
+                    str(embedder), per_task)
 
 
 def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,
          variants: tuple[str, ...], steps: int | None, algo: str | None,
-         models: tuple[str, ...], console, crm: bool, embedder: str) -> RunResult:
+         models: tuple[str, ...], console, crm: bool, embedder: str,
+         per_task: bool = False) -> RunResult:
     from harness.rl.train import task_larms
     from leaderboards.store import Store, board_name, default_uri
 
@@ -351,21 +380,36 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
     n_steps = steps or family.budget_steps[budget]
     hp = dict(b.hp.get(family.preset(algo), {}))
     curves: dict[str, list] = {}
-    for variant in variants:
+    # one policy for the whole train split, or (per_task) one per train task on its own
+    groups = [[t] for t in train_ids] if per_task else [train_ids]
+    for arm in variants:
+        variant, bonus = parse_arm(arm)
         counterfactual = uses_crm(crm, algo, variant)
-        learner = f"{algo}+crm" if counterfactual else algo  # the entry names how it learned
-        with timer(f"train {learner}/{variant}"):
-            runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, out, train_ids, uri,
-                               crm=counterfactual, embedder=embedder)
-        curves[variant] = [r["curve"] for r in runs]
-        with timer(f"evaluate {learner}/{variant}"):
-            evals = evaluate_stage(taskset, runs, larms, b,
-                                   {"train": train_ids, "held-out": held_ids}, embedder)
-            recorded = record_stage(store, ts, f"{fm}/{learner}/{variant}/{budget}", runs, evals,
-                                    gen.info, budget)
-            if recorded.created:
-                new_entries.append(recorded.run_id)
-            result.variants[variant] = variant_result(recorded, runs, evals)
+        # the entry names how it learned: dqn, dqn+crm, dqn+icm, ...
+        learner = algo + ("+crm" if counterfactual else "") + (f"+{bonus}" if bonus else "")
+        entry = f"{fm}/{learner}/{variant}/{budget}" + ("/per-task" if per_task else "")
+        runs, parts = [], []
+        for group in groups:
+            where = os.path.join(out, "per-task", group[0]) if per_task else out
+            with timer(f"train {learner}/{variant}" + (f" on {group[0]}" if per_task else "")):
+                group_runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, where,
+                                         group, uri, crm=counterfactual, embedder=embedder,
+                                         intrinsic=bonus)
+            with timer(f"evaluate {learner}/{variant}" + (f" on {group[0]}" if per_task
+                                                           else "")):
+                parts.append(evaluate_stage(taskset, group_runs, larms, b, {
+                    "train": group, "held-out": [] if per_task else held_ids}, embedder))
+            runs += group_runs
+        curves[arm] = [r["curve"] for r in runs]
+        evals = _joined(parts)
+        recorded = record_stage(store, ts, entry, runs, evals, gen.info, budget)
+        if recorded.created:
+            new_entries.append(recorded.run_id)
+        result.variants[arm] = variant_result(recorded, runs, evals)
+    if b.baselines and family.react_actions and _served(fm, models):
+        with timer(f"react/{fm}"):  # the FM itself as the agent, on the same episodes
+            result.variants["react"] = react_stage(ts, fm, models, b, train_ids, held_ids,
+                                                   larms, store)
     result.boards.append(board_name("policy", ts.name))
 
     with timer("plots"):
@@ -378,6 +422,50 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
             for path in result.plots:
                 store.client.log_artifact(rid, path, "plots")
     return _finish(result, timer)
+
+
+def _served(fm: str, models: Sequence[str]) -> bool:
+    """Whether ``fm`` is a served model (vLLM or an OpenAI-compatible server): the paper's
+    ReAct baseline needs one; the embedded laptop models take minutes an episode."""
+    from llm_serving.registry import get_model
+
+    return get_model(fm, models).backend in ("vllm", "openai")
+
+
+def react_stage(ts, fm: str, models: Sequence[str], budget: Budget, train_ids, held_ids,
+                larms: str, store) -> VariantResult:
+    """ReAct with ``fm`` on the train and held-out tasks, recorded as ``react/<fm>``."""
+    from harness.eval.react import ReActStats, agent_digest, evaluate_react
+    from leaderboards.records import record_react
+    from llm_serving.registry import get_model
+
+    evals, stats = {}, ReActStats()
+    for split, ids in (("train", train_ids), ("held-out", held_ids)):
+        if ids:
+            evals[split], part = evaluate_react(fm, ts.name, split, larms, budget.eval_seeds,
+                                                budget.episodes, ids, budget.eval_max_steps,
+                                                models)
+            for key in ("prompt_tokens", "completion_tokens", "seconds", "steps"):
+                getattr(stats, key).extend(getattr(part, key))
+            stats.invalid += part.invalid
+    spec = get_model(fm, models)
+    recorded = record_react(store, ts, spec, evals, stats,
+                            agent_digest(spec.record(), ts.tasks[0].kind), larms)
+    return variant_result(recorded, [], evals)
+
+
+def _joined(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """One {split: EvalResult} from several groups' (per-task policies: each on its tasks)."""
+    from harness.eval.rollout import EvalResult
+
+    if len(parts) == 1:
+        return parts[0]
+    out = {}
+    for split in dict.fromkeys(s for part in parts for s in part):
+        evs = [part[split] for part in parts if split in part]
+        out[split] = EvalResult(",".join(e.policy for e in evs), evs[0].taskset, split,
+                                [r for e in evs for r in e.results])
+    return out
 
 
 def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, list],

@@ -179,3 +179,67 @@ def test_harness_correctness_names_an_unknown_task(smoke):
                                       "--artifacts", str(root / "out" / "generation"),
                                       "--task", "nope", "--no-record"])
     assert result.exit_code == 2 and "--task nope: not in xland-1" in result.output
+
+
+def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
+    """``--per-task``: a policy per train task, each evaluated on its own task, one entry per
+    arm; an arm with an exploration bonus (``baseline+icm``) is trained with it."""
+    import shutil
+
+    from tasksets import registry
+
+    ref = tmp_path / "reference" / "minigrid"
+    ref.mkdir(parents=True)
+    for name in ("doorkey.rm", "doorkey_labels.py"):
+        shutil.copy(f"{registry.HERE}/reference/minigrid/{name}", ref / name)
+    tasks = "".join(
+        f"  - id: {tid}\n    env: MiniGrid-DoorKey-5x5-v0\n{extra}"
+        "    mission: use the key to open the door and then get to the goal\n"
+        f"    spec: {{family: doorkey, size: 5{spec}}}\n"
+        "    larm: reference/minigrid/doorkey.rm\n"
+        "    labels: reference/minigrid/doorkey_labels.py\n    split: train\n"
+        for tid, extra, spec in (("dk5", "", ""), ("dk5-fixed", "    env_kwargs: "
+                                                   "{layout_seed: 0}\n", ", layout_seed: 0")))
+    path = tmp_path / "two.yaml"
+    path.write_text(f"name: two-doorkeys\ndescription: two\nfamily: minigrid\ntasks:\n{tasks}")
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    result = CliRunner().invoke(app, [
+        "run", "--taskset", str(path), "--budget", "smoke", "--per-task", "--variant", "full",
+        "--variant", "baseline+icm", "--steps", "256", "--out", str(tmp_path / "out"),
+        "--tracking-uri", uri])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert set(summary["variants"]) == {"full", "baseline+icm"}
+    assert {"train ppo/full on dk5", "train ppo/full on dk5-fixed",
+            "train ppo+icm/baseline on dk5"} <= set(summary["seconds"])
+    for task in ("dk5", "dk5-fixed"):  # each policy trained on its own task only
+        run = (tmp_path / "out" / "per-task" / task / "train" / "two" / "reference"
+               / "ppo-icm" / "baseline" / "seed0")
+        state = json.loads((run / "state.json").read_text())
+        assert state["config"]["tasks"] == [task]
+        assert state["config"]["overrides"]["intrinsic_reward"] == "icm"
+    entries = {e.data.tags["entry"]: e for e in Store(uri).entries("policy/two-doorkeys")}
+    assert set(entries) == {"reference/ppo/full/smoke/per-task",
+                            "reference/ppo+icm/baseline/smoke/per-task"}
+    icm = entries["reference/ppo+icm/baseline/smoke/per-task"]
+    assert icm.data.tags["extra.intrinsic"] == "icm:0.01"
+    scores = Store(uri).scores(icm)
+    assert sorted(scores["train"]["tasks"]) == ["dk5", "dk5-fixed"]  # both policies' tasks
+    bad = CliRunner().invoke(app, ["run", "--taskset", str(path), "--variant", "baseline+count",
+                                   "--out", str(tmp_path / "bad")])
+    assert bad.exit_code != 0 and "--variant baseline+count: use a variant" in bad.output
+
+
+def test_the_paper_budget_adds_the_familys_exploration_baselines():
+    from harness import families
+    from harness.pipeline import BUDGETS, PipelineError, arms, parse_arm
+
+    minigrid = families.get("minigrid")
+    assert arms(BUDGETS["paper"], minigrid) == (
+        "full", "no-rm-reward", "no-embedding", "baseline", "baseline+icm", "baseline+rnd",
+        "baseline+disagreement")
+    assert arms(BUDGETS["paper"], families.get("xland")) == BUDGETS["paper"].variants
+    assert arms(BUDGETS["small"], minigrid) == ("full", "baseline")
+    assert parse_arm("full+rnd") == ("full", "rnd") and parse_arm("full") == ("full", None)
+    with pytest.raises(PipelineError, match="--variant fast: use a variant"):
+        arms(BUDGETS["small"], minigrid, ["fast"])

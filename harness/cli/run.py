@@ -22,7 +22,10 @@ def run_cmd(
     budget: str = typer.Option("small", "--budget", help="smoke | small | paper"),
     out_dir: Optional[Path] = typer.Option(None, "--out", help="Default: runs/run/<taskset>/"
                                            "<fm>/<budget>."),
-    variant: List[str] = typer.Option([], "--variant", help="Override the budget's variants."),
+    variant: List[str] = typer.Option([], "--variant", help="Override the budget's variants "
+                                      "(arms: a variant, or one with a bonus: baseline+icm)."),
+    per_task: bool = typer.Option(False, "--per-task", help="One policy per train task, each "
+                                  "evaluated on its own task (the paper's MiniGrid protocol)."),
     steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Override env steps."),
     algo: Optional[str] = typer.Option(None, "--algo", help="Override the budget's algorithm."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
@@ -38,7 +41,8 @@ def run_cmd(
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
                                           "steps, algo, tracking_uri, models, crm, address, "
-                                          "embedder); the command line's own options win."),
+                                          "embedder, per_task); the command line's own "
+                                          "options win."),
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
     from harness.larm.embeddings import DEFAULT_MODEL
@@ -47,7 +51,7 @@ def run_cmd(
     opts = with_config(ctx, config, {
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
         "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models,
-        "crm": crm, "address": address, "embedder": embedder},
+        "crm": crm, "address": address, "embedder": embedder, "per_task": per_task},
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
@@ -55,7 +59,7 @@ def run_cmd(
                  str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
                  tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
                  tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"],
-                 embedder=opts["embedder"] or DEFAULT_MODEL)
+                 embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"])
     print_summary(result)
 
 

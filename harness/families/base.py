@@ -75,6 +75,9 @@ class Family:
     # action order (empty: the family has no text rendering for an FM to read), the no-op
     # played for an answer with no legal action, one line about the world, a glossary of the
     # actions, and :meth:`describe`.
+    # the exploration baselines the paper compares on this family (harness run --budget paper
+    # runs them beside the variants): arms "VARIANT+BONUS" (harness.pipeline.parse_arm)
+    paper_baselines: tuple[str, ...] = ()
     # make_env(render_mode="rgb_array") renders frames (what --reward clip scores)
     frames: bool = False
     react_actions: tuple[str, ...] = ()

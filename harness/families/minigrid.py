@@ -25,6 +25,7 @@ class MiniGrid(FileTasks, Family):
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "dqn"}
     env_prefixes = ("MiniGrid-", "BabyAI-")
     frames = True
+    paper_baselines = ("baseline+icm", "baseline+rnd", "baseline+disagreement")
     # MiniGrid's Actions enum, in order (BALROG's BabyAI wording for the glossary)
     react_actions = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
     react_noop = "done"
