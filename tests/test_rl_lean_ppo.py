@@ -83,7 +83,11 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
                                          taskset="xland-trivial-3"),
                               str(tmp_path / "untrained"))
     algo.stop()
-    trained = train(cfg, progress=False)["policy"]
+    run = train(cfg, progress=False)
+    trained = run["policy"]
+    # the curves count episodes as RLlib's own step does (learning_check's steps-to reads it)
+    episodes = [m["episodes"] for m in run["curve"]]
+    assert episodes[-1] > episodes[0] >= 0 and episodes == sorted(episodes)
     success = {name: evaluate(folder, split="train", seeds=(0,), episodes=32,
                               progress=False).matrix("success").mean()
                for name, folder in (("untrained", untrained), ("trained", trained))}

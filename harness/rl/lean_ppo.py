@@ -36,7 +36,7 @@ from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
-                                     NUM_ENV_STEPS_SAMPLED_LIFETIME,
+                                     NUM_ENV_STEPS_SAMPLED_LIFETIME, NUM_EPISODES_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
 from .intrinsic import IntrinsicError, make_intrinsic
@@ -212,6 +212,9 @@ class LeanPPO(PPO):
         """Keep the ended episodes' summaries in rolling windows (see _log_windows)."""
         rows = np.flatnonzero(ended)
         self._recent["episode_return_mean"].extend(self._episode_return[rows].tolist())
+        # RLlib's own count, which the curves' "episodes" (and steps-to-success) read
+        self.metrics.log_value((ENV_RUNNER_RESULTS, NUM_EPISODES_LIFETIME), len(rows),
+                               reduce="lifetime_sum")
         summary = infos.get("episode")
         if not isinstance(summary, dict):
             return
