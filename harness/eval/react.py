@@ -183,29 +183,14 @@ def evaluate_react(fm: str, taskset: str, split: str = "held-out", larms: str = 
     from harness import families
     from harness.progress import progress_bar
     from harness.rl.envs import product_env
-    from harness.rl.train import TrainError, task_larms
     from llm_serving.base import FMError
     from llm_serving.registry import get_model, make_backend
-    from tasksets.registry import TaskSetError, load_taskset
 
-    from .rollout import SPLITS
+    from .rollout import split_pairs
 
-    if split not in SPLITS:
-        raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
     if episodes < 1 or not seeds:
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
-    try:
-        ts = load_taskset(taskset)
-        splits = ["train", "held-out"] if split == "all" else [split]
-        pairs = [(s, triple) for s in splits if ts.split(s)
-                 for triple in task_larms(ts, larms, [t for t in tasks if t in
-                                                      {x.id for x in ts.split(s)}], s)
-                 if not tasks or triple.task.id in tasks]
-    except (TrainError, TaskSetError) as e:
-        raise EvalError(str(e)) from None
-    if not pairs:
-        raise EvalError(f"task set {ts.name} has no {split} task"
-                        + (f" among {', '.join(tasks)}" if tasks else ""))
+    ts, pairs = split_pairs(taskset, split, larms, tasks)
     family = families.get(ts.tasks[0].family)
     if not family.react_actions:
         raise EvalError(f"--agent react on {ts.name}: {family.title} has no text rendering of "

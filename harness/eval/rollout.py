@@ -261,6 +261,32 @@ def _drain(pending) -> None:
             pass
 
 
+def split_pairs(taskset: str, split: str, larms: str, tasks: Sequence[str] = ()):
+    """(task set, [(split, TaskLARM)]) for ``split`` (``all``: train then held-out), only
+    ``tasks`` where given; an unknown or empty choice is an :class:`EvalError`."""
+    from harness.rl.train import TrainError, task_larms
+    from tasksets.registry import TaskSetError, load_taskset
+
+    if split not in SPLITS:
+        raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
+    try:
+        ts = load_taskset(taskset)
+        pairs = []
+        for s in (["train", "held-out"] if split == "all" else [split]):
+            if not ts.split(s):
+                continue
+            only = [t for t in tasks if t in {x.id for x in ts.split(s)}]
+            if tasks and not only:
+                continue
+            pairs += [(s, triple) for triple in task_larms(ts, larms, only, s)]
+    except (TrainError, TaskSetError) as e:
+        raise EvalError(str(e)) from None
+    if not pairs:
+        raise EvalError(f"task set {ts.name} has no {split} task"
+                        + (f" among {', '.join(tasks)}" if tasks else ""))
+    return ts, pairs
+
+
 def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
@@ -279,8 +305,6 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
     from harness.rl.policy import PolicyError, PolicyFiles, read_policy
-    from harness.rl.train import TrainError, task_larms
-    from tasksets.registry import TaskSetError, load_taskset
 
     if split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
@@ -292,22 +316,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     taskset = taskset or spec.taskset
     if not taskset:
         raise EvalError(f"{files.folder}: the policy names no task set; pass --taskset")
-    try:
-        ts = load_taskset(taskset)
-        splits = ["train", "held-out"] if split == "all" else [split]
-        pairs = []
-        for s in splits:
-            if not ts.split(s):
-                continue
-            only = [t for t in tasks if t in {x.id for x in ts.split(s)}]
-            if tasks and not only:
-                continue
-            pairs += [(s, triple) for triple in task_larms(ts, larms or spec.larms, only, s)]
-    except (TrainError, TaskSetError) as e:
-        raise EvalError(str(e)) from None
-    if not pairs:
-        raise EvalError(f"task set {ts.name} has no {split} task"
-                        + (f" among {', '.join(tasks)}" if tasks else ""))
+    ts, pairs = split_pairs(taskset, split, larms or spec.larms, tasks)
     table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
                              embedder or SentenceTransformerEmbedder(spec.embedder))
     try:  # the driver checks the weights once (size, pickles, non-finite values), so a bad
