@@ -1,7 +1,7 @@
 """Training throughput: env steps/s including learning, as ratios measured in one command.
 
     python benchmarks/train_throughput.py [--steps 6000] [--repeats 5]
-        [--part dqn|crm|intrinsic|ppo|all]
+        [--part dqn|crm|intrinsic|sac|ppo|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
 per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
@@ -23,6 +23,10 @@ per-repeat ratios) and ``ppo_larm_ratio``; ``xland_ppo_shared_steps_per_s`` and
 ``xland_ppo_shared_vs_anchor`` for ``--hp share_encoder=true``, the anchor's own network shape
 (one encoder for actor and critic; the preset keeps RLlib's two). Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
 the anchor, LARM ratio >= 0.9.
+
+SAC part: ``harness train --algo sac`` on one Meta-World task with the lean step against RLlib's
+own SAC step (``--sac-steps``, 1,000 of them before learning), interleaved; key
+``sac_lean_ratio``.
 
 Intrinsic part: ``harness train --algo dqn --intrinsic icm|rnd|disagreement`` against plain DQN,
 interleaved; keys ``intrinsic_<name>_dqn_ratio`` (with the bonus over plain).
@@ -160,6 +164,27 @@ def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = 
     return {"steps_per_s": rate, "params": params}
 
 
+def harness_sac(steps: int, lean: bool = True) -> float:
+    """``harness train --algo sac`` on one Meta-World task for ``steps`` env steps (no bonus,
+    so that RLlib's own step can run it too); the rate after learning starts."""
+    from harness.rl.train import TrainConfig, build_algorithm
+    from tasksets.registry import load_taskset
+
+    task = load_taskset("metaworld-5").split("train")[0].id
+    cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=steps,
+                      intrinsic="none", overrides={"learning_starts": LEARNING_STARTS})
+    algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
+        lean_step=lean, total_timesteps=c.total_timesteps))
+    done, t_learn, at_learn = 0, None, 0
+    while done < steps:
+        done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
+        if t_learn is None and done >= LEARNING_STARTS:
+            t_learn, at_learn = time.perf_counter(), done
+    rate = (done - at_learn) / (time.perf_counter() - t_learn)
+    algo_obj.stop()
+    return rate
+
+
 def ppo_xland(with_larm: bool, steps: int, **overrides) -> float:
     """Median env steps/s over PPO's iterations on xland-10 with the ``ppo-xland`` preset
     (the first iteration, which compiles the XLand step, left out)."""
@@ -198,7 +223,9 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--repeats", type=int, default=5, help="interleaved pairs per figure")
     p.add_argument("--ppo-steps", type=int, default=163840)
-    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "ppo", "all"], default="all")
+    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "sac", "ppo", "all"],
+                   default="all")
+    p.add_argument("--sac-steps", type=int, default=1500)
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
     args = p.parse_args()
@@ -245,6 +272,18 @@ def main() -> None:
         for name, runs in pairs.items():
             out[f"intrinsic_{name}_dqn_ratio"] = statistics.median(b / p for b, p in runs)
             out[f"intrinsic_{name}_dqn_ratio_spread"] = spread(b / p for b, p in runs)
+    if args.part in ("sac", "all"):  # the lean step against RLlib's own SAC step
+        pairs = []
+        for r in range(args.repeats):
+            lean = harness_sac(args.sac_steps, lean=True)
+            rllib = harness_sac(args.sac_steps, lean=False)
+            pairs.append((lean, rllib))
+            print(f"repeat {r} SAC: lean step {lean:.1f} steps/s, RLlib's {rllib:.1f}",
+                  flush=True)
+        out["sac_lean_steps_per_s"] = statistics.median(a for a, _ in pairs)
+        out["sac_rllib_steps_per_s"] = statistics.median(b for _, b in pairs)
+        out["sac_lean_ratio"] = statistics.median(a / b for a, b in pairs)
+        out["sac_lean_ratio_spread"] = spread(a / b for a, b in pairs)
     if args.part in ("ppo", "all"):
         larm_ratios, anchor_ratios, shared_ratios = [], [], []
         for r in range(args.repeats):  # bare, full and the anchor back to back per repeat

@@ -182,7 +182,7 @@ def test_sac_runs_the_papers_rnd_and_policy_delay(local_ray, tmp_path):
         assert learner.policy_updates == (learner.critic_updates + 1) // 2
         stats = result["learners"]["default_policy"]
         assert stats["intrinsic_reward_mean"] > 0
-        assert "intrinsic" in learner.__dict__ and "default_policy" in learner.intrinsic
+        assert algo._lean and algo.intrinsic.name == "rnd"  # the lean step adds the bonus
     finally:
         algo.stop()
     off = TrainConfig(taskset="metaworld-5", algo="sac", intrinsic="none", out=str(tmp_path))

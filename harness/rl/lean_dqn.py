@@ -102,7 +102,7 @@ class TransitionReplay:
 
     def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
                  gamma: float = 0.99, alpha: float | None = None, seed: int = 0,
-                 crm: CRMMachines | None = None):
+                 crm: CRMMachines | None = None, action_space: gym.Space | None = None):
         self.capacity, self.n_step, self.gamma, self.alpha = int(capacity), n_step, gamma, alpha
         self.product = is_product_space(observation_space)
         if crm is not None and not self.product:
@@ -116,7 +116,10 @@ class TransitionReplay:
             self._larm_ids: dict[bytes, int] = {}
             self.larm = np.zeros(self.capacity, np.int32)
             self.next_larm = np.zeros(self.capacity, np.int32)
-        self.actions = np.zeros(self.capacity, np.int64)
+        if action_space is None or isinstance(action_space, gym.spaces.Discrete):
+            self.actions = np.zeros(self.capacity, np.int64)
+        else:  # a Box (SAC): the action vector as it is
+            self.actions = np.zeros((self.capacity, *action_space.shape), action_space.dtype)
         self.rewards = np.zeros(self.capacity, np.float32)
         self.terminated = np.zeros(self.capacity, np.float32)
         self.steps = np.zeros(self.capacity, np.float32)
@@ -314,20 +317,15 @@ class LeanDQNTorchLearner(DQNTorchLearner):
         super().apply_gradients(gradients_dict)  # its own checks are off (see the config)
 
 
-class LeanDQNConfig(DQNConfig):
-    def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class or LeanDQN)
-        # The lean learner checks gradients itself; this turns RLlib's per-parameter checks
-        # off (with it on they would run again).
-        self.torch_skip_nan_gradients = True
+class LeanStepConfig:
+    """What the lean off-policy step reads, for DQN's config and SAC's (a mixin)."""
+
+    def _lean_defaults(self) -> None:
         self.beta_final = 1.0  # prioritized replay's beta at the end of the run
         self.total_timesteps = 0  # the run's length, for beta's schedule
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
-
-    def get_default_learner_class(self):
-        return LeanDQNTorchLearner if self.lean_step else super().get_default_learner_class()
 
     def lean(self, *, lean_step: bool = True, total_timesteps: int = 0,
              beta_final: float = 1.0, intrinsic_reward: str = "none",
@@ -343,7 +341,23 @@ class LeanDQNConfig(DQNConfig):
         return self
 
 
+class LeanDQNConfig(LeanStepConfig, DQNConfig):
+    def __init__(self, algo_class=None):
+        super().__init__(algo_class=algo_class or LeanDQN)
+        # The lean learner checks gradients itself; this turns RLlib's per-parameter checks
+        # off (with it on they would run again).
+        self.torch_skip_nan_gradients = True
+        self._lean_defaults()
+
+    def get_default_learner_class(self):
+        return LeanDQNTorchLearner if self.lean_step else super().get_default_learner_class()
+
+
 class LeanDQN(DQN):
+    """RLlib's DQN with the lean training step. The step itself reads only what DQN and SAC
+    share (a replay of transitions, ``Learner._update`` on a batch, target updates after),
+    so :class:`harness.rl.lean_sac.LeanSAC` runs it too."""
+
     @classmethod
     def get_default_config(cls) -> LeanDQNConfig:
         return LeanDQNConfig()
@@ -374,11 +388,12 @@ class LeanDQN(DQN):
             self._lean = False
             return
         space = self._learner.module[DEFAULT_MODULE_ID].observation_space
+        module = self._learner.module[DEFAULT_MODULE_ID]
         self.replay = TransitionReplay(space, buffer["capacity"], self.config.n_step,
                                        self.config.gamma,
                                        buffer.get("alpha", 0.6) if prioritized else None,
-                                       seed=self.config.seed or 0, crm=self.config.crm)
-        module = self._learner.module[DEFAULT_MODULE_ID]
+                                       seed=self.config.seed or 0, crm=self.config.crm,
+                                       action_space=module.action_space)
         self.intrinsic = make_intrinsic(self.config.intrinsic_reward, space,
                                         module.action_space, self.config.intrinsic_coef,
                                         seed=self.config.seed or 0, device=self._learner._device)

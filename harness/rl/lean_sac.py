@@ -1,44 +1,54 @@
-"""RLlib's SAC with the two rows of the paper's SAC table that RLlib lacks (``--algo sac``).
+"""RLlib's SAC with the lean off-policy step and the two rows of the paper's SAC table that
+RLlib lacks (``--algo sac``).
 
+- **The lean step** (:class:`harness.rl.lean_dqn.LeanDQN`'s, which reads only what DQN and SAC
+  share): a numpy transition replay and batches straight to ``Learner._update``, acting with
+  the learner's own module. RLlib's own SAC step ran at about 9 env steps/s here (one update of
+  512 per env step, most of it episode-buffer sampling and connector glue). SAC samples one env
+  step per training step (rollout fragment 1), so the target networks' Polyak update, which
+  the step runs once after its updates, still follows every update.
 - **Delayed policy updates** ("policy frequency 2, critic frequency 1"): the critics step on
   every update, the policy and the temperature alpha on every ``policy_frequency``-th one
   (TD3's delay, Fujimoto et al. 2018). On the other updates their losses are dropped before any
   backward pass, so a skipped update also costs less.
-- **An intrinsic reward** ("intrinsic reward model RND, coefficient 0.01"): each replayed
-  batch's rewards get ``coef`` x the normalised bonus of :mod:`harness.rl.intrinsic` before the
-  critic's Bellman target is formed, and the bonus module learns one step on the same batch.
+- **An intrinsic reward** ("intrinsic reward model RND, coefficient 0.01"): the lean step adds
+  ``coef`` x the normalised bonus of :mod:`harness.rl.intrinsic` to each replayed batch's
+  rewards before the critic's Bellman target is formed, as it does for DQN, and the bonus
+  module learns one step on the same batch.
 
-Both live in the Learner, so they hold with local or remote learners; the module, loss,
-optimizers, target updates and checkpoints are RLlib's.
+The module, loss, optimizers, target updates and checkpoints are RLlib's.
 """
 
 from __future__ import annotations
 
-from ray.rllib.algorithms.sac import SACConfig
+from ray.rllib.algorithms.sac import SAC, SACConfig
 from ray.rllib.algorithms.sac.torch.sac_torch_learner import SACTorchLearner
 from ray.rllib.core import ALL_MODULES
-from ray.rllib.core.columns import Columns
 
-from .intrinsic import make_intrinsic
+from .lean_dqn import LeanDQN, LeanStepConfig
 
 #: The optimizers the delay holds back (RLlib's names for them).
 DELAYED = ("policy", "alpha")
 
 
-class LeanSACConfig(SACConfig):
+class LeanSACConfig(LeanStepConfig, SACConfig):
     def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class)
+        super().__init__(algo_class=algo_class or LeanSAC)
+        self._lean_defaults()
         self.policy_frequency = 1  # the policy and alpha step on every n-th critic update
-        self.intrinsic_reward, self.intrinsic_coef = "none", 0.0
 
     def get_default_learner_class(self):
         return LeanSACTorchLearner
 
-    def lean(self, *, policy_frequency: int = 1, intrinsic_reward: str = "none",
-             intrinsic_coef: float = 0.0) -> "LeanSACConfig":
+    def delay(self, policy_frequency: int) -> "LeanSACConfig":
         self.policy_frequency = int(policy_frequency)
-        self.intrinsic_reward, self.intrinsic_coef = intrinsic_reward, float(intrinsic_coef)
         return self
+
+
+class LeanSAC(LeanDQN, SAC):
+    @classmethod
+    def get_default_config(cls) -> LeanSACConfig:
+        return LeanSACConfig()
 
 
 class LeanSACTorchLearner(SACTorchLearner):
@@ -46,26 +56,6 @@ class LeanSACTorchLearner(SACTorchLearner):
         super().build()
         self.critic_updates = 0
         self.policy_updates = 0
-        self.intrinsic = {}
-        for module_id in self.module.keys():
-            module = self.module[module_id]
-            bonus = make_intrinsic(self.config.intrinsic_reward, module.observation_space,
-                                   module.action_space, self.config.intrinsic_coef,
-                                   seed=self.config.seed or 0, device=self._device)
-            if bonus is not None:
-                self.intrinsic[module_id] = bonus
-
-    def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
-        bonus = self.intrinsic.get(module_id)
-        if bonus is not None:
-            extra = bonus.bonus(batch[Columns.OBS], batch[Columns.ACTIONS],
-                                batch[Columns.NEXT_OBS])
-            batch = {**batch, Columns.REWARDS: batch[Columns.REWARDS] + extra.to(
-                batch[Columns.REWARDS].dtype)}
-            self.metrics.log_value((module_id, "intrinsic_reward_mean"),
-                                   float(extra.mean()), window=1)
-        return super().compute_loss_for_module(module_id=module_id, config=config,
-                                               batch=batch, fwd_out=fwd_out)
 
     def compute_gradients(self, loss_per_module, **kwargs):
         self.critic_updates += 1

@@ -203,8 +203,8 @@ def rllib_config(name: str, total_timesteps: int | None = None,
                           vf_clip_param=10.0 if p["clip_vloss"] else float("inf")))
     from .lean_sac import LeanSACConfig
 
-    return LeanSACConfig().lean(policy_frequency=p["policy_frequency"],
-                                **_intrinsic(p)).training(
+    return LeanSACConfig().lean(total_timesteps=total, **_intrinsic(p)).delay(
+        p["policy_frequency"]).training(
         actor_lr=p["lr"], critic_lr=p["lr"], alpha_lr=p["lr"], gamma=p["gamma"],
         tau=p["tau"], train_batch_size_per_learner=p["batch_size"],
         # one critic update of batch_size transitions every critic_frequency env steps
