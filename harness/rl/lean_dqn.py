@@ -370,7 +370,7 @@ class LeanDQN(DQN):
                            "(lean_step=True)")
         if not self._lean and self.config.intrinsic_reward != "none":
             raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
-                                 "DQN step (lean_step=True)")
+                                 "off-policy step (lean_step=True); pass --intrinsic none")
         if not self._lean:
             return
         buffer = self.config.replay_buffer_config
@@ -381,7 +381,8 @@ class LeanDQN(DQN):
                            "a local learner (num_learners=0)")
         if self._learner is None and self.config.intrinsic_reward != "none":
             raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
-                                 "DQN step, which needs a local learner (num_learners=0)")
+                                 "off-policy step, which needs a local learner (num_learners=0); "
+                                 "pass --intrinsic none")
         if self._learner is None:  # remote learners (num_learners > 0): RLlib's own step
             logger.warning("the lean DQN step needs a local learner (num_learners=0); "
                            "using RLlib's own DQN training step")
