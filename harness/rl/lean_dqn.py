@@ -1,4 +1,5 @@
-"""A lean training step for RLlib's DQN and Rainbow (``harness train --algo dqn|rainbow``).
+"""A lean training step for RLlib's DQN and Rainbow (``harness train --algo dqn|rainbow``), which
+SAC runs too (:mod:`harness.rl.lean_sac`).
 
 RLlib 2.61's own DQN training step spends about 14 ms of fixed cost around each 5 ms gradient
 step (docs/facts.md: episode-buffer sampling, the learner connector, a metrics reduce and a weight
@@ -19,6 +20,10 @@ checkpoints and metrics) and replaces only the glue:
 - with remote runners, sampling overlaps learning: while this process learns on one sample the
   runners already collect the next, acting with the weights of one training step before (the
   same staleness as Ape-X style actors; the updates per sampled step are unchanged).
+
+With an exploration bonus (``--intrinsic``, :mod:`harness.rl.intrinsic`) each replayed batch's
+rewards get the bonus of its transitions (for n-step ones, of the window's first and last
+observations) and the bonus module learns one step on the batch.
 
 The update ratio is the paper's: ``training_intensity`` replayed transitions per sampled one
 (train frequency 4, batch 32 -> 8). Prioritized replay's beta is annealed from beta0 to 1 over
