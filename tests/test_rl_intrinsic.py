@@ -14,8 +14,9 @@ import torch
 from typer.testing import CliRunner
 
 from harness.cli import app
-from harness.rl.intrinsic import (ICM_BETA, INTRINSICS, RND, Disagreement, ICM,
-                                  IntrinsicError, make_intrinsic)
+from harness.rl.intrinsic import (ICM, ICM_BETA, METHODS, RND, Disagreement, IntrinsicError,
+                                  make_intrinsic)
+from harness.rl.presets import INTRINSICS
 from harness.rl.train import TrainConfig, TrainError
 
 OBS = gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)
@@ -109,7 +110,7 @@ def test_a_trained_module_pays_less_for_what_it_has_seen(name):
 
 
 def test_bad_names_coefficients_and_spaces_are_errors():
-    assert INTRINSICS == ("none", "icm", "rnd", "disagreement")
+    assert INTRINSICS == ("none", "icm", "rnd", "disagreement") == ("none", *METHODS)
     assert make_intrinsic("none", OBS, ACTIONS, 1.0) is None
     assert isinstance(make_intrinsic("RND", OBS, ACTIONS, 1.0), RND)
     with pytest.raises(IntrinsicError, match="--intrinsic curiosity: use one of none, icm"):

@@ -35,8 +35,6 @@ from torch import nn
 from torch.nn import functional as F
 
 from harness.errors import HarnessError
-
-from .presets import INTRINSICS
 LATENT, HIDDEN, LR = 128, 256, 1e-3
 ICM_BETA = 0.2  # Pathak et al. 2017: the forward loss's weight against the inverse loss
 ENSEMBLE = 5  # Pathak et al. 2019
@@ -244,8 +242,8 @@ def make_intrinsic(name: str, observation_space, action_space, coef: float, seed
     name = str(name).lower()
     if name == "none":
         return None
-    if name not in METHODS:
-        raise IntrinsicError(f"--intrinsic {name}: use one of {', '.join(INTRINSICS)}")
+    if name not in METHODS:  # presets.INTRINSICS, the options' vocabulary, is none + these
+        raise IntrinsicError(f"--intrinsic {name}: use one of none, {', '.join(METHODS)}")
     if not np.isfinite(coef) or coef < 0:
         raise IntrinsicError(f"--intrinsic-coef {coef}: give a finite number >= 0")
     return METHODS[name](observation_space, action_space, coef, seed, device)
