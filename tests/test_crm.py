@@ -318,3 +318,30 @@ def test_a_short_crm_training_on_the_compiled_xland_env(local_ray, tmp_path):
         assert np.isfinite(result["learners"]["default_policy"]["qf_loss"])
     finally:
         algo.stop()
+
+
+def test_sac_replays_counterfactual_experience_on_meta_world(local_ray, tmp_path):
+    """SAC runs the lean off-policy step, so the CRM replay serves it as it does DQN: every
+    record of a Meta-World episode expands to the machine's non-final states, with the
+    continuous actions as they were taken."""
+    from tasksets.registry import load_taskset
+
+    task = load_taskset("metaworld-5").split("train")[0].id
+    cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=10**6,
+                      out=str(tmp_path), crm=True,
+                      overrides={"learning_starts": 100, "batch_size": 32})
+    assert "sac-crm" in cfg.run_dir
+    algo = build_algorithm(cfg)[0]
+    try:
+        for _ in range(2):
+            result = algo.train()
+        replay = algo.replay
+        starts = int(replay.crm.starts[0].sum())  # the machine's non-final states
+        assert starts >= 2 and replay._pairs == starts * len(replay)
+        assert np.isfinite(result["learners"]["default_policy"]["qf_loss"])
+        index, batch = replay.sample(256)
+        assert len(set((index % replay.crm.max_states).tolist())) == starts
+        assert batch[Columns.ACTIONS].shape == (256, 4)
+        assert batch[Columns.ACTIONS].dtype == np.float32
+    finally:
+        algo.stop()

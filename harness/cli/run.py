@@ -31,7 +31,7 @@ def run_cmd(
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
     models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
     crm: Optional[bool] = typer.Option(None, "--crm/--no-crm", help="Counterfactual experience "
-                                       "where it applies (dqn / rainbow, variants with z_u); "
+                                       "where it applies (dqn / rainbow / sac, variants with z_u); "
                                        "default: the budget's."),
     address: Optional[str] = typer.Option(None, "--address", help="A Ray cluster to run every "
                                           "stage on (default: a local Ray)."),

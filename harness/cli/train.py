@@ -75,7 +75,7 @@ def train_cmd(
     fusion: str = typer.Option(_default("fusion"), "--fusion",
                                help="concat | film (z_u and the obs)."),
     crm: bool = typer.Option(_default("crm"), "--crm", help="Counterfactual experience: "
-                             "replay every transition in every LARM state (dqn / rainbow; "
+                             "replay every transition in every LARM state (dqn / rainbow / sac; "
                              "variants full and no-rm-reward)."),
     shaping: str = typer.Option(_default("shaping"), "--shaping", help="none | potential: "
                                 "R_RM as potential-based shaping (Ng et al. 1999) at the "
