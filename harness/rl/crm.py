@@ -33,7 +33,7 @@ from harness.larm.runtime import NOT_LISTED, BatchTables, stack_tables
 #: of different machine states are different inputs. Without z_u (no-embedding) they would be
 #: one input with several rewards; without a LARM (baseline) there is nothing to expand.
 CRM_VARIANTS = ("full", "no-rm-reward")
-#: The learners that replay it: the lean off-policy step's (DQN and Rainbow, and SAC, which runs it).
+#: The learners that replay it: the lean off-policy step's (DQN, Rainbow and SAC).
 CRM_ALGOS = ("dqn", "rainbow", "sac")
 
 
