@@ -141,23 +141,31 @@ HARNESS_RUNS = {
 }
 
 
+def _trained_rate(cfg, lean: bool):
+    """(the built algorithm, its env steps/s after learning starts) over ``cfg.steps``; the
+    lean training step, or RLlib's own when ``lean`` is False."""
+    from harness.rl.train import build_algorithm
+
+    algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
+        lean_step=lean, total_timesteps=c.total_timesteps))
+    done, t_learn, at_learn = 0, None, 0
+    while done < cfg.steps:
+        done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
+        if t_learn is None and done >= LEARNING_STARTS:
+            t_learn, at_learn = time.perf_counter(), done
+    return algo_obj, (done - at_learn) / (time.perf_counter() - t_learn)
+
+
 def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = None,
                 crm: bool = False, intrinsic: str | None = None) -> dict:
     """``harness train --algo dqn|rainbow [--crm]`` for ``steps`` env steps; the rate after
     learning starts (RLlib's own step when ``lean`` is False)."""
-    from harness.rl.train import TrainConfig, build_algorithm
+    from harness.rl.train import TrainConfig
 
     cfg = TrainConfig(taskset=TASKSET, tasks=[TASK], algo=algo, steps=steps,
                       num_env_runners=runners, crm=crm, intrinsic=intrinsic,
                       overrides={"learning_starts": LEARNING_STARTS})
-    algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
-        lean_step=lean, total_timesteps=c.total_timesteps))
-    done, t_learn, at_learn = 0, None, 0
-    while done < steps:
-        done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
-        if t_learn is None and done >= LEARNING_STARTS:
-            t_learn, at_learn = time.perf_counter(), done
-    rate = (done - at_learn) / (time.perf_counter() - t_learn)
+    algo_obj, rate = _trained_rate(cfg, lean)
     module = algo_obj.learner_group._learner.module["default_policy"]
     params = sum(p.numel() for n, p in module.named_parameters() if "_target" not in n)
     algo_obj.stop()
@@ -167,20 +175,13 @@ def harness_dqn(steps: int, algo: str, lean: bool = True, runners: int | None = 
 def harness_sac(steps: int, lean: bool = True) -> float:
     """``harness train --algo sac`` on one Meta-World task for ``steps`` env steps (no bonus,
     so that RLlib's own step can run it too); the rate after learning starts."""
-    from harness.rl.train import TrainConfig, build_algorithm
+    from harness.rl.train import TrainConfig
     from tasksets.registry import load_taskset
 
     task = load_taskset("metaworld-5").split("train")[0].id
     cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=steps,
                       intrinsic="none", overrides={"learning_starts": LEARNING_STARTS})
-    algo_obj, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(
-        lean_step=lean, total_timesteps=c.total_timesteps))
-    done, t_learn, at_learn = 0, None, 0
-    while done < steps:
-        done = algo_obj.train()["env_runners"]["num_env_steps_sampled_lifetime"]
-        if t_learn is None and done >= LEARNING_STARTS:
-            t_learn, at_learn = time.perf_counter(), done
-    rate = (done - at_learn) / (time.perf_counter() - t_learn)
+    algo_obj, rate = _trained_rate(cfg, lean)
     algo_obj.stop()
     return rate
 
