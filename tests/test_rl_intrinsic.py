@@ -109,6 +109,26 @@ def test_a_trained_module_pays_less_for_what_it_has_seen(name):
     assert novel > 2 * familiar, (first, familiar, novel)
 
 
+def test_a_decayed_bonus_is_its_twins_times_the_decay_per_learning_call():
+    """RLeXplore's beta x (1 - kappa)^t: the same module (same seed, same batches) with a
+    decay pays exactly (1 - decay)^n of the undecayed bonus at its n-th learning call, and a
+    call that does not learn moves no clock."""
+    plain = make_intrinsic("rnd", OBS, ACTIONS, coef=0.5, seed=1)
+    decayed = make_intrinsic("rnd", OBS, ACTIONS, coef=0.5, seed=1, decay=0.1)
+    for n in range(1, 6):
+        batch = _batch(seed=n)
+        a, b = plain.bonus(*batch), decayed.bonus(*batch)
+        assert torch.allclose(b, a * 0.9 ** n, rtol=1e-5), (n, a[:3], b[:3])
+        assert decayed.weight == pytest.approx(0.5 * 0.9 ** n)
+    decayed.bonus(*_batch(seed=9), learn=False)
+    assert decayed.calls == 5
+    with pytest.raises(IntrinsicError, match=r"intrinsic_decay 1.0: give a number in \[0, 1\)"):
+        make_intrinsic("icm", OBS, ACTIONS, 1.0, decay=1.0)
+    from harness.rl.presets import PresetError, preset
+    with pytest.raises(PresetError, match="intrinsic_decay"):
+        preset("dqn", {"intrinsic_decay": 1.5})
+
+
 def test_bad_names_coefficients_and_spaces_are_errors():
     assert INTRINSICS == ("none", "icm", "rnd", "disagreement") == ("none", *METHODS)
     assert make_intrinsic("none", OBS, ACTIONS, 1.0) is None
@@ -156,12 +176,17 @@ def test_ppo_with_disagreement_adds_the_bonus_before_gae(local_ray, tmp_path):
     cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"], algo="ppo",
                       steps=512, out=str(tmp_path), checkpoint_every=100,
                       intrinsic="disagreement",
-                      overrides={"lr": 3e-4, "num_envs": 2, "rollout_steps": 128})
+                      overrides={"lr": 3e-4, "num_envs": 2, "rollout_steps": 128,
+                                 "intrinsic_decay": 0.5})
     assert cfg.run_dir.endswith("ppo-disagreement/full/seed0")
     seen = []
     train(cfg, progress=False, on_iteration=seen.append)
     bonus = [m["learner.intrinsic_reward_mean"] for m in seen]
     assert len(bonus) == 2 and all(b > 0 for b in bonus), seen
+    # one learning call per rollout: the weight halves each iteration
+    assert [m["learner.intrinsic_weight"] for m in seen] == pytest.approx([0.005, 0.0025])
+    from harness.rl.policy import read_spec
+    assert read_spec(cfg.run_dir + "/policy").intrinsic == "disagreement:0.01:decay=0.5"
 
 
 def test_sac_runs_the_papers_rnd_and_policy_delay(local_ray, tmp_path):

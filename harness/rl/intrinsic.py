@@ -17,7 +17,12 @@ harness's transformers and torch, so the three are written here, each from its p
   apart where data is scarce.
 
 Every reward is divided by the running sd of the raw rewards seen so far (RLeXplore's default
-"rms" normalisation, which the paper's runs used), then scaled by ``coef``. Each call to
+"rms" normalisation, which the paper's runs used), then scaled by a weight: ``coef`` x
+(1 - ``decay``)^n at the n-th learning call (RLeXplore's beta and kappa; its default, and
+this one's, is no decay). Normalised to unit sd, an undecayed bonus never fades, and on a
+task that pays once and ends the episode a bonus on every step can pay the agent more for
+staying out of the goal than for reaching it; a decay lets the bonus steer early exploration
+and leaves the env's reward to decide later. Each call to
 :meth:`IntrinsicReward.bonus` also takes one Adam step of the module's loss on the same batch,
 so a state grows less novel as it is seen again.
 
@@ -81,7 +86,7 @@ class IntrinsicReward(nn.Module):
     normalize_obs = False
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, coef: float,
-                 seed: int = 0, device: str | torch.device = "cpu"):
+                 seed: int = 0, device: str | torch.device = "cpu", decay: float = 0.0):
         super().__init__()
         space = observation_space["obs"] if isinstance(observation_space, gym.spaces.Dict) \
             else observation_space
@@ -95,7 +100,8 @@ class IntrinsicReward(nn.Module):
         else:
             raise IntrinsicError(f"--intrinsic {self.name}: needs a Discrete or Box action "
                                  f"space, not {action_space}")
-        self.obs_dim, self.coef = int(np.prod(space.shape)), float(coef)
+        self.obs_dim, self.coef, self.decay = int(np.prod(space.shape)), float(coef), float(decay)
+        self.calls = 0  # learning calls so far: the decay's clock
         generator_state = torch.random.get_rng_state()
         torch.manual_seed(seed)  # the module's weights follow the run's seed
         try:
@@ -139,10 +145,15 @@ class IntrinsicReward(nn.Module):
              ) -> torch.Tensor:
         raise NotImplementedError
 
+    @property
+    def weight(self) -> float:
+        """The bonus's weight now: ``coef`` x (1 - ``decay``)^calls."""
+        return self.coef * (1.0 - self.decay) ** self.calls
+
     def bonus(self, obs, actions, next_obs, learn: bool = True) -> torch.Tensor:
-        """``coef`` x the normalised intrinsic reward of each transition ``[B]`` (float32, on
-        the module's device); with ``learn`` the running statistics are updated first and
-        one optimiser step is taken on the batch after."""
+        """:attr:`weight` x the normalised intrinsic reward of each transition ``[B]``
+        (float32, on the module's device); with ``learn`` the running statistics and the
+        decay's clock are updated first and one optimiser step is taken on the batch after."""
         if self.normalize_obs and learn:
             self.obs_rms.update(_flat(next_obs, self.device))
         o, a, o2 = self.observations(obs), self.actions(actions), self.observations(next_obs)
@@ -150,7 +161,8 @@ class IntrinsicReward(nn.Module):
             r = self.raw(o, a, o2)
         if learn:
             self.reward_rms.update(r)
-        out = (r / self.reward_rms.std.float()) * self.coef
+            self.calls += 1
+        out = (r / self.reward_rms.std.float()) * self.weight
         if learn:
             self.optimizer.zero_grad(set_to_none=True)
             self.loss(o, a, o2).backward()
@@ -237,7 +249,7 @@ METHODS = {m.name: m for m in (ICM, RND, Disagreement)}
 
 
 def make_intrinsic(name: str, observation_space, action_space, coef: float, seed: int = 0,
-                   device="cpu") -> IntrinsicReward | None:
+                   device="cpu", decay: float = 0.0) -> IntrinsicReward | None:
     """The module for ``--intrinsic name`` (None for ``none``)."""
     name = str(name).lower()
     if name == "none":
@@ -246,4 +258,6 @@ def make_intrinsic(name: str, observation_space, action_space, coef: float, seed
         raise IntrinsicError(f"--intrinsic {name}: use one of none, {', '.join(METHODS)}")
     if not np.isfinite(coef) or coef < 0:
         raise IntrinsicError(f"--intrinsic-coef {coef}: give a finite number >= 0")
-    return METHODS[name](observation_space, action_space, coef, seed, device)
+    if not 0 <= decay < 1:
+        raise IntrinsicError(f"intrinsic_decay {decay}: give a number in [0, 1)")
+    return METHODS[name](observation_space, action_space, coef, seed, device, decay)

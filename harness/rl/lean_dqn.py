@@ -331,13 +331,15 @@ class LeanStepConfig:
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
+        self.intrinsic_decay = 0.0
 
     def lean(self, *, lean_step: bool = True, total_timesteps: int = 0,
              beta_final: float = 1.0, intrinsic_reward: str = "none",
-             intrinsic_coef: float = 0.0) -> "LeanDQNConfig":
+             intrinsic_coef: float = 0.0, intrinsic_decay: float = 0.0) -> "LeanDQNConfig":
         self.lean_step, self.total_timesteps, self.beta_final = (lean_step, total_timesteps,
                                                                  beta_final)
         self.intrinsic_reward, self.intrinsic_coef = intrinsic_reward, float(intrinsic_coef)
+        self.intrinsic_decay = float(intrinsic_decay)
         return self
 
     def counterfactual(self, crm: CRMMachines | None) -> "LeanDQNConfig":
@@ -402,7 +404,8 @@ class LeanDQN(DQN):
                                        action_space=module.action_space)
         self.intrinsic = make_intrinsic(self.config.intrinsic_reward, space,
                                         module.action_space, self.config.intrinsic_coef,
-                                        seed=self.config.seed or 0, device=self._learner._device)
+                                        seed=self.config.seed or 0, device=self._learner._device,
+                                        decay=self.config.intrinsic_decay)
         self._owed_updates = 0.0
         self._shared = self.config.num_env_runners == 0
         self._link_module()
@@ -462,6 +465,8 @@ class LeanDQN(DQN):
             if bonuses:
                 learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_reward_mean"),
                                           float(np.mean(bonuses)), window=1)
+                learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_weight"),
+                                          self.intrinsic.weight, window=1)
             self.metrics.aggregate([learner.metrics.reduce()], key=LEARNER_RESULTS)
 
     def _sample_local(self):

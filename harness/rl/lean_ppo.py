@@ -89,10 +89,11 @@ class LeanPPOConfig(PPOConfig):
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.torch_threads = 0  # torch's threads during the training step (0: leave as set)
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
+        self.intrinsic_decay = 0.0
 
     def lean(self, *, lean_step: bool | None = None, torch_threads: int | None = None,
-             intrinsic_reward: str | None = None,
-             intrinsic_coef: float | None = None) -> "LeanPPOConfig":
+             intrinsic_reward: str | None = None, intrinsic_coef: float | None = None,
+             intrinsic_decay: float | None = None) -> "LeanPPOConfig":
         if lean_step is not None:
             self.lean_step = lean_step
         if torch_threads is not None:
@@ -101,6 +102,8 @@ class LeanPPOConfig(PPOConfig):
             self.intrinsic_reward = intrinsic_reward
         if intrinsic_coef is not None:
             self.intrinsic_coef = float(intrinsic_coef)
+        if intrinsic_decay is not None:
+            self.intrinsic_decay = float(intrinsic_decay)
         return self
 
 
@@ -134,7 +137,8 @@ class LeanPPO(PPO):
         module = self.module
         self.intrinsic = make_intrinsic(self.config.intrinsic_reward, module.observation_space,
                                         module.action_space, self.config.intrinsic_coef,
-                                        seed=self.config.seed or 0, device=self._learner._device)
+                                        seed=self.config.seed or 0, device=self._learner._device,
+                                        decay=self.config.intrinsic_decay)
         self._obs = None
         self._ended = np.zeros(self._env.num_envs, bool)  # the last step ended that sub-env
         self._episode_return = np.zeros(self._env.num_envs)
@@ -206,6 +210,8 @@ class LeanPPO(PPO):
         out[rows] = bonus.cpu().numpy()
         self._learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_reward_mean"),
                                         float(out[rows].mean()), window=1)
+        self._learner.metrics.log_value((DEFAULT_MODULE_ID, "intrinsic_weight"),
+                                        self.intrinsic.weight, window=1)
         return out.reshape(steps, n)
 
     def _record_episodes(self, infos: dict, ended: np.ndarray) -> None:

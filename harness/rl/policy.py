@@ -61,12 +61,16 @@ class PolicySpec:
 
     @property
     def intrinsic(self) -> str:
-        """The exploration bonus it was trained with: ``none`` or ``NAME:COEF``."""
+        """The exploration bonus it was trained with: ``none``, ``NAME:COEF`` or, decayed,
+        ``NAME:COEF:decay=D``."""
         from .presets import preset
 
         p = preset(self.preset_name, self.overrides)
         name = p["intrinsic_reward"]
-        return name if name == "none" else f"{name}:{p['intrinsic_coef']:g}"
+        if name == "none":
+            return name
+        decay = f":decay={p['intrinsic_decay']:g}" if p["intrinsic_decay"] else ""
+        return f"{name}:{p['intrinsic_coef']:g}{decay}"
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,

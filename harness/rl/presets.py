@@ -35,7 +35,8 @@ INTRINSICS = ("none", "icm", "rnd", "disagreement")
 ALGOS = ("dqn", "rainbow", "ppo", "sac")
 
 #: The tables without an exploration bonus; the coefficient is the SAC table's, for --intrinsic.
-NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01}
+#: intrinsic_decay: the bonus's weight shrinks by this factor per learning call (0: never).
+NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01, "intrinsic_decay": 0.0}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments
@@ -80,7 +81,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
         "learning_starts": 5_000, "batch_size": 512, "gamma": 0.99, "tau": 0.005,
         "policy_frequency": 2, "critic_frequency": 1, "intrinsic_reward": "rnd",
-        "intrinsic_coef": 0.01,
+        "intrinsic_coef": 0.01, "intrinsic_decay": 0.0,
     },
 }
 UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"]}
@@ -95,6 +96,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000), "batch_size": (1, 1 << 16),
     "buffer_size": (1, 1 << 27), "n_step": (1, 1000), "torch_threads": (0, 512),
     "head_hidden": (0, 4096), "policy_frequency": (1, 1000), "intrinsic_coef": (0, 1e6),
+    "intrinsic_decay": (0, 0.999999),
 }
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
@@ -149,7 +151,8 @@ def _epsilon(p: dict, total: int) -> list[list[float]]:
 
 
 def _intrinsic(p: dict) -> dict[str, Any]:
-    return {"intrinsic_reward": p["intrinsic_reward"], "intrinsic_coef": p["intrinsic_coef"]}
+    return {"intrinsic_reward": p["intrinsic_reward"], "intrinsic_coef": p["intrinsic_coef"],
+            "intrinsic_decay": p["intrinsic_decay"]}
 
 
 def rllib_config(name: str, total_timesteps: int | None = None,

@@ -238,7 +238,8 @@ def _scalar_metrics(result: dict, remote_runners: bool = False) -> dict[str, flo
     module = result.get("learners", {}).get("default_policy", {})
     out.update({f"learner.{k}": float(v) for k, v in module.items()  # losses, Q-values, entropy
                 if isinstance(v, (int, float)) and not math.isnan(v)
-                and k.endswith(("loss", "qf_mean", "entropy", "intrinsic_reward_mean"))})
+                and k.endswith(("loss", "qf_mean", "entropy", "intrinsic_reward_mean",
+                                "intrinsic_weight"))})
     if remote_runners:  # a lost node shows here: fewer healthy runners, then a restart
         faults = result.get("fault_tolerance", {})
         out["env_runners_healthy"] = float(faults.get("num_healthy_workers", 0))
