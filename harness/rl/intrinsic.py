@@ -261,3 +261,11 @@ def make_intrinsic(name: str, observation_space, action_space, coef: float, seed
     if not 0 <= decay < 1:
         raise IntrinsicError(f"intrinsic_decay {decay}: give a number in [0, 1)")
     return METHODS[name](observation_space, action_space, coef, seed, device, decay)
+
+
+def intrinsic_of(config, observation_space, action_space, device) -> IntrinsicReward | None:
+    """The module a lean step's ``config`` asks for (its ``intrinsic_reward``,
+    ``intrinsic_coef``, ``intrinsic_decay`` and seed); None for ``none``."""
+    return make_intrinsic(config.intrinsic_reward, observation_space, action_space,
+                          config.intrinsic_coef, seed=config.seed or 0, device=device,
+                          decay=config.intrinsic_decay)

@@ -51,7 +51,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
 
 from .crm import CRMError, CRMMachines
 from .encoders import is_product_space
-from .intrinsic import IntrinsicError, make_intrinsic
+from .intrinsic import IntrinsicError, intrinsic_of
 from .tensors import to_torch
 
 TD_ERROR_KEY = "td_error"
@@ -402,10 +402,8 @@ class LeanDQN(DQN):
                                        buffer.get("alpha", 0.6) if prioritized else None,
                                        seed=self.config.seed or 0, crm=self.config.crm,
                                        action_space=module.action_space)
-        self.intrinsic = make_intrinsic(self.config.intrinsic_reward, space,
-                                        module.action_space, self.config.intrinsic_coef,
-                                        seed=self.config.seed or 0, device=self._learner._device,
-                                        decay=self.config.intrinsic_decay)
+        self.intrinsic = intrinsic_of(self.config, space, module.action_space,
+                                      self._learner._device)
         self._owed_updates = 0.0
         self._shared = self.config.num_env_runners == 0
         self._link_module()

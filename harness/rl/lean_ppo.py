@@ -39,7 +39,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_SAMPLED_LIFETIME, NUM_EPISODES_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
-from .intrinsic import IntrinsicError, make_intrinsic
+from .intrinsic import IntrinsicError, intrinsic_of
 from .tensors import map_nested, to_torch
 
 ADVANTAGES, VALUE_TARGETS = "advantages", "value_targets"
@@ -135,10 +135,8 @@ class LeanPPO(PPO):
             self._lean = False
             return
         module = self.module
-        self.intrinsic = make_intrinsic(self.config.intrinsic_reward, module.observation_space,
-                                        module.action_space, self.config.intrinsic_coef,
-                                        seed=self.config.seed or 0, device=self._learner._device,
-                                        decay=self.config.intrinsic_decay)
+        self.intrinsic = intrinsic_of(self.config, module.observation_space,
+                                      module.action_space, self._learner._device)
         self._obs = None
         self._ended = np.zeros(self._env.num_envs, bool)  # the last step ended that sub-env
         self._episode_return = np.zeros(self._env.num_envs)
