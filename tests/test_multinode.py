@@ -33,8 +33,13 @@ def cluster():
 
 @pytest.fixture
 def two_nodes(cluster):
-    """The cluster with nodes a and b up (a test before may have killed b)."""
-    if "node_b" not in cluster.alive():
+    """The cluster with nodes a and b up and no other (a test before may have killed b, or
+    failed before it took away a node it added)."""
+    alive = cluster.alive()
+    for resource in alive:
+        if resource not in ("node_a", "node_b"):
+            cluster.kill_node(resource.removeprefix("node_"))
+    if "node_b" not in alive:
         cluster.add_node("b")
     return cluster
 
@@ -94,12 +99,14 @@ def test_training_on_two_nodes_goes_on_when_one_node_dies(two_nodes, tmp_path):
     steps = 12_000
     proc = harness(two_nodes, "train", "--taskset", "minigrid-doorkey", "--task",
                    "doorkey-5x5", "--algo", "dqn", "--steps", str(steps),
-                   "--num-env-runners", "2", "--out", str(tmp_path), wait=False)
+                   "--num-env-runners", "2", "--checkpoint-every", "1", "--out",
+                   str(tmp_path), wait=False)
+    # state.json is written after the first iteration: kill b only once that one is on record
+    # (a fixed wait was too short on a slower machine, and its first iteration saw the loss).
     deadline = time.monotonic() + COMMAND_TIMEOUT_S
-    while not (tmp_path / "mlflow.db").exists():  # made just before the first iteration
+    while not any(tmp_path.rglob("state.json")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
         time.sleep(0.2)
-    time.sleep(3)
     two_nodes.kill_node("b")
     two_nodes.add_node("c")
     rc, out = finish(proc)
