@@ -1,6 +1,18 @@
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# One JAX compilation cache for the session: the test processes, their `harness` subprocesses
+# and Ray workers all compile the same XLand and Craftax steps, and JAX can keep each compiled
+# program on disk. It starts empty every session (nothing carries over between runs).
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="harness-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
 PAPER = Path(__file__).parents[1] / "tasksets" / "paper"  # the paper's printed machines
 PAPER_MACHINES = sorted(p.stem for p in PAPER.glob("*.rm"))
