@@ -123,7 +123,6 @@ def test_training_on_two_nodes_goes_on_when_one_node_dies(two_nodes, tmp_path):
     assert set(state["ran_on"]["env_runners"]) == {nodes["node_a"], nodes["node_b"],
                                                   alive["node_c"]}
     assert state["ran_on"]["driver"]["ray_node"] == nodes["node_a"]  # the head
-    two_nodes.kill_node("c")  # back to a and b for the next test
 
 
 @pytest.fixture(scope="module")
