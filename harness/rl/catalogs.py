@@ -22,7 +22,8 @@ class _ProductEncoder:
         if is_product_space(observation_space):
             return ProductEncoderConfig.for_space(
                 observation_space, fusion=model_config_dict.get("fusion", "concat"),
-                latent_dim=int(model_config_dict.get("latent_dim", 256)))
+                latent_dim=int(model_config_dict.get("latent_dim", 256)),
+                memory=int(model_config_dict.get("memory", 0)))
         return super()._get_encoder_config(observation_space, model_config_dict, action_space)
 
 
@@ -31,7 +32,13 @@ class ProductDQNCatalog(_ProductEncoder, DQNCatalog):
 
 
 class ProductPPOCatalog(_ProductEncoder, PPOCatalog):
-    pass
+    def build_actor_critic_encoder(self, framework: str):
+        """RLlib's actor-critic pair; each part told its role, so that a recurrent encoder
+        reads its own hidden state (encoders.MEMORY_IN) from the batch both parts see."""
+        encoder = super().build_actor_critic_encoder(framework)
+        if getattr(encoder, "critic_encoder", None) is not None:
+            encoder.critic_encoder.role = "critic"
+        return encoder
 
 
 class ProductSACCatalog(_ProductEncoder, SACCatalog):

@@ -12,6 +12,14 @@ because RLlib has no default encoder for a Dict observation. One encoder per env
 z_u is fused with the observation's features by concatenation (default) or FiLM (z_u scales
 and shifts the features). The ablation variants need nothing here: the product wrapper zeroes
 z_u (``no-embedding``, ``baseline``) and the module sees exactly that.
+
+``memory`` > 0 adds a GRU cell of that many units after the fused features (PPO's ``--hp
+memory=N``), as xland-minigrid's baselines have: the 5x5 view forgets what left it. RLlib's
+recurrent path (its connectors pad episodes into sequences) is not used; the lean PPO step
+(:mod:`harness.rl.lean_ppo`) feeds the encoder time-major rows ``[T, b]`` of one rollout, the
+hidden state each sub-env had before the rollout (``MEMORY_IN``, one per encoder role) and
+a flag per row where an episode starts and the state is zeroed (``MEMORY_RESET``).
+:func:`recurrent_step` is the one-step forward that sampling and evaluation share.
 """
 
 from __future__ import annotations
@@ -29,6 +37,9 @@ from torch import nn
 from harness.errors import HarnessError
 
 FUSIONS = ("concat", "film")
+# batch columns of a recurrent encoder: {role: [b, memory]} hidden states before the rows,
+# and [T * b] flags (1: the row starts an episode, its state starts at zero)
+MEMORY_IN, MEMORY_RESET = "memory_in", "memory_reset"
 # xminigrid's 13 tiles and 4 heading codes (harness.envs.xland.HEADING_TILE), its 12 colours
 N_TILES, N_COLOURS = 17, 12
 
@@ -62,10 +73,11 @@ class ProductEncoderConfig(ModelConfig):
     larm_dim: int = 384
     fusion: str = "concat"
     latent_dim: int = 256
+    memory: int = 0  # GRU units after the fused features (0: feed-forward)
 
     @property
     def output_dims(self) -> tuple[int, ...]:
-        return (self.latent_dim,)
+        return (self.memory or self.latent_dim,)
 
     def build(self, framework: str = "torch") -> "ProductEncoder":
         if framework != "torch":
@@ -76,10 +88,11 @@ class ProductEncoderConfig(ModelConfig):
 
     @classmethod
     def for_space(cls, space: gym.spaces.Dict, fusion: str = "concat",
-                  latent_dim: int = 256) -> "ProductEncoderConfig":
+                  latent_dim: int = 256, memory: int = 0) -> "ProductEncoderConfig":
         obs = space["obs"]
         return cls(obs_shape=tuple(obs.shape), kind=obs_kind(obs),
-                   larm_dim=int(space["larm"].shape[0]), fusion=fusion, latent_dim=latent_dim)
+                   larm_dim=int(space["larm"].shape[0]), fusion=fusion, latent_dim=latent_dim,
+                   memory=int(memory))
 
 
 def _observation_net(cfg: ProductEncoderConfig) -> tuple[nn.Module, int]:
@@ -120,6 +133,10 @@ class ProductEncoder(TorchModel, Encoder):
             nn.init.zeros_(self.film.bias)
             fused = width
         self.head = nn.Sequential(nn.Linear(fused, config.latent_dim), nn.ReLU())
+        self.memory = int(config.memory)
+        self.role = "actor"  # which MEMORY_IN state is this encoder's (catalogs.py sets it)
+        if self.memory:
+            self.gru = nn.GRUCell(config.latent_dim, self.memory)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         if self.kind == "image":
@@ -139,7 +156,28 @@ class ProductEncoder(TorchModel, Encoder):
         else:
             scale, shift = self.film(z).chunk(2, -1)
             x = x * (1 + scale) + shift
-        return {ENCODER_OUT: self.head(x)}
+        x = self.head(x)
+        if not self.memory:
+            return {ENCODER_OUT: x}
+        if MEMORY_IN not in inputs:
+            raise EncoderError("a recurrent encoder (memory > 0) needs the hidden states "
+                               f"({MEMORY_IN!r}) in its batch: only the lean PPO step and "
+                               "harness evaluate supply them")
+        out, _ = self.unroll(x, inputs[MEMORY_IN][self.role], inputs[MEMORY_RESET])
+        return {ENCODER_OUT: out}
+
+    def unroll(self, x: torch.Tensor, h: torch.Tensor, reset: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The GRU over time-major rows: ``x`` [T * b, latent], ``h`` [b, memory] before the
+        first row, ``reset`` [T * b] (1 zeroes the state before that row). Returns the
+        outputs [T * b, memory] and the state after the last row."""
+        b = h.shape[0]
+        keep = 1.0 - reset.float().reshape(-1, b, 1)
+        outs = []
+        for t, x_t in enumerate(x.reshape(-1, b, x.shape[-1])):
+            h = self.gru(x_t, h * keep[t])
+            outs.append(h)
+        return torch.stack(outs).reshape(-1, self.memory), h
 
     def get_num_parameters(self):
         return TorchModel.get_num_parameters(self)
@@ -147,3 +185,40 @@ class ProductEncoder(TorchModel, Encoder):
     def _set_to_dummy_weights(self, value_sequence=(-0.02, -0.01, 0.01, 0.02)):
         return TorchModel._set_to_dummy_weights(self, value_sequence)
 
+
+
+def memory_size(module) -> int:
+    """GRU units of a PPO module's encoders (0: feed-forward)."""
+    enc = module.encoder
+    part = getattr(enc, "encoder", None) or enc.actor_encoder
+    return int(getattr(part, "memory", 0))
+
+
+def initial_memory(module, n: int, values: bool = True) -> dict:
+    """Zero hidden states ``{role: [n, memory]}`` for ``n`` sub-envs (the critic's too unless
+    the encoder is shared or ``values`` is off)."""
+    enc, size = module.encoder, memory_size(module)
+    roles = ["actor"] + (["critic"] if values and not enc.config.shared
+                         and getattr(enc, "critic_encoder", None) is not None else [])
+    device = next(module.parameters()).device
+    return {role: torch.zeros(n, size, device=device) for role in roles}
+
+
+def recurrent_step(module, obs: dict, state: dict, reset: torch.Tensor, values: bool = True):
+    """One step of a recurrent PPO module over a batch ``[B]``: ``(logits, values or None,
+    new state)``; ``state`` is ``{role: [B, memory]}``, ``reset`` [B] zeroes it first. An
+    inference-only module (no critic) gives no values."""
+    enc = module.encoder
+    parts = {"actor": enc.encoder} if enc.config.shared else {"actor": enc.actor_encoder}
+    if not enc.config.shared and values and enc.critic_encoder is not None:
+        parts["critic"] = enc.critic_encoder
+    batch = {Columns.OBS: obs}
+    new, outs = {}, {}
+    for role, part in parts.items():
+        x = part({**batch, MEMORY_IN: state, MEMORY_RESET: reset})[ENCODER_OUT]
+        outs[role], new[role] = x, x  # one step: the output is the new state
+    logits = module.pi(outs["actor"])
+    v = None
+    if values:
+        v = module.vf(outs.get("critic", outs["actor"])).squeeze(-1)
+    return logits, v, new

@@ -17,6 +17,12 @@ optimizer, learning-rate and entropy schedules, checkpoints and metrics) and rep
   episode's value;
 - the minibatches go straight to ``Learner._update`` as tensors.
 
+With a recurrent encoder (``--hp memory=N``, :mod:`harness.rl.encoders`) the sampling forward
+passes carry each sub-env's GRU state (zeroed where an episode starts), and a minibatch is a
+set of whole sub-env columns ``[T, b]`` with the states they had before the rollout, so the
+learner replays exactly what sampling saw; rows after an episode's end stay in the
+sequence, masked out of the loss (``Columns.LOSS_MASK``).
+
 Metrics keep RLlib's names where the rest of the harness reads them
 (``env_runners/num_env_steps_sampled_lifetime``, ``episode_return_mean``) plus the product
 env's episode summary (``return_env``, ``return_rm``, ``success``, per task).
@@ -39,6 +45,8 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_SAMPLED_LIFETIME, NUM_EPISODES_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
+from .encoders import (MEMORY_IN, MEMORY_RESET, EncoderError, initial_memory, memory_size,
+                       recurrent_step)
 from .intrinsic import IntrinsicError, intrinsic_of
 from .tensors import map_nested, to_torch
 
@@ -130,6 +138,9 @@ class LeanPPO(PPO):
         if why and self.config.intrinsic_reward != "none":
             raise IntrinsicError(f"--intrinsic {self.config.intrinsic_reward} lives in the lean "
                                  f"PPO step, which is off: {why}")
+        if why and int((self.config.model_config or {}).get("memory", 0)):
+            raise EncoderError(f"--hp memory (a recurrent encoder) needs the lean PPO step, "
+                               f"which is off: {why}")
         if why:
             logger.warning("the lean PPO step is off (%s); using RLlib's own PPO step", why)
             self._lean = False
@@ -139,6 +150,10 @@ class LeanPPO(PPO):
                                       module.action_space, self._learner._device)
         self._obs = None
         self._ended = np.zeros(self._env.num_envs, bool)  # the last step ended that sub-env
+        self._memory = memory_size(module)
+        if self._memory:  # each sub-env's GRU states; the next row starts an episode
+            self._state = initial_memory(module, self._env.num_envs)
+            self._first = np.ones(self._env.num_envs, bool)
         self._episode_return = np.zeros(self._env.num_envs)
         window = max(100, self._env.num_envs)
         self._recent = defaultdict(lambda: deque(maxlen=window))
@@ -149,18 +164,27 @@ class LeanPPO(PPO):
         return self._learner.module[DEFAULT_MODULE_ID]
 
     # -- sampling
-    def _policy(self, obs):
-        """(actions, log-probs, values, logits) for a batch of observations, no gradients."""
+    def _policy(self, obs, commit: bool = True):
+        """(actions, log-probs, values, logits) for a batch of observations, no gradients.
+        A recurrent module steps its states (kept unless ``commit`` is off)."""
         module = self.module
         with torch.no_grad():
             batch = {Columns.OBS: to_torch(obs, self._learner._device)}
-            out = module._forward_train(batch)
-            values = module.compute_values(batch, embeddings=out.get(Columns.EMBEDDINGS))
-            dist = module.get_train_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
+            if self._memory:
+                reset = torch.from_numpy(self._first).to(self._learner._device)
+                logits, values, state = recurrent_step(module, batch[Columns.OBS],
+                                                       self._state, reset)
+                if commit:
+                    self._state = state
+            else:
+                out = module._forward_train(batch)
+                values = module.compute_values(batch, embeddings=out.get(Columns.EMBEDDINGS))
+                logits = out[Columns.ACTION_DIST_INPUTS]
+            dist = module.get_train_action_dist_cls().from_logits(logits)
             actions = dist.sample()
             logp = dist.logp(actions)
         return (actions.cpu().numpy(), logp.cpu().numpy(), values.cpu().numpy(),
-                out[Columns.ACTION_DIST_INPUTS].cpu().numpy())
+                logits.cpu().numpy())
 
     def _rollout(self, steps: int) -> dict:
         env, n = self._env, self._env.num_envs
@@ -171,10 +195,13 @@ class LeanPPO(PPO):
         actions = np.zeros((steps, n), np.int64)
         logp, values, rewards = (np.zeros((steps, n), np.float32) for _ in range(3))
         logits = np.zeros((steps, n, env.single_action_space.n), np.float32)
-        terminated, ended, valid = (np.zeros((steps, n), bool) for _ in range(3))
+        terminated, ended, valid, reset = (np.zeros((steps, n), bool) for _ in range(4))
+        memory_in = {k: v.clone() for k, v in self._state.items()} if self._memory else None
         for t in range(steps):
             _write(obs_buf, t, self._obs)
             valid[t] = ~self._ended  # a row after an end is a reset, not a transition
+            if self._memory:
+                reset[t] = self._first
             t0 = time.perf_counter()
             actions[t], logp[t], values[t], logits[t] = self._policy(self._obs)
             t1 = time.perf_counter()
@@ -187,13 +214,17 @@ class LeanPPO(PPO):
             if ended[t].any():
                 self._record_episodes(infos, ended[t])
             self._ended = ended[t]
-        last_values = self._policy(self._obs)[2]
+            if self._memory:  # the row after a reset row is a new episode's first
+                self._first = ~valid[t]
+        # V(obs_T) bootstraps; with memory, the state it steps to is the next rollout's
+        last_values = self._policy(self._obs, commit=False)[2]
         self._log_windows()
         self.metrics.log_value((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME),
                                int(steps * n), reduce="lifetime_sum")
         return {"obs": obs_buf, "actions": actions, "logp": logp, "values": values,
                 "logits": logits, "rewards": rewards, "terminated": terminated, "ended": ended,
-                "valid": valid, "last_values": last_values, "last_obs": self._obs}
+                "valid": valid, "last_values": last_values, "last_obs": self._obs,
+                "memory_in": memory_in, "reset": reset}
 
     def _bonus(self, roll: dict, rows: np.ndarray) -> np.ndarray:
         """``[T, B]``: the intrinsic reward of each transition row (0 on reset rows); the
@@ -264,39 +295,59 @@ class LeanPPO(PPO):
             else max(1, cfg.train_batch_size_per_learner // self._env.num_envs)
         roll = self._rollout(steps)
         t1 = time.perf_counter()
-        rows = np.flatnonzero(roll["valid"].reshape(-1))
+        valid = roll["valid"].reshape(-1)
+        rows = np.flatnonzero(valid)
         if self.intrinsic is not None:
             roll["rewards"] = roll["rewards"] + self._bonus(roll, rows)
         adv = gae(roll["rewards"], roll["values"], roll["last_values"],
                   roll["terminated"].astype(np.float32), roll["ended"].astype(np.float32),
                   cfg.gamma, cfg.lambda_)
-        flat = lambda a: a.reshape(-1, *a.shape[2:])[rows]  # noqa: E731
+        # feed-forward: the transitions only; recurrent: every row, in order, masked
+        keep = np.arange(valid.size) if self._memory else rows
+        flat = lambda a: a.reshape(-1, *a.shape[2:])[keep]  # noqa: E731
         obs = map_nested(roll["obs"], flat)
         advantages = flat(adv)
         targets = advantages + flat(roll["values"])
-        std = max(1e-4, float(advantages.std()))
+        mean, std = float(adv.reshape(-1)[rows].mean()), float(adv.reshape(-1)[rows].std())
         batch = {Columns.OBS: obs, Columns.ACTIONS: flat(roll["actions"]),
                  Columns.ACTION_LOGP: flat(roll["logp"]),
                  Columns.ACTION_DIST_INPUTS: flat(roll["logits"]),
                  Columns.VF_PREDS: flat(roll["values"]),
-                 ADVANTAGES: ((advantages - advantages.mean()) / std).astype(np.float32),
+                 ADVANTAGES: ((advantages - mean) / max(1e-4, std)).astype(np.float32),
                  VALUE_TARGETS: targets.astype(np.float32)}
+        if self._memory:
+            batch[Columns.LOSS_MASK] = valid
+            batch[MEMORY_RESET] = roll["reset"].reshape(-1)
         t2 = time.perf_counter()
-        self._learn(batch, len(rows))
+        self._learn(batch, len(rows), roll["memory_in"])
         t3 = time.perf_counter()
         for key, dt in (("sample", t1 - t0), ("gae", t2 - t1), ("learn", t3 - t2)):
             self.timings[key] += dt
 
-    def _learn(self, batch: dict, size: int) -> None:
+    def _learn(self, batch: dict, size: int, memory_in: dict | None = None) -> None:
+        """Epochs of minibatch updates over ``batch`` (``size`` transitions). With
+        ``memory_in`` (recurrent) the batch holds every row ``[T, B]`` time-major and a
+        minibatch is a random set of sub-env columns, all T rows of each."""
         cfg, learner = self.config, self._learner
         minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
         device = learner._device
         tensors = to_torch(batch, device)
         rng = np.random.default_rng((cfg.seed or 0) + self.iteration)
+        n = self._env.num_envs
         for _ in range(cfg.num_epochs):
-            for part in np.array_split(rng.permutation(size), minibatches):
+            if memory_in is None:
+                parts = np.array_split(rng.permutation(size), minibatches)
+            else:  # whole columns: rows t * n + column for every t
+                steps = len(batch[Columns.ACTIONS]) // n
+                columns = np.array_split(rng.permutation(n), min(minibatches, n))
+                parts = [(np.arange(steps)[:, None] * n + c[None]).reshape(-1) for c in columns]
+            for i, part in enumerate(parts):
                 index = torch.from_numpy(part).to(device)
-                learner._update({DEFAULT_MODULE_ID: map_nested(tensors, lambda x: x[index])})
+                mb = map_nested(tensors, lambda x: x[index])
+                if memory_in is not None:
+                    cols = torch.from_numpy(columns[i]).to(device)
+                    mb[MEMORY_IN] = {k: v[cols] for k, v in memory_in.items()}
+                learner._update({DEFAULT_MODULE_ID: mb})
         now = int(self.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME),
                                     default=0))
         learner.after_gradient_based_update(timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: now})

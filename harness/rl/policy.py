@@ -283,19 +283,42 @@ class Policy:
     from their action distribution unless ``greedy``."""
 
     def __init__(self, spec: PolicySpec, module, greedy: bool | None = None):
+        from .encoders import memory_size
+
         self.spec, self.module = spec, module
         self.greedy = spec.algo in ("dqn", "rainbow") if greedy is None else greedy
         self.module.eval()
+        # a recurrent PPO module carries a GRU state per row of the batch between calls
+        self.memory = memory_size(module) if spec.algo == "ppo" else 0
+        self._state = None
+
+    def reset(self) -> None:
+        """Forget the recurrent state: the next ``act`` starts every row's episode."""
+        self._state = None
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator | None = None
             ) -> np.ndarray:
+        """Actions for a batch; a recurrent policy treats row b of every call as the same
+        episode until :meth:`reset` (or a batch of another size)."""
         import torch
         from ray.rllib.core.columns import Columns
+
+        from .encoders import initial_memory, recurrent_step
 
         batch = {Columns.OBS: {k: torch.from_numpy(np.ascontiguousarray(v))
                                for k, v in obs.items()}}
         with torch.no_grad():
-            out = self.module.forward_inference(batch)
+            if self.memory:
+                rows = len(obs["larm"])
+                fresh = self._state is None or len(self._state["actor"]) != rows
+                if fresh:
+                    self._state = initial_memory(self.module, rows, values=False)
+                logits, _, self._state = recurrent_step(
+                    self.module, batch[Columns.OBS], self._state,
+                    torch.full((rows,), float(fresh)), values=False)
+                out = {Columns.ACTION_DIST_INPUTS: logits}
+            else:
+                out = self.module.forward_inference(batch)
             if Columns.ACTIONS in out:
                 return out[Columns.ACTIONS].cpu().numpy()
             dist = self.module.get_inference_action_dist_cls().from_logits(
