@@ -17,7 +17,8 @@ for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap int
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+potential`` with potential-based shaping (``--shaping potential``), and
 ``VARIANT+icm`` / ``+rnd`` / ``+disagreement`` with that exploration bonus (``--intrinsic``;
-``--hp intrinsic_coef=C`` sets its weight);
+``--hp intrinsic_coef=C`` sets its weight), and ``VARIANT+memory`` with a GRU of ``--memory``
+units after each encoder (``--hp memory=N``, PPO);
 ``steps_to_success_0.9`` gives, per run, the env steps at which training success over the last
 100 episodes first reached 0.9 (:func:`steps_to`). ``--paper-table`` keeps the preset as printed.
 ``--reuse`` takes a run that already finished from its ``state.json`` instead of training it
@@ -109,7 +110,8 @@ def main() -> None:
                    help="variants to compare; VARIANT+crm trains it with counterfactual "
                         "experience (harness train --crm), VARIANT+potential with potential "
                         "shaping (--shaping potential), VARIANT+icm|rnd|disagreement with "
-                        "that exploration bonus (--intrinsic)")
+                        "that exploration bonus (--intrinsic), VARIANT+memory with a GRU "
+                        "(--hp memory=N)")
     p.add_argument("--paper-table", action="store_true",
                    help="the preset as printed (no shortened warm-up and exploration)")
     p.add_argument("--fusions", nargs="+", default=["concat"], choices=["concat", "film"],
@@ -121,6 +123,8 @@ def main() -> None:
     p.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
     p.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                    help="preset overrides on top of this script's (as harness train --hp)")
+    p.add_argument("--memory", type=int, default=128,
+                   help="GRU units of the VARIANT+memory arms")
     p.add_argument("--eval-episodes", type=int, default=16,
                    help="evaluate each trained policy (0: curves only)")
     args = p.parse_args()
@@ -154,12 +158,15 @@ def main() -> None:
         base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
         crm, shaping = "crm" in extras, "potential" if "potential" in extras else "none"
         bonus = next((e for e in extras if e in INTRINSICS), None)  # baseline+icm, ...
+        arm_overrides = {**overrides, "memory": args.memory} if "memory" in extras \
+            else overrides
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
                               larms=larms, algo=args.algo, variant=base_variant,
                               steps=args.steps, seed=seed,
                               out=os.path.join(args.out, fusion), checkpoint_every=10**6,
-                              fusion=fusion, overrides=overrides, crm=crm, shaping=shaping,
+                              fusion=fusion, overrides=arm_overrides, crm=crm,
+                              shaping=shaping,
                               intrinsic=bonus)
             result = reused(cfg) if args.reuse else None
             if result is None:

@@ -21,8 +21,12 @@ stepped in the compiled vector env, R_RM paid, z_u shown) against the same run w
 ``xland_ppo_steps_per_s``, ``xland_ppo_anchor_steps_per_s``, ``xland_ppo_vs_anchor`` (median of
 per-repeat ratios) and ``ppo_larm_ratio``; ``xland_ppo_shared_steps_per_s`` and
 ``xland_ppo_shared_vs_anchor`` for ``--hp share_encoder=true``, the anchor's own network shape
-(one encoder for actor and critic; the preset keeps RLlib's two). Targets on 2 cores: >= 10,000 steps/s, >= 0.5 of
-the anchor, LARM ratio >= 0.9.
+(one encoder for actor and critic; the preset keeps RLlib's two). Targets on 2 cores: >= 10,000
+steps/s, >= 0.5 of the anchor, LARM ratio >= 0.9.
+
+Memory part: the same PPO on xland-10 at the ``small`` budget's 2 epochs with a GRU of
+``--memory`` units after each encoder (``--hp memory=N``) against the feed-forward module,
+paired per repeat. Key: ``ppo_memory_ratio`` (recurrent over feed-forward), with its spread.
 
 SAC part: ``harness train --algo sac`` on one Meta-World task with the lean step against RLlib's
 own SAC step (``--sac-steps``, 1,000 of them before learning), interleaved; key
@@ -224,7 +228,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--repeats", type=int, default=5, help="interleaved pairs per figure")
     p.add_argument("--ppo-steps", type=int, default=163840)
-    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "sac", "ppo", "all"],
+    p.add_argument("--memory", type=int, default=128, help="GRU units of the memory part")
+    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "sac", "ppo", "memory", "all"],
                    default="all")
     p.add_argument("--sac-steps", type=int, default=1500)
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
@@ -285,6 +290,18 @@ def main() -> None:
         out["sac_rllib_steps_per_s"] = statistics.median(b for _, b in pairs)
         out["sac_lean_ratio"] = statistics.median(a / b for a, b in pairs)
         out["sac_lean_ratio_spread"] = spread(a / b for a, b in pairs)
+    if args.part in ("memory", "all"):
+        pairs = []
+        for r in range(args.repeats):
+            plain = ppo_xland(True, args.ppo_steps, update_epochs=2)
+            gru = ppo_xland(True, args.ppo_steps, update_epochs=2, memory=args.memory)
+            pairs.append((gru, plain))
+            print(f"repeat {r} PPO xland-10, 2 epochs: GRU {args.memory} {gru:.0f} steps/s, "
+                  f"feed-forward {plain:.0f}", flush=True)
+        out["ppo_memory_steps_per_s"] = statistics.median(a for a, _ in pairs)
+        out["ppo_feedforward_steps_per_s"] = statistics.median(b for _, b in pairs)
+        out["ppo_memory_ratio"] = statistics.median(a / b for a, b in pairs)
+        out["ppo_memory_ratio_spread"] = spread(a / b for a, b in pairs)
     if args.part in ("ppo", "all"):
         larm_ratios, anchor_ratios, shared_ratios = [], [], []
         for r in range(args.repeats):  # bare, full and the anchor back to back per repeat
