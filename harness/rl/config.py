@@ -117,8 +117,9 @@ class TrainConfig:
         bonus = str(self.overrides.get("intrinsic_reward", PRESETS[self.algo]["intrinsic_reward"]))
         if bonus.lower() != PRESETS[self.algo]["intrinsic_reward"]:  # another bonus: another run
             algo += f"-{bonus.lower()}"
-        if int(self.overrides.get("memory", 0) or 0):  # a recurrent module is another run
-            algo += f"-gru{int(self.overrides['memory'])}"
+        memory = str(self.overrides.get("memory", 0)).strip()  # a bad value fails in presets
+        if memory.isdigit() and int(memory):  # a recurrent module is another run
+            algo += f"-gru{int(memory)}"
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")
