@@ -183,7 +183,8 @@ def _episodes(pol, env, result: TaskResult, seed: int, episodes: int,
     rng = np.random.default_rng(seed)
     for episode in range(episodes):
         obs, info = env.reset(seed=seed * 100_003 + episode)
-        pol.reset()  # a recurrent policy starts the episode with no memory
+        if hasattr(pol, "reset"):  # a recurrent policy forgets; ReAct notices step 0 itself
+            pol.reset()
         reached = {info.get("larm_state", result.states[0])}
         totals, success, length = [0.0, 0.0], False, 0
         while True:
