@@ -194,31 +194,34 @@ def memory_size(module) -> int:
     return int(getattr(part, "memory", 0))
 
 
+def _recurrent_parts(module, values: bool) -> dict:
+    """``{role: encoder}`` of a PPO module: the actor's (or the shared one), and the critic's
+    when it has its own and ``values`` are wanted."""
+    enc = module.encoder
+    if enc.config.shared:
+        return {"actor": enc.encoder}
+    parts = {"actor": enc.actor_encoder}
+    if values and getattr(enc, "critic_encoder", None) is not None:
+        parts["critic"] = enc.critic_encoder
+    return parts
+
+
 def initial_memory(module, n: int, values: bool = True) -> dict:
     """Zero hidden states ``{role: [n, memory]}`` for ``n`` sub-envs (the critic's too unless
     the encoder is shared or ``values`` is off)."""
-    enc, size = module.encoder, memory_size(module)
-    roles = ["actor"] + (["critic"] if values and not enc.config.shared
-                         and getattr(enc, "critic_encoder", None) is not None else [])
     device = next(module.parameters()).device
-    return {role: torch.zeros(n, size, device=device) for role in roles}
+    return {role: torch.zeros(n, part.memory, device=device)
+            for role, part in _recurrent_parts(module, values).items()}
 
 
 def recurrent_step(module, obs: dict, state: dict, reset: torch.Tensor, values: bool = True):
     """One step of a recurrent PPO module over a batch ``[B]``: ``(logits, values or None,
     new state)``; ``state`` is ``{role: [B, memory]}``, ``reset`` [B] zeroes it first. An
     inference-only module (no critic) gives no values."""
-    enc = module.encoder
-    parts = {"actor": enc.encoder} if enc.config.shared else {"actor": enc.actor_encoder}
-    if not enc.config.shared and values and enc.critic_encoder is not None:
-        parts["critic"] = enc.critic_encoder
-    batch = {Columns.OBS: obs}
-    new, outs = {}, {}
-    for role, part in parts.items():
-        x = part({**batch, MEMORY_IN: state, MEMORY_RESET: reset})[ENCODER_OUT]
-        outs[role], new[role] = x, x  # one step: the output is the new state
-    logits = module.pi(outs["actor"])
-    v = None
-    if values:
-        v = module.vf(outs.get("critic", outs["actor"])).squeeze(-1)
+    batch = {Columns.OBS: obs, MEMORY_IN: state, MEMORY_RESET: reset}
+    # one step of a GRU cell: each part's output is its new state
+    new = {role: part(batch)[ENCODER_OUT]
+           for role, part in _recurrent_parts(module, values).items()}
+    logits = module.pi(new["actor"])
+    v = module.vf(new.get("critic", new["actor"])).squeeze(-1) if values else None
     return logits, v, new
