@@ -67,9 +67,13 @@ def test_the_learner_replays_the_states_sampling_saw(local_ray, tmp_path, shared
     sampling recorded."""
     from harness.rl.lean_ppo import LeanPPO
 
-    _, algo = _algo(tmp_path, share_encoder=shared)
+    # the shared arm also narrows the fused features the GRU reads (--hp latent)
+    cfg, algo = _algo(tmp_path, share_encoder=shared, **({"latent": 24} if shared else {}))
     try:
         assert isinstance(algo, LeanPPO) and algo._lean and algo._memory == 16
+        encoders = [m for m in algo.module.modules() if hasattr(m, "gru")]
+        assert {m.gru.input_size for m in encoders} == {24 if shared else 256}
+        assert ("-latent24/" in cfg.run_dir) is shared  # another width is another run
         assert set(algo._state) == ({"actor"} if shared else {"actor", "critic"})
         first = algo._rollout(64)
         assert first["reset"][0].all()  # env.reset: every sub-env starts an episode

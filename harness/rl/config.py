@@ -117,9 +117,15 @@ class TrainConfig:
         bonus = str(self.overrides.get("intrinsic_reward", PRESETS[self.algo]["intrinsic_reward"]))
         if bonus.lower() != PRESETS[self.algo]["intrinsic_reward"]:  # another bonus: another run
             algo += f"-{bonus.lower()}"
-        memory = str(self.overrides.get("memory", 0)).strip()  # a bad value fails in presets
-        if memory.isdigit() and int(memory):  # a recurrent module is another run
+        # A module of another shape is another run (it never resumes this one's checkpoint):
+        # a recurrent one, or fused features of another width. Only a number names a suffix;
+        # a bad value fails in presets, which names the key.
+        memory = str(self.overrides.get("memory", 0)).strip()
+        if memory.isdigit() and int(memory):
             algo += f"-gru{int(memory)}"
+        latent = str(self.overrides.get("latent", PRESETS["ppo"]["latent"])).strip()
+        if latent.isdigit() and int(latent) != PRESETS["ppo"]["latent"]:
+            algo += f"-latent{int(latent)}"
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

@@ -58,7 +58,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 1, "share_encoder": False, "head_hidden": 0, "memory": 0,
+        "torch_threads": 1, "share_encoder": False, "head_hidden": 0, "memory": 0, "latent": 256,
         **NO_INTRINSIC,
     },
     # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
@@ -72,13 +72,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # also 0.07), so the default keeps RLlib's two encoders. head_hidden: units of one tanh
     # layer in each of the policy and value heads (0: linear heads; upstream has 256).
     # memory: GRU units after each encoder (0: feed-forward; upstream's GRU has 1,024; it
-    # needs the lean PPO step, encoders.py).
+    # needs the lean PPO step, encoders.py). latent: width of the encoder's fused features
+    # (what the GRU, or the heads without one, read).
     "ppo-xland": {
         "total_timesteps": 10_000_000, "num_envs": 1024, "rollout_steps": 16,
         "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        "torch_threads": 2, "share_encoder": False, "head_hidden": 0, "memory": 0,
+        "torch_threads": 2, "share_encoder": False, "head_hidden": 0, "memory": 0, "latent": 256,
         **NO_INTRINSIC,
     },
     "sac": {  # Table: SAC hyperparameters, Meta-World
@@ -99,7 +100,8 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "atoms": (1, 1001), "num_envs": (1, 1 << 16), "rollout_steps": (1, 1 << 16),
     "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000), "batch_size": (1, 1 << 16),
     "buffer_size": (1, 1 << 27), "n_step": (1, 1000), "torch_threads": (0, 512),
-    "head_hidden": (0, 4096), "memory": (0, 4096), "policy_frequency": (1, 1000),
+    "head_hidden": (0, 4096), "memory": (0, 4096), "latent": (1, 4096),
+    "policy_frequency": (1, 1000),
     "intrinsic_coef": (0, 1e6),
     "intrinsic_decay": (0, 0.999999),
 }
@@ -201,7 +203,8 @@ def rllib_config(name: str, total_timesteps: int | None = None,
                 .rl_module(model_config={
                     "vf_share_layers": bool(p["share_encoder"]),
                     "head_fcnet_hiddens": [p["head_hidden"]] if p["head_hidden"] else [],
-                    "head_fcnet_activation": "tanh", "memory": p["memory"]})
+                    "head_fcnet_activation": "tanh", "memory": p["memory"],
+                    "latent_dim": p["latent"]})
                 .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],
                           clip_param=p["clip_coef"], entropy_coeff=p["ent_coef"],
                           vf_loss_coeff=p["vf_coef"], grad_clip=p["max_grad_norm"],
