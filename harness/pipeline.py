@@ -49,17 +49,20 @@ class Budget:
 
 # PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
 # ppo-xland preset with 2 epochs, which solved more of xland-10 per env step than 1 epoch
-# (evaluated IQM 0.20 at 3M steps against 0.09 at 4M) and than 256 envs (0.16 at 3M; README).
+# (evaluated IQM 0.20 at 3M steps against 0.09 at 4M) and than 256 envs (0.16 at 3M), and a
+# GRU of 128 over fused features of 128: xland-10's success IQM 0.42 at 2.3M steps against
+# the feed-forward module's 0.27, at about 0.78 of its speed (README).
+_XLAND_MEMORY = {"memory": 128, "latent": 128}
 _FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
-            "ppo-xland": {"update_epochs": 2}}
+            "ppo-xland": {"update_epochs": 2, **_XLAND_MEMORY}}
 BUDGETS = {
     # A few thousand steps: checks that every stage runs and joins up (CI's end-to-end run).
     "smoke": Budget(("full",), (0,), (0,), 4,
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
-                     "ppo-xland": {"num_envs": 64}}, (8, 1),
+                     "ppo-xland": {"num_envs": 64, **_XLAND_MEMORY}}, (8, 1),
                     # a Craftax episode may last 10,000 steps; a smoke run needs fewer
                     eval_max_steps=1000),
-    # The default: fits 15 minutes on a 2-core CPU for xland-10 and shows learning.
+    # The default: shows learning on xland-10 in 18-31 minutes on a 2-core CPU (README).
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
     "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4), baselines=True),

@@ -25,7 +25,7 @@ class XLand(Family):
     vectorized = True
     # PPO on XLand takes xland-minigrid's own baseline settings (harness.rl.presets)
     presets = {"ppo": "ppo-xland"}
-    budget_steps = {"smoke": 4096, "small": 2_300_000, "paper": 5_000_000}
+    budget_steps = {"smoke": 4096, "small": 1_800_000, "paper": 5_000_000}
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "rainbow"}
 
     def api(self) -> str:
