@@ -120,12 +120,10 @@ class TrainConfig:
         # A module of another shape is another run (it never resumes this one's checkpoint):
         # a recurrent one, or fused features of another width. Only a number names a suffix;
         # a bad value fails in presets, which names the key.
-        memory = str(self.overrides.get("memory", 0)).strip()
-        if memory.isdigit() and int(memory):
-            algo += f"-gru{int(memory)}"
-        latent = str(self.overrides.get("latent", PRESETS["ppo"]["latent"])).strip()
-        if latent.isdigit() and int(latent) != PRESETS["ppo"]["latent"]:
-            algo += f"-latent{int(latent)}"
+        for key, tag in (("memory", "gru"), ("latent", "latent")):
+            value = str(self.overrides.get(key, PRESETS["ppo"][key])).strip()
+            if value.isdigit() and int(value) != PRESETS["ppo"][key]:
+                algo += f"-{tag}{int(value)}"
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")
