@@ -65,9 +65,9 @@ def test_a_truncated_episode_bootstraps_from_its_last_observation_and_a_terminat
 
 def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path):
     """The short real XLand learning run CI keeps: xland-trivial-3 (pick up one of three
-    objects) with the ppo-xland preset on 256 envs for a fixed budget; the trained policy,
-    rolled out as ``harness evaluate`` does, solves it far more often than the same module
-    untrained."""
+    objects) with the ppo-xland preset (1,024 envs, 2 epochs as the ``small`` budget) for a
+    fixed budget; the trained policy, rolled out as ``harness evaluate`` does, solves it far
+    more often than the same module untrained."""
     from harness.eval.rollout import evaluate
     from harness.rl.lean_ppo import LeanPPO
     from harness.rl.policy import PolicySpec, export_policy
@@ -75,7 +75,7 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
 
     cfg = TrainConfig(taskset="xland-trivial-3", algo="ppo", variant="full", steps=STEPS,
                       seed=0, out=str(tmp_path), checkpoint_every=10**6,
-                      overrides={"num_envs": 256})
+                      overrides={"update_epochs": 2})
     algo, _ = build_algorithm(cfg)
     assert isinstance(algo, LeanPPO) and algo._lean  # the lean step, not RLlib's fallback
     untrained = export_policy(trained_module(algo),
@@ -96,8 +96,8 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
         success
 
 
-STEPS = 256 * 16 * 80  # 328k env steps: 0.83 against the untrained 0.33 (246k gave 0.69 once the
-# observation gained its heading/pocket row; 164k had given 0.80 without it)
+STEPS = 1024 * 16 * 12  # 197k env steps, 12 iterations: 0.96 against the untrained 0.33 (10
+# iterations gave 0.91; 256 envs, 1 epoch needed 328k steps for 0.83, and 40% more time)
 
 
 def test_minigrid_ppo_takes_the_lean_step_on_rllib_s_sync_vector_env(local_ray, tmp_path):
