@@ -75,7 +75,7 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
 
     cfg = TrainConfig(taskset="xland-trivial-3", algo="ppo", variant="full", steps=STEPS,
                       seed=0, out=str(tmp_path), checkpoint_every=10**6,
-                      overrides={"update_epochs": 2})
+                      overrides={"num_envs": 1024, "update_epochs": 2})
     algo, _ = build_algorithm(cfg)
     assert isinstance(algo, LeanPPO) and algo._lean  # the lean step, not RLlib's fallback
     untrained = export_policy(trained_module(algo),
@@ -97,7 +97,7 @@ def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path
 
 
 STEPS = 1024 * 16 * 12  # 197k env steps, 12 iterations: 0.96 against the untrained 0.33 (10
-# iterations gave 0.91; 256 envs, 1 epoch needed 328k steps for 0.83, and 40% more time)
+# iterations gave 0.91; 256 envs, 1 epoch needed 328k steps for 0.83, 137 s against 103 s)
 
 
 def test_minigrid_ppo_takes_the_lean_step_on_rllib_s_sync_vector_env(local_ray, tmp_path):
