@@ -240,23 +240,31 @@ def arms(budget: Budget, family, chosen: Sequence[str] | None = None) -> tuple[s
     return out
 
 
-def train_stage(taskset: str, larms: str, algo: str, variant: str, budget: Budget, steps: int,
-                hp: dict, out: str, tasks: Sequence[str], uri: str,
+def run_configs(taskset: str, larms: str, algo: str, variant: str, budget: Budget,
+                steps: int, hp: dict, out: str, tasks: Sequence[str], uri: str,
                 crm: bool = False, embedder: str = DEFAULT_MODEL,
-                intrinsic: str | None = None) -> list[dict]:
-    """One run per training seed of the budget; a finished run is resumed, not redone."""
-    from harness.rl.train import TrainConfig, train
+                intrinsic: str | None = None) -> list:
+    """One training run per seed of the budget; a run with a state in its folder resumes."""
+    from harness.rl.train import TrainConfig
 
-    runs = []
+    cfgs = []
     for seed in budget.seeds:
         cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
                           steps=steps, seed=seed, out=os.path.join(out, "train"),
                           tasks=list(tasks), overrides=hp, tracking_uri=uri,
                           checkpoint_every=50, crm=crm, embedder=embedder,
                           intrinsic=intrinsic)
-        cfg = replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir, "state.json")))
-        runs.append(train(cfg))
-    return runs
+        cfgs.append(replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir,
+                                                                    "state.json"))))
+    return cfgs
+
+
+def train_stage(cfgs: Sequence[Any]) -> list[dict]:
+    """Every run of ``cfgs``, side by side where the cores allow (harness.rl.side_by_side);
+    a finished run is resumed, not redone."""
+    from harness.rl.side_by_side import train_side_by_side
+
+    return train_side_by_side(cfgs)
 
 
 def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
@@ -385,24 +393,32 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
     curves: dict[str, list] = {}
     # one policy for the whole train split, or (per_task) one per train task on its own
     groups = [[t] for t in train_ids] if per_task else [train_ids]
+    plan = []  # (arm, entry, learner, group, its runs' configs)
     for arm in variants:
         variant, bonus = parse_arm(arm)
         counterfactual = uses_crm(crm, algo, variant)
         # the entry names how it learned: dqn, dqn+crm, dqn+icm, ...
         learner = algo + ("+crm" if counterfactual else "") + (f"+{bonus}" if bonus else "")
         entry = f"{fm}/{learner}/{variant}/{budget}" + ("/per-task" if per_task else "")
-        runs, parts = [], []
         for group in groups:
             where = os.path.join(out, "per-task", group[0]) if per_task else out
-            with timer(f"train {learner}/{variant}" + (f" on {group[0]}" if per_task else "")):
-                group_runs = train_stage(taskset, larms, algo, variant, b, n_steps, hp, where,
-                                         group, uri, crm=counterfactual, embedder=embedder,
-                                         intrinsic=bonus)
-            with timer(f"evaluate {learner}/{variant}" + (f" on {group[0]}" if per_task
-                                                           else "")):
-                parts.append(evaluate_stage(taskset, group_runs, larms, b, {
-                    "train": group, "held-out": [] if per_task else held_ids}, embedder))
-            runs += group_runs
+            plan.append((arm, entry, learner, group, run_configs(
+                taskset, larms, algo, variant, b, n_steps, hp, where, group, uri,
+                crm=counterfactual, embedder=embedder, intrinsic=bonus)))
+    cfgs = [c for *_, group_cfgs in plan for c in group_cfgs]
+    with timer(_train_title(cfgs), "train"):
+        trained = iter(train_stage(cfgs))
+    by_arm: dict[str, tuple[str, list, list]] = {}  # arm -> (entry, runs, evaluations)
+    for arm, entry, learner, group, group_cfgs in plan:
+        group_runs = [next(trained) for _ in group_cfgs]
+        with timer(f"evaluate {learner}/{parse_arm(arm)[0]}" + (f" on {group[0]}" if per_task
+                                                                 else "")):
+            part = evaluate_stage(taskset, group_runs, larms, b, {
+                "train": group, "held-out": [] if per_task else held_ids}, embedder)
+        _, runs, parts = by_arm.setdefault(arm, (entry, [], []))
+        runs += group_runs
+        parts.append(part)
+    for arm, (entry, runs, parts) in by_arm.items():
         curves[arm] = [r["curve"] for r in runs]
         evals = _joined(parts)
         recorded = record_stage(store, ts, entry, runs, evals, gen.info, budget)
@@ -425,6 +441,15 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
             for path in result.plots:
                 store.client.log_artifact(rid, path, "plots")
     return _finish(result, timer)
+
+
+def _train_title(cfgs: Sequence[Any]) -> str:
+    """The training stage's name: how many runs, and how many at once."""
+    from harness.rl.side_by_side import plan_slots, usable_cores
+
+    slots = len(plan_slots(cfgs, usable_cores()))
+    return f"train {len(cfgs)} run{'s' if len(cfgs) > 1 else ''}" + (
+        f", {slots} side by side" if slots > 1 else "")
 
 
 def _served(fm: str, models: Sequence[str]) -> bool:
@@ -500,13 +525,14 @@ class _Timer:
         self.console, self.started, self.seconds = console, time.perf_counter(), {}
 
     @contextmanager
-    def __call__(self, name: str):
+    def __call__(self, name: str, key: str | None = None):
+        """``key``: the name ``seconds`` keeps the time under (default ``name``)."""
         self.console.rule(f"[bold]{name}")
         t0 = time.perf_counter()
         try:
             yield
         finally:
-            self.seconds[name] = time.perf_counter() - t0
+            self.seconds[key or name] = time.perf_counter() - t0
 
 
 def _finish(result: RunResult, timer: _Timer) -> RunResult:

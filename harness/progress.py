@@ -19,17 +19,35 @@ class Bar:
                               **({} if note is None else {"note": note}))
 
 
+def _columns(unit: str, with_label: bool):
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
+
+    count = ("{task.completed:,.0f}/{task.total:,.0f} " + unit) if unit else \
+        "{task.completed:.0f}/{task.total:.0f}"
+    return ([TextColumn("[bold]{task.description}[/]")] if with_label else []) + [
+        BarColumn(), TextColumn(count), TextColumn("{task.fields[note]}"), TimeElapsedColumn()]
+
+
 @contextmanager
 def progress_bar(label: str, total: float, enabled: bool = True, completed: float = 0,
                  unit: str = "") -> Iterator[Bar]:
     """``with progress_bar("evaluate xland-10/train", 30) as bar: ... bar.advance()``;
     ``unit`` (e.g. "steps") shows counts with thousands separators and the unit."""
     from rich.markup import escape
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import Progress, TextColumn
 
-    count = ("{task.completed:,.0f}/{task.total:,.0f} " + unit) if unit else \
-        "{task.completed:.0f}/{task.total:.0f}"
-    with Progress(TextColumn(f"[bold]{escape(label)}[/]"), BarColumn(), TextColumn(count),
-                  TextColumn("{task.fields[note]}"), TimeElapsedColumn(),
+    with Progress(TextColumn(f"[bold]{escape(label)}[/]"), *_columns(unit, False),
                   disable=not enabled) as progress:
         yield Bar(progress, progress.add_task(label, total=total, completed=completed, note=""))
+
+
+@contextmanager
+def progress_bars(jobs: list[tuple[str, float]], enabled: bool = True, unit: str = ""
+                  ) -> Iterator[list[Bar]]:
+    """One bar per (label, total) of ``jobs``, shown together (runs trained side by side)."""
+    from rich.markup import escape
+    from rich.progress import Progress
+
+    with Progress(*_columns(unit, True), disable=not enabled) as progress:
+        yield [Bar(progress, progress.add_task(escape(label), total=total, note=""))
+               for label, total in jobs]

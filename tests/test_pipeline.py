@@ -34,7 +34,7 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
     assert row["train"]["success_mean_sd"]["n"] == 1 and row["train"]["success_mean_sd"]["sd"] == 0
     assert 0.0 <= row["train"]["success_mean_sd"]["mean"] <= 1.0
     assert "±" in result.output  # the summary table shows it
-    assert set(summary["seconds"]) >= {"generate + verify", "correctness", "train ppo/full",
+    assert set(summary["seconds"]) >= {"generate + verify", "correctness", "train",
                                        "evaluate ppo/full", "plots", "total"}
     for name in ("learning-success.png", "learning-return_rm.png", "success-vs-tasks.png",
                  "instruction-pca.png"):
@@ -210,14 +210,22 @@ def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert set(summary["variants"]) == {"full", "baseline+icm"}
-    assert {"train ppo/full on dk5", "train ppo/full on dk5-fixed",
-            "train ppo+icm/baseline on dk5"} <= set(summary["seconds"])
+    assert {"train", "evaluate ppo/full on dk5", "evaluate ppo/full on dk5-fixed",
+            "evaluate ppo+icm/baseline on dk5"} <= set(summary["seconds"])
     for task in ("dk5", "dk5-fixed"):  # each policy trained on its own task only
         run = (tmp_path / "out" / "per-task" / task / "train" / "two" / "reference"
                / "ppo-icm" / "baseline" / "seed0")
         state = json.loads((run / "state.json").read_text())
         assert state["config"]["tasks"] == [task]
         assert state["config"]["overrides"]["intrinsic_reward"] == "icm"
+    # Four runs on 2 cores: two at a time, each in a process of its own on one core.
+    assert "train 4 runs, 2 side by side" in result.output
+    states = [json.loads(p.read_text()) for p in (tmp_path / "out").rglob("state.json")]
+    assert len(states) == 4 and {s["config"]["overrides"]["torch_threads"] for s in states} == {1}
+    assert len({s["ran_on"]["driver"]["pid"] for s in states}) == 2
+    spans = sorted((r.info.start_time, r.info.end_time) for r in Store(uri).client.search_runs(
+        [Store(uri).client.get_experiment_by_name("train/two-doorkeys").experiment_id]))
+    assert len(spans) == 4 and any(b[0] < a[1] for a, b in zip(spans, spans[1:]))  # overlap
     entries = {e.data.tags["entry"]: e for e in Store(uri).entries("policy/two-doorkeys")}
     assert set(entries) == {"reference/ppo/full/smoke/per-task",
                             "reference/ppo+icm/baseline/smoke/per-task"}

@@ -247,6 +247,26 @@ def _scalar_metrics(result: dict, remote_runners: bool = False) -> dict[str, flo
     return out
 
 
+def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
+    """Point MLflow at ``cfg``'s store and its ``train/<taskset>`` experiment, made if new;
+    returns the store's URI. Runs trained side by side share a store: their parent opens it
+    first, so that two processes never both migrate a new database or create the
+    experiment."""
+    import mlflow
+
+    from .tracking import tolerate_outages
+
+    uri = cfg.tracking_uri
+    if not uri:
+        os.makedirs(cfg.out, exist_ok=True)
+        uri = f"sqlite:///{os.path.abspath(cfg.out)}/mlflow.db"
+    if uri.startswith(("http://", "https://")):
+        tolerate_outages()
+    mlflow.set_tracking_uri(uri)
+    mlflow.set_experiment(f"train/{taskset_name}")
+    return uri
+
+
 def train(cfg: TrainConfig, progress: bool = True,
           on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
     """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), ran_on
@@ -277,7 +297,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     from harness.provenance import provenance
 
     from .policy import PolicySpec, export_policy
-    from .tracking import DRAIN_WAIT_S, MetricLog, tolerate_outages
+    from .tracking import DRAIN_WAIT_S, MetricLog
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     run_dir = os.path.abspath(cfg.run_dir)
@@ -287,8 +307,14 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     if cfg.resume:
         if not os.path.isfile(state_path):
             raise TrainError(f"--resume: no earlier run in {run_dir}")
-        with open(state_path) as f:
-            state = json.load(f)
+        try:
+            with open(state_path) as f:
+                state = json.load(f)
+            if not isinstance(state, dict):
+                raise ValueError(f"a JSON {type(state).__name__}, not an object")
+        except (OSError, ValueError) as e:
+            raise TrainError(f"--resume: {state_path} is not a training state ({e}); "
+                             "move it away to train this run from the start") from None
     os.makedirs(run_dir, exist_ok=True)
     init_ray(cfg.address)
     algo, taskset = build_algorithm(cfg, triples=triples)
@@ -306,11 +332,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                           "(larm-warnings.txt in the MLflow run)", highlight=False)
     if state.get("checkpoint"):
         algo.restore_from_path(state["checkpoint"])
-    uri = cfg.tracking_uri or f"sqlite:///{os.path.abspath(cfg.out)}/mlflow.db"
-    if uri.startswith(("http://", "https://")):
-        tolerate_outages()
-    mlflow.set_tracking_uri(uri)
-    mlflow.set_experiment(f"train/{taskset.name}")
+    uri = open_experiment(cfg, taskset.name)
     curve: list[dict] = list(state.get("curve", []))
     earlier_s = float(state.get("seconds", 0.0))  # training time before a resume
     start = time.perf_counter()
