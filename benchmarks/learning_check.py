@@ -5,7 +5,8 @@
     python benchmarks/learning_check.py --taskset xland-10 --task '' --algo ppo --steps 3000000 \
         --variants full no-rm-reward no-embedding baseline --eval-episodes 16
 
-Each (variant, seed) is a real `harness train` run (RLlib, the reference LARMs or --larms, the
+Each (variant, seed) is a real `harness train` run, side by side with the others where a run
+fits one core (harness.rl.side_by_side) (RLlib, the reference LARMs or --larms, the
 whole train split when ``--task`` is empty); the plot shows the success rate and the env return of
 the episodes that ended in each training iteration against env steps, mean and std over seeds
 (and the RM return: with ``--larms reference paper`` it shows a machine being farmed).
@@ -136,8 +137,9 @@ def main() -> None:
 
     import torch
 
-    from harness.rl.train import TrainConfig, train
     from harness.rl.presets import INTRINSICS
+    from harness.rl.side_by_side import train_side_by_side
+    from harness.rl.train import TrainConfig
 
     metrics = ("success", "return_env", "return_rm")
     curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
@@ -152,6 +154,7 @@ def main() -> None:
     start = time.perf_counter()
     runs = [(v, f, src) for v in args.variants for f in args.fusions for src in args.larms]
     reached: dict[str, list] = {}  # variant -> per run, env steps to success >= 0.9 (or None)
+    planned = []  # (variant, seed, config)
     for arm, fusion, larms in runs:
         variant = arm + (f"/{fusion}" if len(args.fusions) > 1 else "") + (
             f"@{os.path.basename(os.path.normpath(larms))}" if len(args.larms) > 1 else "")
@@ -161,37 +164,39 @@ def main() -> None:
         arm_overrides = {**overrides, "memory": args.memory} if "memory" in extras \
             else overrides
         for seed in args.seeds:
-            cfg = TrainConfig(taskset=args.taskset, tasks=[args.task] if args.task else [],
-                              larms=larms, algo=args.algo, variant=base_variant,
-                              steps=args.steps, seed=seed,
-                              out=os.path.join(args.out, fusion), checkpoint_every=10**6,
-                              fusion=fusion, overrides=arm_overrides, crm=crm,
-                              shaping=shaping,
-                              intrinsic=bonus)
-            result = reused(cfg) if args.reuse else None
-            if result is None:
-                torch.set_num_threads(1)
-                result = train(cfg, progress=False)
-            for metric in metrics:  # iterations in which no episode ended have no point
-                points = [(m["env_steps"], m[metric]) for m in result["curve"] if metric in m]
-                xs, ys = [x for x, _ in points] or [0.0], [y for _, y in points] or [0.0]
-                curves[metric].setdefault(variant, []).append((xs, ys))
-                finals[metric].setdefault(variant, []).append(final(ys))
-            reached.setdefault(variant, []).append(steps_to(result["curve"], SUCCESS_BAR))
-            if args.eval_episodes:
-                from harness.eval.rollout import evaluate
+            planned.append((variant, seed, TrainConfig(
+                taskset=args.taskset, tasks=[args.task] if args.task else [], larms=larms,
+                algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
+                out=os.path.join(args.out, fusion), checkpoint_every=10**6, fusion=fusion,
+                overrides=arm_overrides, crm=crm, shaping=shaping, intrinsic=bonus)))
+    results = [reused(cfg) if args.reuse else None for *_, cfg in planned]
+    todo = [i for i, r in enumerate(results) if r is None]
+    torch.set_num_threads(1)
+    # side by side, one pinned core each, where a run fits one (harness.rl.side_by_side)
+    for i, result in zip(todo, train_side_by_side([planned[i][2] for i in todo],
+                                                  progress=False)):
+        results[i] = result
+    for (variant, seed, cfg), result in zip(planned, results):
+        for metric in metrics:  # iterations in which no episode ended have no point
+            points = [(m["env_steps"], m[metric]) for m in result["curve"] if metric in m]
+            xs, ys = [x for x, _ in points] or [0.0], [y for _, y in points] or [0.0]
+            curves[metric].setdefault(variant, []).append((xs, ys))
+            finals[metric].setdefault(variant, []).append(final(ys))
+        reached.setdefault(variant, []).append(steps_to(result["curve"], SUCCESS_BAR))
+        if args.eval_episodes:
+            from harness.eval.rollout import evaluate
 
-                ev = evaluate(os.path.join(cfg.run_dir, "policy"), split="train",
-                              seeds=(0, 1, 2), episodes=args.eval_episodes,
-                              tasks=[args.task] if args.task else (), progress=False)
-                evals.setdefault(variant, []).append(ev.matrix("success"))
-            took = result["seconds"]
-            seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
-            print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
-                  f"env return {finals['return_env'][variant][-1]:.2f}, RM return "
-                  f"{finals['return_rm'][variant][-1]:.2f}, success >= "
-                  f"{SUCCESS_BAR} at {reached[variant][-1]} steps "
-                  f"({'reused' if took is None else f'{took:.0f} s'})", flush=True)
+            ev = evaluate(os.path.join(cfg.run_dir, "policy"), split="train",
+                          seeds=(0, 1, 2), episodes=args.eval_episodes,
+                          tasks=[args.task] if args.task else (), progress=False)
+            evals.setdefault(variant, []).append(ev.matrix("success"))
+        took = result["seconds"]
+        seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
+        print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
+              f"env return {finals['return_env'][variant][-1]:.2f}, RM return "
+              f"{finals['return_rm'][variant][-1]:.2f}, success >= "
+              f"{SUCCESS_BAR} at {reached[variant][-1]} steps "
+              f"({'reused' if took is None else f'{took:.0f} s'})", flush=True)
     grid = np.linspace(0, args.steps, 60)
     fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 4))
     for ax, metric in zip(axes, metrics):

@@ -223,9 +223,15 @@ def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
     states = [json.loads(p.read_text()) for p in (tmp_path / "out").rglob("state.json")]
     assert len(states) == 4 and {s["config"]["overrides"]["torch_threads"] for s in states} == {1}
     assert len({s["ran_on"]["driver"]["pid"] for s in states}) == 2
-    spans = sorted((r.info.start_time, r.info.end_time) for r in Store(uri).client.search_runs(
-        [Store(uri).client.get_experiment_by_name("train/two-doorkeys").experiment_id]))
+    client = Store(uri).client
+    trained = client.search_runs([client.get_experiment_by_name("train/two-doorkeys")
+                                  .experiment_id])
+    spans = sorted((r.info.start_time, r.info.end_time) for r in trained)
     assert len(spans) == 4 and any(b[0] < a[1] for a, b in zip(spans, spans[1:]))  # overlap
+    # each MLflow run named after its folder (one seed: MLflow's random names would clash)
+    assert {r.info.run_name for r in trained} == {
+        f"two/reference/ppo{bonus}/{variant}/seed0 on {task}" for bonus, variant in (
+            ("", "full"), ("-icm", "baseline")) for task in ("dk5", "dk5-fixed")}
     entries = {e.data.tags["entry"]: e for e in Store(uri).entries("policy/two-doorkeys")}
     assert set(entries) == {"reference/ppo/full/smoke/per-task",
                             "reference/ppo+icm/baseline/smoke/per-task"}
