@@ -24,11 +24,11 @@ import os
 import tempfile
 import time
 import uuid
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
 
 from harness.errors import HarnessError
+from harness.rl.tracking import first_use_lock
 
 from . import metrics as names
 
@@ -175,29 +175,6 @@ def check_store(uri: str, read_only: bool) -> None:
 STALE_CLAIM_S = 600
 
 
-def _sqlite_path(uri: str) -> str | None:
-    return uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
-
-
-@contextmanager
-def _first_use_lock(uri: str):
-    """Processes that open one sqlite store at once take turns: MLflow's first open creates
-    and migrates the schema, which two at once break ("duplicate column name")."""
-    path = _sqlite_path(uri)
-    if path is None:
-        yield
-        return
-    import fcntl
-
-    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-    with open(os.path.abspath(path) + ".lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
 class Store:
     def __init__(self, tracking_uri: str | None = None, read_only: bool = False):
         """``read_only``: for commands that only read (show, list, chart); they never create
@@ -208,7 +185,7 @@ class Store:
         self.uri = tracking_uri or default_uri()
         check_store(self.uri, read_only)
         try:  # a store that cannot be opened is a message, not a traceback from MLflow
-            with contextlib.nullcontext() if read_only else _first_use_lock(self.uri):
+            with contextlib.nullcontext() if read_only else first_use_lock(self.uri):
                 self.client = MlflowClient(tracking_uri=self.uri)
                 self.client.search_experiments(max_results=1)
         except Exception as e:  # noqa: BLE001 - MLflow's, sqlalchemy's and the OS's errors

@@ -93,3 +93,36 @@ def test_two_processes_opening_a_new_store_at_once_both_work(tmp_path):
     outs = _race(tmp_path, uri, "a-name", hold=False)
     assert sorted(o.split()[0] for o in outs) == ["LANDED", "REFUSED"], outs
     assert len(Store(uri, read_only=True).entries("policy/xland-1")) == 1
+
+
+OPENER = r"""
+import os, sys, time
+from harness.rl.config import TrainConfig
+from harness.rl.train import open_experiment
+
+uri, barrier, me = sys.argv[1:4]
+open(os.path.join(barrier, f"open-{me}"), "w").close()
+while sum(f.startswith("open-") for f in os.listdir(barrier)) < 2:
+    time.sleep(0.005)
+open_experiment(TrainConfig(taskset="xland-1", tracking_uri=uri), "xland-1")
+print("OPENED")
+"""
+
+
+def test_two_trainers_opening_a_new_store_at_once_both_work(tmp_path):
+    """Two `harness train` processes on one store that does not exist yet: without the lock
+    one of them died in MLflow's schema migration."""
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path}/fresh/mlflow.db"
+    barrier = tmp_path / "barrier"
+    barrier.mkdir()
+    procs = [subprocess.Popen([sys.executable, "-c", OPENER, uri, str(barrier), str(me)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": ROOT}, cwd=ROOT)
+             for me in (0, 1)]
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0 and out.strip().endswith("OPENED"), err[-2000:]
+    names = [e.name for e in mlflow.MlflowClient(uri).search_experiments()]
+    assert names.count("train/xland-1") == 1

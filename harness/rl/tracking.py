@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Mapping
+from contextlib import contextmanager
+from typing import Iterator, Mapping
 
 #: How long the end of training waits for an unreachable tracking server.
 DRAIN_WAIT_S = 600.0
@@ -25,6 +26,26 @@ def tolerate_outages() -> None:
     """Short HTTP retries for this process's MLflow client, unless the user set them."""
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", HTTP_RETRIES)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", HTTP_TIMEOUT_S)
+
+
+@contextmanager
+def first_use_lock(uri: str) -> Iterator[None]:
+    """Processes that open one sqlite store at once take turns (a lock file beside it):
+    MLflow's first open creates and migrates the schema, which two at once break ("duplicate
+    column name", "Online migration expected to match one row"). Other stores: no lock."""
+    path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
+    if path is None:
+        yield
+        return
+    import fcntl
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
+    with open(os.path.abspath(path) + ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 class MetricLog:

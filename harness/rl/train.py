@@ -249,12 +249,12 @@ def _scalar_metrics(result: dict, remote_runners: bool = False) -> dict[str, flo
 
 def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
     """Point MLflow at ``cfg``'s store and its ``train/<taskset>`` experiment, made if new;
-    returns the store's URI. Runs trained side by side share a store: their parent opens it
-    first, so that two processes never both migrate a new database or create the
+    returns the store's URI. Processes that open one new sqlite store at once take turns
+    (:func:`first_use_lock`): two at once race in MLflow's schema migration and in making the
     experiment."""
     import mlflow
 
-    from .tracking import tolerate_outages
+    from .tracking import first_use_lock, tolerate_outages
 
     uri = cfg.tracking_uri
     if not uri:
@@ -263,7 +263,8 @@ def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
     if uri.startswith(("http://", "https://")):
         tolerate_outages()
     mlflow.set_tracking_uri(uri)
-    mlflow.set_experiment(f"train/{taskset_name}")
+    with first_use_lock(uri):
+        mlflow.set_experiment(f"train/{taskset_name}")
     return uri
 
 
