@@ -62,7 +62,7 @@ BUDGETS = {
                      "ppo-xland": {"num_envs": 64, **_XLAND_MEMORY}}, (8, 1),
                     # a Craftax episode may last 10,000 steps; a smoke run needs fewer
                     eval_max_steps=1000),
-    # The default: shows learning on xland-10 in about 17 minutes on a 2-core CPU (README).
+    # The default: shows learning on xland-10 in 12-17 minutes on a 2-core CPU (README).
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
     "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4), baselines=True),

@@ -140,7 +140,7 @@ def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the suite's 600 s is for one test of the fast selection
 def test_harness_run_xland_10_default_learns(tmp_path):
-    """The README's main command with its defaults (about 17 minutes on 2 cores): full's
+    """The README's main command with its defaults (12-17 minutes on 2 cores): full's
     evaluated success interval lies above baseline's, and its RM return climbs."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     result = CliRunner().invoke(app, ["run", "--taskset", "xland-10", "--out",

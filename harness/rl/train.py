@@ -337,10 +337,13 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     curve: list[dict] = list(state.get("curve", []))
     earlier_s = float(state.get("seconds", 0.0))  # training time before a resume
     start = time.perf_counter()
-    # named after its folder: MLflow's random names come from the seeded ``random``, so
-    # runs with one seed, side by side, would all get the same one
+    # Named after its folder (MLflow's random names come from the seeded ``random``, so runs
+    # of one seed, side by side, would all get the same one), and its tasks where they are
+    # not the whole train split (harness run --per-task).
+    tasks = [] if set(cfg.tasks) >= {t.id for t in taskset.split("train")} else cfg.tasks
     name = os.path.relpath(run_dir, os.path.abspath(cfg.out)) + (
-        f" on {', '.join(cfg.tasks)}"[:200] if cfg.tasks else "")
+        f" on {', '.join(tasks[:3])}" + (f" and {len(tasks) - 3} more" if len(tasks) > 3
+                                         else "") if tasks else "")
     run = mlflow.start_run(run_id=state.get("run_id"),
                            run_name=None if state.get("run_id") else name)
     log = MetricLog(mlflow.MlflowClient(), run.info.run_id)
