@@ -22,9 +22,8 @@ stay one after the other: an actor on another node would write its run folder th
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import replace
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 from .config import TrainConfig
 
@@ -86,7 +85,7 @@ class _Slot:
     def __init__(self, cores: list[int]):
         if cores and hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, cores)
-        self.seen: dict[str, float] = {}
+        self.seen: dict[str, tuple[float, float]] = {}  # run folder -> (steps, steps/s)
 
     def train(self, cfg: TrainConfig) -> dict[str, Any]:
         from harness.errors import HarnessError
@@ -94,8 +93,7 @@ class _Slot:
         from .train import train
 
         def seen(metrics: dict) -> None:
-            self.seen[cfg.run_dir] = metrics["env_steps"]
-            self.seen[cfg.run_dir + ":rate"] = metrics.get("env_steps_per_s", 0.0)
+            self.seen[cfg.run_dir] = (metrics["env_steps"], metrics.get("env_steps_per_s", 0.0))
 
         try:
             return train(cfg, progress=False, on_iteration=seen)
@@ -108,27 +106,24 @@ class _Slot:
             return {"error": f"{type(e).__name__}: {e} (at {where.filename}:{where.lineno})",
                     "run_dir": cfg.run_dir}
 
-    def progress(self) -> dict[str, float]:
+    def progress(self) -> dict[str, tuple[float, float]]:
         return dict(self.seen)
 
 
-def train_side_by_side(cfgs: Sequence[TrainConfig], progress: bool = True,
-                       train_one: Callable[[TrainConfig], dict] | None = None
+def train_side_by_side(cfgs: Sequence[TrainConfig], progress: bool = True
                        ) -> list[dict[str, Any]]:
     """Train every run of ``cfgs``; returns their results (:func:`train`'s dicts) in order.
-    Runs go side by side where :func:`plan_slots` finds room, else one after the other
-    (``train_one``, default :func:`train` with its own progress bar)."""
-    from .train import train
-
+    Runs go side by side where :func:`plan_slots` finds room, else one after the other,
+    each with its own progress bar."""
     from .presets import preset
+    from .train import train
 
     cfgs = list(cfgs)
     for c in cfgs:  # a bad hyperparameter: an error before any run starts
         preset(_preset_name(c), c.overrides)
     slots = plan_slots(cfgs, usable_cores())
     if len(slots) < 2:
-        one = train_one or (lambda c: train(c, progress=progress))
-        return [one(c) for c in cfgs]
+        return [train(c, progress=progress) for c in cfgs]
     return _pool(cfgs, slots, progress)
 
 
@@ -180,8 +175,8 @@ def _pool(cfgs: list[TrainConfig], slots: list[list[int]], progress: bool) -> li
                 for seen in ray.get([w.progress.remote() for w in workers]):
                     for i, c in enumerate(cfgs):
                         if c.run_dir in seen and results[i] is None:
-                            bars[i].update(seen[c.run_dir],
-                                           note=f"{seen[c.run_dir + ':rate']:,.0f}/s")
+                            steps, rate = seen[c.run_dir]
+                            bars[i].update(steps, note=f"{rate:,.0f}/s")
     finally:
         for w in workers:
             ray.kill(w)
