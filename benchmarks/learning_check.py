@@ -128,6 +128,9 @@ def main() -> None:
                    help="GRU units of the VARIANT+memory arms")
     p.add_argument("--eval-episodes", type=int, default=16,
                    help="evaluate each trained policy (0: curves only)")
+    p.add_argument("--num-env-runners", type=int, default=None,
+                   help="remote env runners per run (as harness train); 0 samples in the "
+                        "run's own process, so DQN runs too go side by side, one per core")
     args = p.parse_args()
 
     import matplotlib
@@ -168,7 +171,8 @@ def main() -> None:
                 taskset=args.taskset, tasks=[args.task] if args.task else [], larms=larms,
                 algo=args.algo, variant=base_variant, steps=args.steps, seed=seed,
                 out=os.path.join(args.out, fusion), checkpoint_every=10**6, fusion=fusion,
-                overrides=arm_overrides, crm=crm, shaping=shaping, intrinsic=bonus)))
+                overrides=arm_overrides, crm=crm, shaping=shaping, intrinsic=bonus,
+                num_env_runners=args.num_env_runners)))
     results = [reused(cfg) if args.reuse else None for *_, cfg in planned]
     todo = [i for i, r in enumerate(results) if r is None]
     torch.set_num_threads(1)

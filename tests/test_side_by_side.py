@@ -28,6 +28,8 @@ def test_runs_share_the_cores_only_where_each_fits_its_share():
     # DQN keeps a remote env runner on 2+ cores: two cores a run
     assert plan_slots(_cfgs("dqn", 3), [0, 1]) == [[0, 1]]
     assert plan_slots(_cfgs("dqn", 3), list(range(8))) == [[0, 1], [2, 3], [4, 5]]
+    # ... unless it samples in its own process (learning_check.py --num-env-runners 0)
+    assert plan_slots(_cfgs("dqn", 3, num_env_runners=0), [0, 1]) == [[0], [1]]
     # on a cluster, runs stay one after the other (their folders would be on other nodes)
     assert plan_slots(_cfgs("ppo", 4, address="10.0.0.1:6379"), [0, 1]) == [[0, 1]]
 
