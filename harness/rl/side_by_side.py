@@ -61,21 +61,14 @@ def plan_slots(cfgs: Sequence[TrainConfig], cores: Sequence[int]) -> list[list[i
     return [list(cores[i * share:(i + 1) * share]) for i in range(slots)]
 
 
-def _threads(cfg: TrainConfig, n: int) -> TrainConfig:
+def _threads(cfg: TrainConfig, preset_name: str, n: int) -> TrainConfig:
     """``cfg`` with torch's threads set to its slot's ``n`` cores, where its preset has the
     knob (the PPO presets); the run records it as the hyperparameter it ran with."""
     from .presets import PRESETS
 
-    name = _preset_name(cfg)
-    if "torch_threads" not in PRESETS.get(name, {}):
+    if "torch_threads" not in PRESETS.get(preset_name, {}):
         return cfg
     return replace(cfg, overrides={**cfg.overrides, "torch_threads": n})
-
-
-def _preset_name(cfg: TrainConfig) -> str:
-    from tasksets.registry import load_taskset
-
-    return load_taskset(cfg.taskset).tasks[0].kind.preset(cfg.algo)
 
 
 class _Slot:
@@ -115,16 +108,24 @@ def train_side_by_side(cfgs: Sequence[TrainConfig], progress: bool = True
     """Train every run of ``cfgs``; returns their results (:func:`train`'s dicts) in order.
     Runs go side by side where :func:`plan_slots` finds room, else one after the other,
     each with its own progress bar."""
+    from tasksets.registry import load_taskset
+
     from .presets import preset
-    from .train import train
+    from .train import open_experiment, train
 
     cfgs = list(cfgs)
-    for c in cfgs:  # a bad hyperparameter: an error before any run starts
-        preset(_preset_name(c), c.overrides)
+    tasksets = {c.taskset: load_taskset(c.taskset) for c in cfgs}  # each set's YAML once
+    presets = [tasksets[c.taskset].tasks[0].kind.preset(c.algo) for c in cfgs]
+    for c, name in zip(cfgs, presets):  # a bad hyperparameter: an error before any run starts
+        preset(name, c.overrides)
     slots = plan_slots(cfgs, usable_cores())
     if len(slots) < 2:
         return [train(c, progress=progress) for c in cfgs]
-    return _pool(cfgs, slots, progress)
+    for c in {(c.tracking_uri, c.out, c.taskset): c for c in cfgs}.values():
+        open_experiment(c, tasksets[c.taskset].name)
+    # each slot's share of the cores: torch's threads and the actor's Ray CPUs
+    return _pool([_threads(c, name, len(slots[0])) for c, name in zip(cfgs, presets)], slots,
+                 progress)
 
 
 def _pool(cfgs: list[TrainConfig], slots: list[list[int]], progress: bool) -> list[dict]:
@@ -135,15 +136,7 @@ def _pool(cfgs: list[TrainConfig], slots: list[list[int]], progress: bool) -> li
 
     from .config import TrainError
 
-    from tasksets.registry import load_taskset
-
-    from .train import open_experiment
-
     init_ray()
-    for c in {(c.tracking_uri, c.out, c.taskset): c for c in cfgs}.values():
-        open_experiment(c, load_taskset(c.taskset).name)
-    # each slot's share of the cores: torch's threads and the actor's Ray CPUs
-    cfgs = [_threads(c, len(slots[0])) for c in cfgs]
     actor = ray.remote(_Slot)
     # a run's remote env runners reserve their own Ray CPUs, out of its slot's share
     runners = max(cpus_per_run(c) for c in cfgs) - 1
