@@ -132,6 +132,8 @@ def main() -> None:
                    help="remote env runners per run (as harness train); 0 samples in the "
                         "run's own process, so DQN runs too go side by side, one per core")
     args = p.parse_args()
+    if args.num_env_runners is not None and args.num_env_runners < 0:
+        p.error(f"--num-env-runners: {args.num_env_runners} is negative (0 or more runners)")
 
     import matplotlib
     matplotlib.use("Agg")

@@ -68,6 +68,15 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     assert Path(result["plot"]).stat().st_size > 1000
 
 
+def test_learning_check_refuses_a_negative_runner_count():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
+                           "--num-env-runners", "-1"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2
+    assert "--num-env-runners: -1 is negative" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_train_throughput_benchmark_prints_ratios_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
                            "--part", "dqn", "--against", "dqn_one_process", "--steps", "1400",
