@@ -16,6 +16,8 @@ With ``--eval-episodes N`` (default 16) every trained policy is also evaluated a
 for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
+``VARIANT+crm-real`` with it and ``--crm-real`` of each batch at the lived machine state
+(``--hp crm_real``),
 ``VARIANT+potential`` with potential-based shaping (``--shaping potential``), and
 ``VARIANT+icm`` / ``+rnd`` / ``+disagreement`` with that exploration bonus (``--intrinsic``;
 ``--hp intrinsic_coef=C`` sets its weight), and ``VARIANT+memory`` with a GRU of ``--memory``
@@ -109,7 +111,9 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--variants", nargs="+", default=["full", "baseline"],
                    help="variants to compare; VARIANT+crm trains it with counterfactual "
-                        "experience (harness train --crm), VARIANT+potential with potential "
+                        "experience (harness train --crm), VARIANT+crm-real with it and "
+                        "--crm-real of each batch at the lived machine state, "
+                        "VARIANT+potential with potential "
                         "shaping (--shaping potential), VARIANT+icm|rnd|disagreement with "
                         "that exploration bonus (--intrinsic), VARIANT+memory with a GRU "
                         "(--hp memory=N)")
@@ -126,6 +130,9 @@ def main() -> None:
                    help="preset overrides on top of this script's (as harness train --hp)")
     p.add_argument("--memory", type=int, default=128,
                    help="GRU units of the VARIANT+memory arms")
+    p.add_argument("--crm-real", type=float, default=0.5,
+                   help="the VARIANT+crm-real arms' crm_real: the fraction of each batch "
+                        "drawn at the lived machine state (0: the paper's CRM)")
     p.add_argument("--eval-episodes", type=int, default=16,
                    help="evaluate each trained policy (0: curves only)")
     p.add_argument("--num-env-runners", type=int, default=None,
@@ -134,6 +141,8 @@ def main() -> None:
     args = p.parse_args()
     if args.num_env_runners is not None and args.num_env_runners < 0:
         p.error(f"--num-env-runners: {args.num_env_runners} is negative (0 or more runners)")
+    if not 0.0 <= args.crm_real <= 1.0:
+        p.error(f"--crm-real: {args.crm_real:g} is not a fraction in [0, 1]")
 
     import matplotlib
     matplotlib.use("Agg")
@@ -164,10 +173,14 @@ def main() -> None:
         variant = arm + (f"/{fusion}" if len(args.fusions) > 1 else "") + (
             f"@{os.path.basename(os.path.normpath(larms))}" if len(args.larms) > 1 else "")
         base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
-        crm, shaping = "crm" in extras, "potential" if "potential" in extras else "none"
+        crm = "crm" in extras or "crm-real" in extras
+        shaping = "potential" if "potential" in extras else "none"
         bonus = next((e for e in extras if e in INTRINSICS), None)  # baseline+icm, ...
-        arm_overrides = {**overrides, "memory": args.memory} if "memory" in extras \
-            else overrides
+        arm_overrides = dict(overrides)
+        if "memory" in extras:
+            arm_overrides["memory"] = args.memory
+        if "crm-real" in extras:
+            arm_overrides["crm_real"] = args.crm_real
         for seed in args.seeds:
             planned.append((variant, seed, TrainConfig(
                 taskset=args.taskset, tasks=[args.task] if args.task else [], larms=larms,

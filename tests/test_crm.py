@@ -84,13 +84,17 @@ def machines():
     return CRMMachines.of([_wrapper(MACHINE_A, "task-a"), _wrapper(MACHINE_B, "task-b")])
 
 
-def _episode(task_id: str, labels, env_rewards, terminated=False, start=0, key="larm_labels"):
-    """An episode of the product space with its infos: obs[t] = start + t."""
+def _episode(task_id: str, labels, env_rewards, terminated=False, start=0, key="larm_labels",
+             states=None):
+    """An episode of the product space with its infos: obs[t] = start + t; ``states`` names
+    the machine state at each observation (the wrapper's ``larm_state``)."""
     n = len(labels)
     obs = [{"obs": np.array([start + t], np.uint8), "larm": np.zeros(2, np.float32)}
            for t in range(n + 1)]
     infos = [{}] + [{key: m, "reward_env": r, "task_id": task_id}
                     for m, r in zip(labels, env_rewards)]
+    for info, state in zip(infos, states or []):
+        info["larm_state"] = state
     episode = SingleAgentEpisode(observations=obs, actions=list(range(n)),
                                  rewards=[r + 5.0 for r in env_rewards],  # R_RM of the real u
                                  infos=infos, terminated=terminated, len_lookback_buffer=0)
@@ -112,10 +116,20 @@ def _brute_force(wrapper: LARMWrapper, u: int, labels, env_rewards, terminated: 
     return ret, terminated, len(labels), u
 
 
-def _replay(machines, n_step: int, alpha=None, capacity: int = 64):
+def _replay(machines, n_step: int, alpha=None, capacity: int = 64, crm_real: float = 0.0):
     space = gym.spaces.Dict(obs=OBS, larm=gym.spaces.Box(-np.inf, np.inf, (2,), np.float32))
     return TransitionReplay(space, capacity, n_step=n_step, gamma=GAMMA, alpha=alpha, seed=1,
-                            crm=machines)
+                            crm=machines, crm_real=crm_real)
+
+
+def _lived(wrapper: LARMWrapper, labels) -> list[str]:
+    """The states a machine really walks through on ``labels`` (its own one-machine step)."""
+    t = wrapper.tables
+    u, names = t.initial, [t.states[t.initial]]
+    for mask in labels:
+        u = t.step(u, lambda j: bool(mask >> j & 1))[0]
+        names.append(t.states[u])
+    return names
 
 
 # Label bitmasks over each machine's events (A: e1, e0, e2 in the order they appear; B: f).
@@ -200,6 +214,55 @@ def test_prioritized_sampling_and_weights_are_per_pair(machines):
     assert small._pairs == 2 * 3 and len(small) == 2
 
 
+@pytest.mark.parametrize("real", [1.0, 0.5])
+def test_crm_real_draws_its_share_of_a_batch_at_the_lived_state(real):
+    """With crm_real = f, f of a uniform batch is (record, the state the agent was in), the
+    rest uniform over pairs; a record whose lived state is final has no lived pair."""
+    wrappers = [_wrapper(MACHINE_A, "task-a"), _wrapper(MACHINE_B, "task-b")]
+    machines = CRMMachines.of(wrappers)
+    labels_b = [0, 1, 0, 1, 0, 0]  # b0 b0 b1 b1 b2(final) b2 b2: the last two live in b2
+    lived = {"task-a": _lived(wrappers[0], EPISODE_A[0]), "task-b": _lived(wrappers[1], labels_b)}
+    assert lived["task-b"] == ["b0", "b0", "b1", "b1", "b2", "b2", "b2"]
+    replay = _replay(machines, 1, crm_real=real)
+    replay.add_episodes([_episode("task-a", *EPISODE_A, terminated=True, states=lived["task-a"]),
+                         _episode("task-b", labels_b, [0.0] * 6, terminated=True, start=100,
+                                  states=lived["task-b"])])
+    u_max = machines.max_states
+    records = [(wrappers[0], name) for name in lived["task-a"][:9]] + \
+              [(wrappers[1], name) for name in lived["task-b"][:6]]
+    real_leaves = {i * u_max + w.tables.states.index(name) for i, (w, name) in enumerate(records)
+                   if not w.tables.final[w.tables.states.index(name)]}
+    n = len(real_leaves)
+    assert n == 9 + 4 and replay._pairs == 9 * 3 + 6 * 2  # task-b's records 4, 5 live in b2
+    leaves = np.concatenate([replay.sample(200)[0] for _ in range(50)])
+    share = np.isin(leaves, list(real_leaves)).mean()
+    # f of the batch draws records for their lived pair (13 of 15 have one), and the uniform
+    # rest hits a lived pair with probability 13 / 39
+    expected = real * n / 15 + (1 - real * n / 15) * n / replay._pairs
+    assert share == pytest.approx(expected, abs=0.02)
+    assert set(np.unique(leaves)) <= set(range(len(records) * u_max))
+
+
+def test_crm_real_refuses_what_it_cannot_draw(machines):
+    with pytest.raises(CRMError, match="prioritized replay"):
+        _replay(machines, 1, alpha=0.5, crm_real=0.5)
+    with pytest.raises(CRMError, match=r"crm_real = 1.5: .* \[0, 1\]"):
+        _replay(machines, 1, crm_real=1.5)
+    replay = _replay(machines, 1, crm_real=0.5)
+    with pytest.raises(CRMError, match="step 0 of an episode \\(task 'task-b'\\): machine state "
+                                       "None"):
+        replay.add_episodes([_episode("task-b", [0], [0.0], terminated=True)])
+    with pytest.raises(CRMError, match="machine state 'a0' is not one of its machine's"):
+        replay.add_episodes([_episode("task-b", [0], [0.0], terminated=True,
+                                      states=["a0", "b0"])])
+    with pytest.raises(TrainError, match="crm_real=0.5 with --algo rainbow"):
+        TrainConfig(taskset="minigrid-doorkey", algo="rainbow", crm=True,
+                    overrides={"crm_real": "0.5"})
+    mixed = TrainConfig(taskset="minigrid-doorkey", algo="dqn", crm=True,
+                        overrides={"crm_real": "0.5"})
+    assert "dqn-crm-real0.5" in mixed.run_dir  # another mix is another run
+
+
 def test_full_labels_step_the_machine_exactly_as_short_circuit_labels(embedder):
     from tasksets.registry import load_taskset
 
@@ -265,6 +328,7 @@ def test_the_compiled_vector_envs_labels_step_every_machine_as_the_env_did(embed
         _, _, term, trunc, info = env.step(rng.integers(0, 6, 6))
         fresh = info["larm_event"] < 0  # a sub-env's reset step: no transition
         u_next, _ = machines.step(row, u, info["larm_labels"].astype(np.int64))
+        assert [machines.state_row(b, s) for b, s in zip(row, u)] == list(u)  # rows already
         assert np.array_equal(u_next[~fresh], info["larm_state"][~fresh])
         assert list(info["task_id"]) == list(env.task_ids)
         moved += int((info["larm_state"] != u)[~fresh].sum())
@@ -323,14 +387,15 @@ def test_a_short_crm_training_on_the_compiled_xland_env(local_ray, tmp_path):
 def test_sac_replays_counterfactual_experience_on_meta_world(local_ray, tmp_path):
     """SAC runs the lean off-policy step, so the CRM replay serves it as it does DQN: every
     record of a Meta-World episode expands to the machine's non-final states, with the
-    continuous actions as they were taken."""
+    continuous actions as they were taken; with crm_real, the wrapper's infos give each record
+    the state it was lived in."""
     from tasksets.registry import load_taskset
 
     task = load_taskset("metaworld-5").split("train")[0].id
     cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=10**6,
                       out=str(tmp_path), crm=True,
-                      overrides={"learning_starts": 100, "batch_size": 32})
-    assert "sac-crm" in cfg.run_dir
+                      overrides={"learning_starts": 100, "batch_size": 32, "crm_real": 0.5})
+    assert "sac-crm-real0.5" in cfg.run_dir
     algo = build_algorithm(cfg)[0]
     try:
         for _ in range(2):
@@ -343,5 +408,8 @@ def test_sac_replays_counterfactual_experience_on_meta_world(local_ray, tmp_path
         assert len(set((index % replay.crm.max_states).tolist())) == starts
         assert batch[Columns.ACTIONS].shape == (256, 4)
         assert batch[Columns.ACTIONS].dtype == np.float32
+        lived = replay.real_u[:len(replay)]
+        assert replay.crm_real == 0.5 and lived.min() >= 0
+        assert (lived == replay.crm.tables.initial[0]).any()  # every episode starts there
     finally:
         algo.stop()

@@ -77,6 +77,31 @@ def test_learning_check_refuses_a_negative_runner_count():
     assert "Traceback" not in proc.stderr
 
 
+def test_learning_check_refuses_a_crm_real_outside_zero_to_one():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
+                           "--crm-real", "1.5"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--crm-real: 1.5 is not a fraction" in proc.stderr
+
+
+def test_paper_machine_farming_pays_the_farmer_more_under_the_paper_machine(tmp_path):
+    """One real pick-place episode per scripted policy: the grasp-and-drop loop walks the
+    paper machine's +0.20 cycle (many transitions, more RM return than the reference machine
+    pays for the same trajectory); the expert solves and is paid alike by both."""
+    plot = tmp_path / "farming.png"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/paper_machine_farming.py"),
+                           "--episodes", "1", "--plot", str(plot)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout.strip().splitlines()[-1])["summary"]
+    mean = {name: {k: v["mean"] for k, v in row.items()} for name, row in s.items()}
+    assert mean["expert/paper"]["success"] == mean["expert/reference"]["success"] == 1.0
+    assert mean["expert/paper"]["rm_return"] == pytest.approx(mean["expert/reference"]["rm_return"])
+    assert mean["farmer/paper"]["success"] == 0.0
+    assert mean["farmer/paper"]["transitions"] > 5 * mean["farmer/reference"]["transitions"]
+    assert mean["farmer/paper"]["rm_return"] > mean["farmer/reference"]["rm_return"] + 0.8
+    assert plot.stat().st_size > 1000
+
+
 def test_train_throughput_benchmark_prints_ratios_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
                            "--part", "dqn", "--against", "dqn_one_process", "--steps", "1400",

@@ -104,13 +104,27 @@ class TrainConfig:
                 raise TrainError(f"--crm with --variant {self.variant}: counterfactual "
                                  f"experience needs a policy that sees z_u "
                                  f"({' or '.join(CRM_VARIANTS)})")
+            if self.algo == "rainbow" and self._crm_real > 0:
+                raise TrainError(f"--hp crm_real={self._crm_real:g} with --algo rainbow: the "
+                                 "mix needs uniform replay (dqn, sac); prioritized replay "
+                                 "draws every pair by its priority")
+
+    @property
+    def _crm_real(self) -> float:
+        """The override's crm_real as a number (0 where absent or not a number: a bad value
+        fails in presets, which names the key)."""
+        try:
+            return float(self.overrides.get("crm_real", 0.0))
+        except (TypeError, ValueError):
+            return 0.0
 
     @property
     def run_dir(self) -> str:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
-        algo = self.algo + ("-crm" if self.crm else "") + (
+        crm = f"-crm-real{self._crm_real:g}" if self.crm and self._crm_real > 0 else "-crm"
+        algo = self.algo + (crm if self.crm else "") + (
             f"-{self.shaping}" if self.shaping != "none" else "")
         if self.reward != "env":
             algo += f"-{self.reward}"

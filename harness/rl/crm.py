@@ -17,6 +17,11 @@ bootstraps from z_{u_n} otherwise).
 
 Counterfactuals start from the machine's real, non-final states: a final state is absorbing
 with reward 0, and every transition into one ends, so nothing bootstraps from it.
+
+Sampling uniformly over pairs (the paper's CRM) makes the state the agent was really in one
+pair among |U| - 1. ``crm_real`` (a preset hyperparameter) draws that fraction of every batch at
+the records' real machine states instead, so a machine with many states does not thin out the
+experience the agent is living.
 """
 
 from __future__ import annotations
@@ -56,6 +61,9 @@ class CRMMachines:
     # [B, U]: what R_RM adds when the env terminates with the machine in a non-final u'
     # (potential shaping's Phi = 0 at termination: gamma V*(u')); zeros without shaping.
     terminal_bonus: np.ndarray | None = None
+    # Per task, its state names -> row: the product wrapper's info names the real state
+    # (the compiled vector env gives its row already).
+    state_index: tuple[dict[str, int], ...] = ()
 
     @classmethod
     def of(cls, wrappers: Sequence) -> "CRMMachines":
@@ -90,7 +98,8 @@ class CRMMachines:
             z[b, :len(t.states)] = e
             if terminal_bonus is not None and terminal_bonus[b] is not None:
                 bonus[b, :len(t.states)] = terminal_bonus[b]
-        return cls(ids, stack_tables(list(tables)), z, bool(use_rm_reward), bonus)
+        return cls(ids, stack_tables(list(tables)), z, bool(use_rm_reward), bonus,
+                   tuple({name: u for u, name in enumerate(t.states)} for t in tables))
 
     @property
     def max_states(self) -> int:
@@ -104,6 +113,14 @@ class CRMMachines:
 
     def index(self) -> dict[str, int]:
         return {t: b for b, t in enumerate(self.task_ids)}
+
+    def state_row(self, task: int, state) -> int:
+        """The row of ``state`` (a name, or a row already) in task ``task``'s machine; -1 for
+        one the machine does not have."""
+        if isinstance(state, str):
+            return self.state_index[task].get(state, -1)
+        u = int(state)
+        return u if 0 <= u < int(self.tables.n_states[task]) else -1
 
     def step(self, task: np.ndarray, u: np.ndarray, labels: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray]:

@@ -102,17 +102,26 @@ class TransitionReplay:
     With ``crm`` (:class:`harness.rl.crm.CRMMachines`) a record also keeps, per step of its
     window, the env reward and every event's labels (from the episode's infos), and sampling
     draws (record, machine state) pairs, each expanded to its counterfactual transition; the
-    returned indices are then the pairs' leaves (record * max_states + u).
+    returned indices are then the pairs' leaves (record * max_states + u). ``crm_real`` of
+    every uniform batch is drawn at its records' real machine states (from the infos'
+    ``larm_state``), the rest uniformly over pairs.
     """
 
     def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
                  gamma: float = 0.99, alpha: float | None = None, seed: int = 0,
-                 crm: CRMMachines | None = None, action_space: gym.Space | None = None):
+                 crm: CRMMachines | None = None, action_space: gym.Space | None = None,
+                 crm_real: float = 0.0):
         self.capacity, self.n_step, self.gamma, self.alpha = int(capacity), n_step, gamma, alpha
         self.product = is_product_space(observation_space)
         if crm is not None and not self.product:
             raise CRMError("counterfactual experience needs the product observation (obs, z_u)")
-        self.crm = crm
+        if not 0.0 <= crm_real <= 1.0:
+            raise CRMError(f"crm_real = {crm_real}: the fraction of a batch drawn at the real "
+                           "machine state lies in [0, 1]")
+        if crm_real > 0 and alpha is not None:
+            raise CRMError(f"crm_real = {crm_real}: it mixes uniform batches (DQN, SAC); "
+                           "prioritized replay (Rainbow) draws every pair by its priority")
+        self.crm, self.crm_real = crm, float(crm_real)
         obs_space = observation_space["obs"] if self.product else observation_space
         shape, dtype = (self.capacity, *obs_space.shape), obs_space.dtype
         self.obs, self.next_obs = np.zeros(shape, dtype), np.zeros(shape, dtype)
@@ -130,6 +139,7 @@ class TransitionReplay:
         self.steps = np.zeros(self.capacity, np.float32)
         if crm is not None:  # the compact record: task, and per window step labels, r_env
             self.task = np.zeros(self.capacity, np.int32)
+            self.real_u = np.zeros(self.capacity, np.int32)  # the machine state lived in
             self.labels = np.zeros((self.capacity, n_step), np.int64)
             self.env_rewards = np.zeros((self.capacity, n_step), np.float32)
             self._task_index = crm.index()
@@ -186,10 +196,12 @@ class TransitionReplay:
                 del self._pending[episode.id_]
         return steps
 
-    def _labels(self, episode) -> list[tuple[int, float, int]]:
-        """Per step t of an episode chunk: (labels of s_{t+1}, r_env of step t, task row)."""
+    def _labels(self, episode) -> list[tuple[int, float, int, int]]:
+        """Per step t of an episode chunk: (labels of s_{t+1}, r_env of step t, task row, the
+        machine state at s_t: -1 where the infos do not say and ``crm_real`` is 0)."""
         out = []
-        for t, info in enumerate(episode.get_infos()[1:]):
+        infos = episode.get_infos()
+        for t, info in enumerate(infos[1:]):
             if not isinstance(info, dict) or "larm_labels" not in info:
                 raise CRMError(f"step {t} of an episode: its info has no larm_labels; "
                                "counterfactual experience needs envs made with all_labels=True")
@@ -197,7 +209,13 @@ class TransitionReplay:
             if task is None:
                 raise CRMError(f"step {t} of an episode: task {info.get('task_id')!r} is not "
                                f"one of the machines' ({', '.join(self.crm.task_ids[:5])})")
-            out.append((int(info["larm_labels"]), float(info["reward_env"]), task))
+            before = infos[t] if isinstance(infos[t], dict) else {}
+            u = self.crm.state_row(task, before["larm_state"]) if "larm_state" in before else -1
+            if u < 0 and self.crm_real > 0:
+                raise CRMError(f"step {t} of an episode (task {self.crm.task_ids[task]!r}): "
+                               f"machine state {before.get('larm_state')!r} is not one of its "
+                               "machine's; crm_real needs the real state in every info")
+            out.append((int(info["larm_labels"]), float(info["reward_env"]), task, u))
         return out
 
     def _emit(self, pending: deque, next_obs, next_larm, terminated: bool) -> None:
@@ -213,19 +231,20 @@ class TransitionReplay:
             if self.tree is not None:
                 self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
         else:
-            self._emit_record(i, extra[2], [item[5] for item in pending])
+            self._emit_record(i, extra[2], extra[3], [item[5] for item in pending])
         self.cursor = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
         pending.popleft()
 
-    def _emit_record(self, i: int, task: int, window: list[tuple[int, float, int]]) -> None:
+    def _emit_record(self, i: int, task: int, real_u: int,
+                     window: list[tuple[int, float, int, int]]) -> None:
         """Slot ``i``'s CRM record; its pairs (i, u) get the max priority, its padded and
         final states none."""
         if self.count == self.capacity:  # overwriting a record: its pairs leave
             self._pairs -= int(self._starts[self.task[i]].sum())
-        self.task[i] = task
+        self.task[i], self.real_u[i] = task, real_u
         self.labels[i], self.env_rewards[i] = 0, 0.0
-        for k, (labels, reward_env, _) in enumerate(window):
+        for k, (labels, reward_env, *_) in enumerate(window):
             self.labels[i, k], self.env_rewards[i, k] = labels, reward_env
         starts = self._starts[task]
         self._pairs += int(starts.sum())
@@ -263,6 +282,11 @@ class TransitionReplay:
         u_max = self.crm.max_states
         if self.tree is None:  # uniform over pairs: draw (record, slot), keep real starts
             i, u = np.empty(0, np.int64), np.empty(0, np.int64)
+            if self.crm_real > 0:  # the lived pairs first (a final lived state has none)
+                ci = self.rng.integers(self.count, size=int(round(self.crm_real * batch_size)))
+                cu = self.real_u[ci].astype(np.int64)
+                keep = (cu >= 0) & self._starts[self.task[ci], np.maximum(cu, 0)]
+                i, u = ci[keep], cu[keep]
             while len(i) < batch_size:
                 need = 2 * (batch_size - len(i)) + 8
                 ci, cu = self.rng.integers(self.count, size=need), self.rng.integers(u_max,
@@ -330,6 +354,7 @@ class LeanStepConfig:
         self.total_timesteps = 0  # the run's length, for beta's schedule
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
+        self.crm_real = 0.0  # the fraction of a batch drawn at the lived machine state
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
         self.intrinsic_decay = 0.0
 
@@ -342,9 +367,10 @@ class LeanStepConfig:
         self.intrinsic_decay = float(intrinsic_decay)
         return self
 
-    def counterfactual(self, crm: CRMMachines | None) -> "LeanDQNConfig":
-        """Replay counterfactual experience over ``crm``'s machines (None: off)."""
-        self.crm = crm
+    def counterfactual(self, crm: CRMMachines | None, real: float = 0.0) -> "LeanDQNConfig":
+        """Replay counterfactual experience over ``crm``'s machines (None: off), ``real`` of
+        each uniform batch at the machine state the agent was in."""
+        self.crm, self.crm_real = crm, float(real)
         return self
 
 
@@ -401,7 +427,8 @@ class LeanDQN(DQN):
                                        self.config.gamma,
                                        buffer.get("alpha", 0.6) if prioritized else None,
                                        seed=self.config.seed or 0, crm=self.config.crm,
-                                       action_space=module.action_space)
+                                       action_space=module.action_space,
+                                       crm_real=self.config.crm_real)
         self.intrinsic = intrinsic_of(self.config, space, module.action_space,
                                       self._learner._device)
         self._owed_updates = 0.0

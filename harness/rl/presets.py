@@ -37,6 +37,10 @@ ALGOS = ("dqn", "rainbow", "ppo", "sac")
 #: The tables without an exploration bonus; the coefficient is the SAC table's, for --intrinsic.
 #: intrinsic_decay: the bonus's weight shrinks by this factor per learning call (0: never).
 NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01, "intrinsic_decay": 0.0}
+#: The replaying learners' counterfactual mix (with --crm): the fraction of each batch drawn at
+#: the machine state the agent was in, the rest uniformly over (transition, state) pairs. 0 is
+#: the paper's CRM (harness.rl.crm); it needs uniform replay, so Rainbow keeps 0.
+CRM_MIX = {"crm_real": 0.0}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments
@@ -44,7 +48,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "learning_starts": 80_000, "batch_size": 32, "gamma": 0.99,
         "target_update_freq": 2_500, "tau": 1.0, "train_freq": 4, "epsilon_start": 1.0,
         "epsilon_end": 0.01, "exploration_fraction": 0.35, "double_q": False,
-        **NO_INTRINSIC,
+        **NO_INTRINSIC, **CRM_MIX,
     },
     "rainbow": {  # Table: Rainbow DQN hyperparameters, XLand-MiniGrid
         "total_timesteps": 5_000_000, "lr": 6.25e-5, "buffer_size": 1_000_000,
@@ -52,6 +56,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "target_update_freq": 5_000, "train_freq": 4, "epsilon_start": 1.0,
         "epsilon_end": 0.05, "exploration_fraction": 0.1, "n_step": 3, "per_alpha": 0.5,
         "per_beta0": 0.4, "atoms": 51, "v_min": -10.0, "v_max": 10.0, **NO_INTRINSIC,
+        **CRM_MIX,
     },
     "ppo": {  # Table: PPO hyperparameters (the paper's Craftium runs)
         "total_timesteps": 10_000_000, "num_envs": 4, "rollout_steps": 128,
@@ -86,7 +91,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "total_timesteps": 15_000_000, "lr": 3e-4, "buffer_size": 1_000_000,
         "learning_starts": 5_000, "batch_size": 512, "gamma": 0.99, "tau": 0.005,
         "policy_frequency": 2, "critic_frequency": 1, "intrinsic_reward": "rnd",
-        "intrinsic_coef": 0.01, "intrinsic_decay": 0.0,
+        "intrinsic_coef": 0.01, "intrinsic_decay": 0.0, **CRM_MIX,
     },
 }
 UNSUPPORTED = {"rainbow": ["noisy nets (not on RLlib's new API stack)"]}
@@ -103,7 +108,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "head_hidden": (0, 4096), "memory": (0, 4096), "latent": (1, 4096),
     "policy_frequency": (1, 1000),
     "intrinsic_coef": (0, 1e6),
-    "intrinsic_decay": (0, 0.999999),
+    "intrinsic_decay": (0, 0.999999), "crm_real": (0, 1),
 }
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 

@@ -159,8 +159,9 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
                              f"{minibatches} minibatches; give more envs or fewer minibatches")
         config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
 
-    shaping_gamma = preset(family.preset(cfg.algo), cfg.overrides)["gamma"] \
-        if cfg.shaping == "potential" else None
+    table_values = preset(family.preset(cfg.algo), cfg.overrides)
+    shaping_gamma = table_values["gamma"] if cfg.shaping == "potential" else None
+    crm_real = float(table_values.get("crm_real", 0.0))  # config.py refused it for Rainbow
 
     if cfg.reward == "clip" and not family.frames:
         raise TrainError(f"--reward clip on {taskset.name}: {family.title} envs are not "
@@ -186,7 +187,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
         from .crm import CRMMachines
 
         config.counterfactual(CRMMachines.build(*env.env.machines()) if vectorized else
-                              CRMMachines.of(env.larm_wrappers()))
+                              CRMMachines.of(env.larm_wrappers()), real=crm_real)
     env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
