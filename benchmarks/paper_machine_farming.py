@@ -45,11 +45,17 @@ def _toward(hand: np.ndarray, target: np.ndarray, grip: float) -> np.ndarray:
     return np.append(np.clip(10.0 * (target - hand), -1.0, 1.0), grip).astype(np.float32)
 
 
+def expert_policy(expert):
+    """Meta-World's expert as this script's policies act: (obs, last info) -> action."""
+    return lambda obs, info: np.asarray(expert.get_action(obs), np.float32)
+
+
 def farmer(expert, release: int):
     """The expert until the puck is first lifted; then, in a loop: open the gripper in place
     for ``release`` steps (the puck drops), lower the open fingers onto it, close them, lift
     until Meta-World says grasped, and drop again. The hand never leaves the puck."""
     phase, left = "expert", 0
+    solve = expert_policy(expert)
 
     def act(obs: np.ndarray, info: dict | None) -> np.ndarray:
         nonlocal phase, left
@@ -65,7 +71,7 @@ def farmer(expert, release: int):
             phase, left = "lift", 0
         left = max(left - 1, 0)
         if phase == "expert":
-            return np.asarray(expert.get_action(obs), np.float32)
+            return solve(obs, info)
         if phase == "drop":
             return _toward(hand, hand, -1.0)
         if phase == "lower":
@@ -85,8 +91,7 @@ def rollouts(task, policy: str, episodes: int, seed: int, release: int
     expert = scripted_policy(task.spec["task"])
     out = []
     for k in range(episodes):
-        act = farmer(expert, release) if policy == "farmer" else (
-            lambda obs, info: np.asarray(expert.get_action(obs), np.float32))
+        act = farmer(expert, release) if policy == "farmer" else expert_policy(expert)
         obs, _ = env.reset(seed=seed if k == 0 else None)
         steps, info, done = [], None, False
         while not done:
@@ -98,24 +103,31 @@ def rollouts(task, policy: str, episodes: int, seed: int, release: int
     return out
 
 
-def machine_return(task, machine, steps, gamma: float) -> tuple[float, float, int]:
-    """(RM return, its value discounted from the first step, machine transitions) of one
-    labeled trajectory, stepped with the wrapper's rule (labels after each env step, at most
-    one transition a step)."""
-    tables = compile_larm(machine.larm)
-    labeling = task.labeling(machine.labeling_source, machine.larm.events)
-    args_of = task.kind.label_args()
-    env = task.make_env()  # label_args reads the env as the wrapper does; it is not stepped
-    u, total, value, moves = tables.initial, 0.0, 0.0, 0
-    for t, (obs, info) in enumerate(steps):
-        u_next, reward, _ = tables.step(u, labeling.holds(tables.events,
-                                                          *args_of(env, obs, info)))
-        total += reward
-        value += gamma ** t * reward
-        moves += int(u_next != u)
-        u = u_next
-    env.close()
-    return total, value, moves
+class MachineScore:
+    """One machine with its labeling functions, compiled once, scoring labeled trajectories
+    with the wrapper's rule (labels after each env step, at most one transition a step)."""
+
+    def __init__(self, task, machine):
+        self.tables = compile_larm(machine.larm)
+        self.labeling = task.labeling(machine.labeling_source, machine.larm.events)
+        self.args_of = task.kind.label_args()
+        self.env = task.make_env()  # label_args reads the env as the wrapper does; not stepped
+
+    def __call__(self, steps, gamma: float) -> tuple[float, float, int]:
+        """(RM return, its value discounted from the first step, machine transitions)."""
+        tables = self.tables
+        u, total, value, moves = tables.initial, 0.0, 0.0, 0
+        for t, (obs, info) in enumerate(steps):
+            u_next, reward, _ = tables.step(u, self.labeling.holds(
+                tables.events, *self.args_of(self.env, obs, info)))
+            total += reward
+            value += gamma ** t * reward
+            moves += int(u_next != u)
+            u = u_next
+        return total, value, moves
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def main() -> None:
@@ -139,16 +151,19 @@ def main() -> None:
     taskset = load_taskset(args.taskset)
     machines = {src: task_larms(taskset, src, [args.task])[0] for src in MACHINES}
     task = machines["reference"].task
+    scores = {src: MachineScore(task, machines[src]) for src in MACHINES}
     rows: dict[str, dict[str, list]] = {}
     for policy in POLICIES:
         for steps in rollouts(task, policy, args.episodes, args.seed, args.release):
             success = float(any(float(info["success"]) > 0.5 for _, info in steps))
             for src in MACHINES:
-                total, value, moves = machine_return(task, machines[src], steps, args.gamma)
+                total, value, moves = scores[src](steps, args.gamma)
                 row = rows.setdefault(f"{policy}/{src}", {"rm_return": [], "value": [],
                                                           "transitions": [], "success": []})
                 for key, x in zip(row, (total, value, moves, success)):
                     row[key].append(x)
+    for score in scores.values():
+        score.close()
     summary = {name: {key: {"mean": float(np.mean(v)),
                             "sd": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
                             "per_episode": [round(float(x), 4) for x in v]}

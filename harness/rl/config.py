@@ -123,8 +123,9 @@ class TrainConfig:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
-        crm = f"-crm-real{self._crm_real:g}" if self.crm and self._crm_real > 0 else "-crm"
-        algo = self.algo + (crm if self.crm else "") + (
+        crm = "" if not self.crm else (
+            f"-crm-real{self._crm_real:g}" if self._crm_real > 0 else "-crm")
+        algo = self.algo + crm + (
             f"-{self.shaping}" if self.shaping != "none" else "")
         if self.reward != "env":
             algo += f"-{self.reward}"
