@@ -31,6 +31,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from harness.envs.metaworld import scripted_policy  # noqa: E402
+from harness.errors import HarnessError  # noqa: E402
 from harness.larm.runtime import compile_larm  # noqa: E402
 from harness.rl.train import task_larms  # noqa: E402
 from tasksets.registry import load_taskset  # noqa: E402
@@ -148,9 +149,15 @@ def main() -> None:
     if not 0.0 < args.gamma <= 1.0:
         p.error(f"--gamma: {args.gamma:g} is not in (0, 1]")
     start = time.perf_counter()
-    taskset = load_taskset(args.taskset)
-    machines = {src: task_larms(taskset, src, [args.task])[0] for src in MACHINES}
+    try:
+        taskset = load_taskset(args.taskset)
+        machines = {src: task_larms(taskset, src, [args.task])[0] for src in MACHINES}
+    except HarnessError as e:  # an unknown set or task, or one the paper prints no machine for
+        p.error(str(e))
     task = machines["reference"].task
+    if task.family != "metaworld":
+        p.error(f"--task {args.task}: a {task.family} task; the scripted policies are "
+                "Meta-World's")
     scores = {src: MachineScore(task, machines[src]) for src in MACHINES}
     rows: dict[str, dict[str, list]] = {}
     for policy in POLICIES:

@@ -102,6 +102,17 @@ def test_paper_machine_farming_pays_the_farmer_more_under_the_paper_machine(tmp_
     assert plot.stat().st_size > 1000
 
 
+def test_paper_machine_farming_refuses_a_task_it_cannot_run():
+    for args, message in ((["--task", "nope"], "--task nope: not a train task of metaworld-5"),
+                          (["--taskset", "minigrid-doorkey", "--task", "doorkey-5x5"],
+                           "a minigrid task; the scripted policies are Meta-World's"),
+                          (["--episodes", "0"], "--episodes: 0")):
+        proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/paper_machine_farming.py"),
+                               *args], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+
+
 def test_train_throughput_benchmark_prints_ratios_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
                            "--part", "dqn", "--against", "dqn_one_process", "--steps", "1400",
