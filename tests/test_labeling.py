@@ -6,6 +6,7 @@ states, in the child process with its limits.
 """
 
 import os
+import pickle
 import textwrap
 from pathlib import Path
 
@@ -226,8 +227,11 @@ def test_constant_answers_are_reported_as_info(samples):
 def test_hot_path_errors_name_the_function(samples):
     lab = load_labeling(fn("return env.carrying.type == 'key'"), ["event"])  # no probe
     with pytest.raises(LabelingRuntimeError, match="labeling function event raised "
-                                                   "AttributeError"):
+                                                   "AttributeError") as e:
         lab("event", samples[0][0])
+    # it crosses Ray's process boundaries (env runner -> driver) with its message whole
+    back = pickle.loads(pickle.dumps(e.value))
+    assert str(back) == str(e.value) and back.name == "event"
 
 
 def test_samples_include_states_where_predicates_hold():

@@ -348,6 +348,9 @@ class LabelingRuntimeError(RuntimeError):
         self.name, self.error = name, error
         super().__init__(f"labeling function {name} raised {type(error).__name__}: {error}")
 
+    def __reduce__(self):  # rebuilt from both arguments: it crosses Ray's process boundaries
+        return type(self), (self.name, self.error)
+
 
 @dataclass
 class LabelingFunctions:
