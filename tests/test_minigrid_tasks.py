@@ -30,6 +30,8 @@ TASKS = {
     "MiniGrid-BlockedUnlockPickup-v0": "blocked_unlock_pickup",
     "BabyAI-UnlockToUnlock-v0": "unlock_to_unlock",
     "MiniGrid-KeyCorridorS3R3-v0": "key_corridor",
+    "MiniGrid-TileSequence-7x7-v0": "tile_sequence",  # the harness's own: red, blue, yellow
+    "MiniGrid-TileSequence-11x11-v0": "tile_sequence",
 }
 IDS = list(TASKS)
 SOLVED_SEEDS = (0, 1)
@@ -37,13 +39,14 @@ SOLVED_SEEDS = (0, 1)
 
 # What must be true of the env when a machine enters its final state, written from the envs'
 # generators (not from the labeling functions): on the goal; holding the target box; holding
-# the ball (the only one, in the ball's room); holding the target ball.
+# the ball (the only one, in the ball's room); holding the target ball; all three tiles walked.
 FINAL_ORACLE = {
     "doorkey": lambda u: u.grid.get(*u.agent_pos) is not None
     and u.grid.get(*u.agent_pos).type == "goal",
     "blocked_unlock_pickup": lambda u: u.carrying is u.obj,
     "unlock_to_unlock": lambda u: u.carrying is not None and u.carrying.type == "ball",
     "key_corridor": lambda u: u.carrying is u.obj,
+    "tile_sequence": lambda u: u.progress == len(u.order),
 }
 
 

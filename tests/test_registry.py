@@ -36,7 +36,8 @@ def fresh_cache():
 
 def test_the_expected_sets_are_registered():
     assert {"xland-1", "xland-3", "xland-5", "xland-10", "xland-zeroshot", "xland-1000",
-            "minigrid-doorkey", "minigrid-hard", "metaworld-5"} <= set(LOADABLE)
+            "minigrid-doorkey", "minigrid-hard", "minigrid-sequence",
+            "metaworld-5"} <= set(LOADABLE)
     assert {"xland-1-paper", "xland-3-paper", "xland-5-paper", "xland-10-paper"} <= \
         set(PAPER_SETS)
 
@@ -100,6 +101,7 @@ def test_xland_reference_is_compiled_from_the_ruleset():
 
 @pytest.mark.parametrize("name, policy", [("minigrid-doorkey", MINIGRID),
                                           ("minigrid-hard", MINIGRID),
+                                          ("minigrid-sequence", MINIGRID),
                                           ("metaworld-5", METAWORLD)])
 def test_reference_larms_verify_against_their_labeling_functions(name, policy):
     for task in load_taskset(name).tasks:

@@ -120,11 +120,20 @@ class ImageOnly(gym.ObservationWrapper):
         return {"obs": observation["obs"]["image"], "larm": observation["larm"]}
 
 
+def register_ids() -> None:
+    """Registers MiniGrid's and BabyAI's ids, and the harness's own MiniGrid envs
+    (:mod:`harness.envs.tile_sequence`), with gymnasium."""
+    import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
+
+    from harness.envs.tile_sequence import register
+
+    register()
+
+
 def make_minigrid(env_id: str, layout_seed: int | None = None, **kwargs: Any) -> gym.Env:
     """``gym.make(env_id)`` for a ``MiniGrid-*`` or ``BabyAI-*`` id (no env checker), wrapped in
     :class:`FixedLayout` when ``layout_seed`` is given; ``kwargs`` go to ``gym.make``."""
-    import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
-
+    register_ids()
     if not env_id.startswith(PREFIXES) or env_id not in gym.registry:
         raise UnsupportedEnvError(f"unknown MiniGrid/BabyAI environment id {env_id!r}: "
                                   "expected a registered MiniGrid-* or BabyAI-* id, e.g. "
@@ -135,4 +144,4 @@ def make_minigrid(env_id: str, layout_seed: int | None = None, **kwargs: Any) ->
     return env
 
 
-__all__ = ["MINIGRID_API", "FixedLayout", "ImageOnly", "make_minigrid"]
+__all__ = ["MINIGRID_API", "FixedLayout", "ImageOnly", "make_minigrid", "register_ids"]

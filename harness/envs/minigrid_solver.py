@@ -1,11 +1,12 @@
 """A planner for MiniGrid / BabyAI episodes: breadth-first search over macro actions.
 
 A macro is a short primitive-action sequence: navigate to face a cell then ``pickup`` or
-``toggle`` it, navigate onto a goal cell, or turn in place to face a free cell and ``drop`` what
-the agent carries. Navigation is itself a breadth-first search over (position, direction) with
+``toggle`` it, navigate onto a goal cell or a floor tile, or turn in place to face a free cell
+and ``drop`` what the agent carries. Navigation is itself a breadth-first search over (position, direction) with
 left / right / forward. Each macro runs on a ``copy.deepcopy`` of the unwrapped env, so the
 result is exactly what the env does; search states are deduplicated by (grid encoding, agent
-position, agent direction, carried object). The search finds a plan with the fewest macros
+position, agent direction, carried object, and the ``progress`` of an env that keeps task
+state out of its grid, as TileSequence does). The search finds a plan with the fewest macros
 (not the fewest primitive actions) that ends with the env's own success: terminated with a
 positive reward.
 """
@@ -28,8 +29,9 @@ class NoSolutionError(RuntimeError):
 
 def _key(env: Any) -> tuple:
     carrying = env.carrying.encode() if env.carrying is not None else None
+    # progress: the task state an env keeps out of its grid (TileSequence's tiles walked)
     return (env.grid.encode().tobytes(), tuple(int(v) for v in env.agent_pos),
-            int(env.agent_dir), carrying)
+            int(env.agent_dir), carrying, getattr(env, "progress", None))
 
 
 def _passable(env: Any, x: int, y: int) -> bool:
@@ -92,7 +94,7 @@ def _macros(env: Any) -> list[list[int]]:
                 if not obj.is_locked or (env.carrying is not None and env.carrying.type == "key"
                                          and env.carrying.color == obj.color):
                     out.append(_path(tree, facing[(i, j)]) + [TOGGLE])
-            elif obj.type == "goal":
+            elif obj.type in ("goal", "floor"):
                 for d, (dx, dy) in enumerate(_DIRS):  # step onto it from a passable neighbour
                     node = standing.get((i - dx, j - dy))
                     if node is not None:

@@ -34,8 +34,9 @@ def random_walk(env, n: int, seed: int, snapshot, max_gap: int = 8,
 
 
 def minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
-    import minigrid  # noqa: F401 - registers the MiniGrid and BabyAI ids
+    from harness.envs.minigrid import register_ids
 
+    register_ids()
     try:
         env = gym.make(env_id, disable_env_checker=True)
     except gym.error.Error as e:
@@ -50,17 +51,21 @@ def minigrid_walk(env, n: int, seed: int) -> list[tuple]:
 
 def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:
     """States a random walk rarely reaches, so that predicates' True branches run too: the
-    agent carrying each pickable object of the grid (these first), then each door open."""
+    agent carrying each pickable object of the grid (these first), then each door open, then
+    the agent standing on each floor tile."""
     base = walk[0][0]
     cells = [(i, j) for j in range(base.grid.height) for i in range(base.grid.width)
              if base.grid.get(i, j) is not None]
     pickable = [c for c in cells if base.grid.get(*c).can_pickup()]
     doors = [c for c in cells if base.grid.get(*c).type == "door"]
+    floors = [c for c in cells if base.grid.get(*c).type == "floor"]
     variants: list[tuple] = []
-    for i, j in (pickable + doors)[:n]:
+    for i, j in (pickable + doors + floors)[:n]:
         env = pickle.loads(pickle.dumps(base))
         obj = env.grid.get(i, j)
-        if obj.can_pickup():
+        if obj.type == "floor":
+            env.agent_pos = (i, j)
+        elif obj.can_pickup():
             env.grid.set(i, j, None)
             env.carrying = obj
         else:

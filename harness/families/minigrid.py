@@ -17,6 +17,7 @@ class MiniGrid(FileTasks, Family):
 - Key: unlocks a door of the same color. Ball, box: objects that can be picked up.
 - Door: a color-outlined square within a wall; locked doors need the key of their color.
 - Goal: a green square.
+- Floor tile: a colored cell the agent can walk onto (type "floor").
 - Episode ends: upon reaching the goal or completing the mission (+1 reward) or at the step
   limit (0 reward)."""
     actions = "turn_left, turn_right, move_forward, pickup, drop, toggle"
