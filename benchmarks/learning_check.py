@@ -17,7 +17,9 @@ for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap int
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+crm-real`` with it and ``--crm-real`` of each batch at the lived machine state
-(``--hp crm_real``),
+(``--hp crm_real``), ``VARIANT+crm-consistent`` with counterfactuals only from the machine
+states consistent with each transition's s (``--hp crm_consistent=true``; the two combine:
+``full+crm-real+crm-consistent``),
 ``VARIANT+potential`` with potential-based shaping (``--shaping potential``), and
 ``VARIANT+icm`` / ``+rnd`` / ``+disagreement`` with that exploration bonus (``--intrinsic``;
 ``--hp intrinsic_coef=C`` sets its weight), and ``VARIANT+memory`` with a GRU of ``--memory``
@@ -113,6 +115,7 @@ def main() -> None:
                    help="variants to compare; VARIANT+crm trains it with counterfactual "
                         "experience (harness train --crm), VARIANT+crm-real with it and "
                         "--crm-real of each batch at the lived machine state, "
+                        "VARIANT+crm-consistent with it from consistent states only, "
                         "VARIANT+potential with potential "
                         "shaping (--shaping potential), VARIANT+icm|rnd|disagreement with "
                         "that exploration bonus (--intrinsic), VARIANT+memory with a GRU "
@@ -173,7 +176,7 @@ def main() -> None:
         variant = arm + (f"/{fusion}" if len(args.fusions) > 1 else "") + (
             f"@{os.path.basename(os.path.normpath(larms))}" if len(args.larms) > 1 else "")
         base_variant, *extras = arm.split("+")  # full+crm, full+potential, full+crm+potential
-        crm = "crm" in extras or "crm-real" in extras
+        crm = bool({"crm", "crm-real", "crm-consistent"} & set(extras))
         shaping = "potential" if "potential" in extras else "none"
         bonus = next((e for e in extras if e in INTRINSICS), None)  # baseline+icm, ...
         arm_overrides = dict(overrides)
@@ -181,6 +184,8 @@ def main() -> None:
             arm_overrides["memory"] = args.memory
         if "crm-real" in extras:
             arm_overrides["crm_real"] = args.crm_real
+        if "crm-consistent" in extras:
+            arm_overrides["crm_consistent"] = True
         for seed in args.seeds:
             planned.append((variant, seed, TrainConfig(
                 taskset=args.taskset, tasks=[args.task] if args.task else [], larms=larms,
@@ -261,4 +266,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from harness.errors import HarnessError
+
+    try:
+        main()
+    except HarnessError as e:  # a CRM arm with an on-policy --algo, a bad --hp value, ...
+        sys.exit(f"learning_check.py: error: {e}")

@@ -116,10 +116,11 @@ def _brute_force(wrapper: LARMWrapper, u: int, labels, env_rewards, terminated: 
     return ret, terminated, len(labels), u
 
 
-def _replay(machines, n_step: int, alpha=None, capacity: int = 64, crm_real: float = 0.0):
+def _replay(machines, n_step: int, alpha=None, capacity: int = 64, crm_real: float = 0.0,
+            crm_consistent: bool = False):
     space = gym.spaces.Dict(obs=OBS, larm=gym.spaces.Box(-np.inf, np.inf, (2,), np.float32))
     return TransitionReplay(space, capacity, n_step=n_step, gamma=GAMMA, alpha=alpha, seed=1,
-                            crm=machines, crm_real=crm_real)
+                            crm=machines, crm_real=crm_real, crm_consistent=crm_consistent)
 
 
 def _lived(wrapper: LARMWrapper, labels) -> list[str]:
@@ -243,6 +244,59 @@ def test_crm_real_draws_its_share_of_a_batch_at_the_lived_state(real):
     assert set(np.unique(leaves)) <= set(range(len(records) * u_max))
 
 
+def test_resting_states_are_those_the_machines_own_step_leaves_in_place(machines):
+    wrappers = [_wrapper(MACHINE_A, "task-a"), _wrapper(MACHINE_B, "task-b")]
+    for b, w in enumerate(wrappers):
+        t = w.tables
+        for mask in range(8):
+            got = machines.resting(np.array([b]), np.array([mask]))[0]
+            want = [t.step(u, lambda j: bool(mask >> j & 1))[0] == u
+                    for u in range(len(t.states))]
+            assert got.tolist() == want + [False] * (machines.max_states - len(want)), mask
+
+
+@pytest.mark.parametrize("alpha, real", [(None, 0.0), (None, 0.5), (0.7, 0.0)])
+def test_consistent_counterfactuals_start_only_where_the_labels_of_s_leave_the_machine(alpha,
+                                                                                       real):
+    """crm_consistent: a record expands to the non-final states its s's labels (those of the
+    info before the step; none on the reset's) leave at rest, and to its lived state always
+    (only to it where the env ended); sampling, uniform, mixed or prioritized, draws exactly
+    those pairs."""
+    w = _wrapper(MACHINE_A, "task-a")
+    machines = CRMMachines.of([w, _wrapper(MACHINE_B, "task-b")])
+    labels, rewards = EPISODE_A
+    lived = _lived(w, labels)
+    replay = _replay(machines, 1, alpha, crm_real=real, crm_consistent=True)
+    replay.add_episodes([_episode("task-a", labels, rewards, terminated=True, states=lived)])
+    t, u_max = w.tables, machines.max_states
+    expected = set()
+    for k in range(len(labels)):
+        before = labels[k - 1] if k else 0
+        for u, name in enumerate(t.states):
+            rests = t.step(u, lambda j: bool(before >> j & 1))[0] == u
+            ended = k == len(labels) - 1  # the env ended there: the lived pair only
+            if not t.final[u] and ((rests and not ended) or name == lived[k]):
+                expected.add(k * u_max + u)
+    assert replay._pairs == len(expected) < len(labels) * 3, "some pairs are inconsistent"
+    seen = set(np.concatenate([replay.sample(64)[0] for _ in range(60)]).tolist())
+    assert seen == expected
+
+
+def test_all_labels_reset_reports_the_labels_of_the_first_state():
+    larm = parse_larm(MACHINE_B)
+    wrapper = LARMWrapper(gym.make("MiniGrid-Empty-5x5-v0"), larm,
+                          load_labeling("def f(env):\n    return env.agent_pos[0] == 1\n",
+                                        larm.events), np.zeros((3, 2), np.float32),
+                          task_id="b", all_labels=True)
+    _, info = wrapper.reset(seed=0)
+    assert info["larm_labels"] == 1 and info["larm_state"] == "b0"  # Empty starts at (1, 1)
+    _, info = LARMWrapper(gym.make("MiniGrid-Empty-5x5-v0"), larm,
+                          load_labeling("def f(env):\n    return False\n", larm.events),
+                          np.zeros((3, 2), np.float32), task_id="b", all_labels=True
+                          ).reset(seed=0)
+    assert info["larm_labels"] == 0
+
+
 def test_crm_real_refuses_what_it_cannot_draw(machines):
     with pytest.raises(CRMError, match="prioritized replay"):
         _replay(machines, 1, alpha=0.5, crm_real=0.5)
@@ -261,6 +315,9 @@ def test_crm_real_refuses_what_it_cannot_draw(machines):
     mixed = TrainConfig(taskset="minigrid-doorkey", algo="dqn", crm=True,
                         overrides={"crm_real": "0.5"})
     assert "dqn-crm-real0.5" in mixed.run_dir  # another mix is another run
+    consistent = TrainConfig(taskset="minigrid-doorkey", algo="dqn", crm=True,
+                             overrides={"crm_real": "0.5", "crm_consistent": "true"})
+    assert "dqn-crm-real0.5-consistent" in consistent.run_dir
 
 
 def test_full_labels_step_the_machine_exactly_as_short_circuit_labels(embedder):
@@ -360,6 +417,48 @@ def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
         assert np.array_equal(batch[Columns.OBS]["larm"], z)
         leaves = replay.tree.tree[replay.tree.size:replay.tree.size + 3 * len(replay)]
         assert len(np.unique(leaves)) > 2  # TD errors of pairs reached the tree
+    finally:
+        algo.stop()
+
+
+def test_a_short_consistent_crm_training_keeps_the_pairs_the_real_infos_allow(local_ray,
+                                                                              tmp_path):
+    """DQN on TileSequence with crm_consistent, the episodes RLlib's runner gave: each record
+    expands to its lived state and to the non-final states the labels of its s (the infos
+    before each step, the reset's included) leave at rest, and to no other; the step where
+    the env ended the episode to its lived state only."""
+    cfg = TrainConfig(taskset="minigrid-sequence", tasks=["tiles-red-blue-yellow"], algo="dqn",
+                      steps=10**6, num_env_runners=0, out=str(tmp_path), crm=True,
+                      overrides={"learning_starts": 200, "crm_consistent": True})
+    assert "dqn-crm-consistent" in cfg.run_dir
+    algo = build_algorithm(cfg)[0]
+    replay, seen = algo.replay, []
+    add = replay.add_episodes
+
+    def spy(episodes):  # the episodes as the replay got them, in its order (1-step records)
+        seen.extend((e.get_infos(), e.is_terminated) for e in episodes)
+        return add(episodes)
+
+    replay.add_episodes = spy
+    try:
+        for _ in range(3):
+            result = algo.train()
+        assert np.isfinite(result["learners"]["default_policy"]["qf_loss"])
+        assert replay.n_step == 1 and len(replay) < replay.capacity
+        t = replay.crm.tables
+        expected = []
+        for infos, terminated in seen:
+            for k in range(len(infos) - 1):
+                before, lived = infos[k].get("larm_labels", 0), infos[k]["larm_state"]
+                rests = replay.crm.resting(np.array([0]), np.array([before]))[0]
+                ended = terminated and k == len(infos) - 2  # the env's success: lived only
+                row = [bool(not t.final[0, u] and ((rests[u] and not ended) or f"u{u}" == lived))
+                       for u in range(replay.crm.max_states)]
+                expected.append(row)
+        n = len(replay)
+        assert n == len(expected) and "larm_labels" in seen[0][0][0], "the reset's labels"
+        assert np.array_equal(replay.pairs[:n], np.array(expected))
+        assert replay._pairs == int(replay.pairs[:n].sum())
     finally:
         algo.stop()
 

@@ -83,6 +83,21 @@ def test_learning_check_refuses_a_crm_real_outside_zero_to_one():
     assert proc.returncode == 2 and "--crm-real: 1.5 is not a fraction" in proc.stderr
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--variants", "full+crm-consistent"], "--crm with --algo ppo: counterfactual experience"),
+    (["--algo", "dqn", "--variants", "full+crm", "--hp", "crm_consistent=maybe"],
+     "crm_consistent must be true or false, not 'maybe'"),
+])
+def test_learning_check_turns_a_bad_arm_or_hp_into_a_message(tmp_path, args, message):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
+                           "--taskset", "minigrid-sequence", "--task", "tiles-red-blue-yellow",
+                           "--steps", "100", "--seeds", "0", "--eval-episodes", "0",
+                           "--out", str(tmp_path), *args],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_paper_machine_farming_pays_the_farmer_more_under_the_paper_machine(tmp_path):
     """One real pick-place episode per scripted policy: the grasp-and-drop loop walks the
     paper machine's +0.20 cycle (many transitions, more RM return than the reference machine

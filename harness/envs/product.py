@@ -153,10 +153,15 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.u = self.tables.initial
+        if self.all_labels:  # the labels of s_0, for counterfactual experience's consistency
+            try:
+                info = {**info, "larm_labels": self._mask(self._holds(obs, info))}
+            except LARMLabelingError:
+                pass  # functions written for step infos (Meta-World's success): none, read as 0
         return self._observe(obs), self._info(info, None, 0.0, 0.0, False)
 
-    def step(self, action):
-        obs, reward_env, terminated, truncated, info = self.env.step(action)
+    def _holds(self, obs, info) -> Callable[[int], bool]:
+        """Whether event ``column`` holds in the env as it is now (after ``obs``)."""
         args = self.label_args(self.env, obs, info)
         events = self.tables.events
 
@@ -167,8 +172,16 @@ class LARMWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 raise LARMLabelingError(f"task {self.task_id!r}, LARM state "
                                         f"{self.tables.states[self.u]}: {e}") from e
 
+        return holds
+
+    def _mask(self, holds: Callable[[int], bool]) -> int:
+        return sum(1 << j for j in range(len(self.tables.events)) if holds(j))
+
+    def step(self, action):
+        obs, reward_env, terminated, truncated, info = self.env.step(action)
+        holds, events = self._holds(obs, info), self.tables.events
         if self.all_labels:  # label every event once, then step on the mask (same rule)
-            mask = sum(1 << j for j in range(len(events)) if holds(j))
+            mask = self._mask(holds)
             info = {**info, "larm_labels": mask}
             self.u, reward_rm, column = self.tables.step(self.u, lambda j: bool(mask >> j & 1))
         else:

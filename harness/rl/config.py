@@ -10,7 +10,7 @@ from typing import Any
 from harness.errors import HarnessError
 from harness.larm.embeddings import DEFAULT_MODEL
 
-from .presets import ALGOS, INTRINSICS, PRESETS
+from .presets import ALGOS, BOOL_WORDS, INTRINSICS, PRESETS
 
 
 #: What ``--reward`` takes: the env's own, or CLIP's (harness.rl.clip_reward).
@@ -119,12 +119,21 @@ class TrainConfig:
             return 0.0
 
     @property
+    def _crm_consistent(self) -> bool:
+        """The override's crm_consistent as a bool (False where absent or not a word presets
+        take: a bad value fails there, naming the key)."""
+        value = self.overrides.get("crm_consistent", False)
+        return value if isinstance(value, bool) else \
+            BOOL_WORDS.get(str(value).strip().lower(), False)
+
+    @property
     def run_dir(self) -> str:
         name = os.path.basename(os.path.normpath(self.larms)) if self.larms != "reference" \
             else "reference"
         taskset = os.path.splitext(os.path.basename(self.taskset))[0]  # a name or a YAML path
         crm = "" if not self.crm else (
-            f"-crm-real{self._crm_real:g}" if self._crm_real > 0 else "-crm")
+            "-crm" + (f"-real{self._crm_real:g}" if self._crm_real > 0 else "")
+            + ("-consistent" if self._crm_consistent else ""))
         algo = self.algo + crm + (
             f"-{self.shaping}" if self.shaping != "none" else "")
         if self.reward != "env":

@@ -18,6 +18,18 @@ bootstraps from z_{u_n} otherwise).
 Counterfactuals start from the machine's real, non-final states: a final state is absorbing
 with reward 0, and every transition into one ends, so nothing bootstraps from it.
 
+A counterfactual start u is *consistent* with s when the machine would rest in u on the labels
+of s (delta(u, L(s)) = u): a machine that reached u by s would have moved on if an event it
+listens to held there. The other pairs are states no episode can be in at s, and where the
+agent sees only part of the env they do harm: an event that holds throughout (standing on a
+tile, a door open out of view) fires on every action from them, so a policy that cannot tell
+them from lived pairs by its observation learns that any action pays. ``crm_consistent`` keeps
+only the consistent pairs (the lived state always is one), and none but the lived one where
+the env ended the window: the env's reward and end there answer the task state the agent
+lived, and an env that tracks the task itself (TileSequence's progress, an env's success)
+would have gone on, unpaid, in another. Counterfactuals still take the env's reward of the
+steps before, so a dense env reward that depends on the task's progress breaks them.
+
 Sampling uniformly over pairs (the paper's CRM) makes the state the agent was really in one
 pair among |U| - 1. ``crm_real`` (a preset hyperparameter) draws that fraction of every batch at
 the records' real machine states instead, so a machine with many states does not thin out the
@@ -134,6 +146,16 @@ class CRMMachines:
         first = candidates.argmin(axis=1)
         fired = np.where(candidates[np.arange(len(u)), first] < NOT_LISTED, first, n_e)
         return t.next_state[task, u, fired], t.reward[task, u, fired]
+
+    def resting(self, task: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        """bool [N, U]: the states u of each record's machine that its ``labels`` (the labels
+        of s) leave at rest, delta(u, L(s)) = u; padded rows are False."""
+        n, u_max = len(task), self.max_states
+        out = np.zeros((n, u_max), bool)
+        for u in range(u_max):
+            rows = np.full(n, u, np.int64)
+            out[:, u] = self.step(task, rows, labels)[0] == rows
+        return out & (np.arange(u_max)[None, :] < self.tables.n_states[task][:, None])
 
     def expand(self, task: np.ndarray, u: np.ndarray, labels: np.ndarray,
                env_rewards: np.ndarray, steps: np.ndarray, terminated: np.ndarray,

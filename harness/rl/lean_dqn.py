@@ -104,13 +104,15 @@ class TransitionReplay:
     draws (record, machine state) pairs, each expanded to its counterfactual transition; the
     returned indices are then the pairs' leaves (record * max_states + u). ``crm_real`` of
     every uniform batch is drawn at its records' real machine states (from the infos'
-    ``larm_state``), the rest uniformly over pairs.
+    ``larm_state``), the rest uniformly over pairs. With ``crm_consistent`` a record expands
+    only to the states consistent with its s (:meth:`CRMMachines.resting` on the labels of s,
+    from the info before the step; the lived state always, and only it where the env ended).
     """
 
     def __init__(self, observation_space: gym.Space, capacity: int, n_step: int = 1,
                  gamma: float = 0.99, alpha: float | None = None, seed: int = 0,
                  crm: CRMMachines | None = None, action_space: gym.Space | None = None,
-                 crm_real: float = 0.0):
+                 crm_real: float = 0.0, crm_consistent: bool = False):
         self.capacity, self.n_step, self.gamma, self.alpha = int(capacity), n_step, gamma, alpha
         self.product = is_product_space(observation_space)
         if crm is not None and not self.product:
@@ -121,7 +123,7 @@ class TransitionReplay:
         if crm_real > 0 and alpha is not None:
             raise CRMError(f"crm_real = {crm_real}: it mixes uniform batches (DQN, SAC); "
                            "prioritized replay (Rainbow) draws every pair by its priority")
-        self.crm, self.crm_real = crm, float(crm_real)
+        self.crm, self.crm_real, self.crm_consistent = crm, float(crm_real), bool(crm_consistent)
         obs_space = observation_space["obs"] if self.product else observation_space
         shape, dtype = (self.capacity, *obs_space.shape), obs_space.dtype
         self.obs, self.next_obs = np.zeros(shape, dtype), np.zeros(shape, dtype)
@@ -143,7 +145,9 @@ class TransitionReplay:
             self.labels = np.zeros((self.capacity, n_step), np.int64)
             self.env_rewards = np.zeros((self.capacity, n_step), np.float32)
             self._task_index = crm.index()
-            self._starts = crm.starts  # [B, U]: the pairs (record, u) a record expands to
+            self._starts = crm.starts  # [B, U]: the non-final states of each task's machine
+            # [capacity, U]: the pairs (record, u) each record expands to
+            self.pairs = np.zeros((self.capacity, crm.max_states), bool)
             self._pairs = 0  # how many pairs the stored records expand to
         # One priority per (record, machine state) under CRM, per record otherwise.
         leaves = self.capacity * (crm.max_states if crm is not None else 1)
@@ -196,10 +200,12 @@ class TransitionReplay:
                 del self._pending[episode.id_]
         return steps
 
-    def _labels(self, episode) -> list[tuple[int, float, int, int]]:
+    def _labels(self, episode) -> list[tuple]:
         """Per step t of an episode chunk: (labels of s_{t+1}, r_env of step t, task row, the
-        machine state at s_t: -1 where the infos do not say and ``crm_real`` is 0)."""
-        out = []
+        machine state at s_t: -1 where the infos do not say and ``crm_real`` is 0, and with
+        ``crm_consistent`` the states the labels of s_t leave at rest, bool [U]: the labels
+        read 0 where the info before the step has none)."""
+        out, before_labels = [], []
         infos = episode.get_infos()
         for t, info in enumerate(infos[1:]):
             if not isinstance(info, dict) or "larm_labels" not in info:
@@ -215,7 +221,11 @@ class TransitionReplay:
                 raise CRMError(f"step {t} of an episode (task {self.crm.task_ids[task]!r}): "
                                f"machine state {before.get('larm_state')!r} is not one of its "
                                "machine's; crm_real needs the real state in every info")
-            out.append((int(info["larm_labels"]), float(info["reward_env"]), task, u))
+            out.append((int(info["larm_labels"]), float(info["reward_env"]), task, u, None))
+            before_labels.append(int(before.get("larm_labels", 0)))
+        if self.crm_consistent and out:  # one vectorized machine step for the whole chunk
+            rest = self.crm.resting(np.array([o[2] for o in out]), np.array(before_labels))
+            out = [o[:4] + (row,) for o, row in zip(out, rest)]
         return out
 
     def _emit(self, pending: deque, next_obs, next_larm, terminated: bool) -> None:
@@ -231,22 +241,31 @@ class TransitionReplay:
             if self.tree is not None:
                 self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
         else:
-            self._emit_record(i, extra[2], extra[3], [item[5] for item in pending])
+            self._emit_record(i, extra[2], extra[3], extra[4], [item[5] for item in pending],
+                              terminated)
         self.cursor = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
         pending.popleft()
 
-    def _emit_record(self, i: int, task: int, real_u: int,
-                     window: list[tuple[int, float, int, int]]) -> None:
+    def _emit_record(self, i: int, task: int, real_u: int, resting: np.ndarray | None,
+                     window: list[tuple], terminated: bool) -> None:
         """Slot ``i``'s CRM record; its pairs (i, u) get the max priority, its padded and
-        final states none."""
+        final states (and, with ``crm_consistent``, its inconsistent ones) none."""
         if self.count == self.capacity:  # overwriting a record: its pairs leave
-            self._pairs -= int(self._starts[self.task[i]].sum())
+            self._pairs -= int(self.pairs[i].sum())
         self.task[i], self.real_u[i] = task, real_u
         self.labels[i], self.env_rewards[i] = 0, 0.0
         for k, (labels, reward_env, *_) in enumerate(window):
             self.labels[i, k], self.env_rewards[i, k] = labels, reward_env
-        starts = self._starts[task]
+        starts = self._starts[task].copy()
+        if self.crm_consistent:
+            # Where the env ended the window, its reward and its end answer the lived state:
+            # an env that keeps task state of its own (TileSequence's progress) would have
+            # gone on, unpaid, in another, so those records keep their lived pair only.
+            starts &= resting & (not terminated)
+            if real_u >= 0:
+                starts[real_u] = self._starts[task, real_u]
+        self.pairs[i] = starts
         self._pairs += int(starts.sum())
         if self.tree is not None:
             u_max = len(starts)
@@ -285,20 +304,23 @@ class TransitionReplay:
             if self.crm_real > 0:  # the lived pairs first (a final lived state has none)
                 ci = self.rng.integers(self.count, size=int(round(self.crm_real * batch_size)))
                 cu = self.real_u[ci].astype(np.int64)
-                keep = (cu >= 0) & self._starts[self.task[ci], np.maximum(cu, 0)]
+                keep = (cu >= 0) & self.pairs[ci, np.maximum(cu, 0)]
                 i, u = ci[keep], cu[keep]
+            if self._pairs == 0:  # no draw below could ever be kept
+                raise CRMError(f"none of the {self.count} stored records has a counterfactual "
+                               "pair (every lived state final, no consistent start)")
             while len(i) < batch_size:
                 need = 2 * (batch_size - len(i)) + 8
                 ci, cu = self.rng.integers(self.count, size=need), self.rng.integers(u_max,
                                                                                     size=need)
-                keep = self._starts[self.task[ci], cu]
+                keep = self.pairs[ci, cu]
                 i, u = np.concatenate([i, ci[keep]]), np.concatenate([u, cu[keep]])
             return i[:batch_size], u[:batch_size], np.ones(batch_size)
         leaf = self.tree.sample(batch_size, self.rng)
         i, u = np.minimum(leaf // u_max, self.count - 1), leaf % u_max
         # Rounding can land the mass on an empty leaf: take that record's first start instead.
-        bad = ~self._starts[self.task[i], u]
-        u[bad] = self._starts[self.task[i[bad]]].argmax(axis=1)
+        bad = ~self.pairs[i, u]
+        u[bad] = self.pairs[i[bad]].argmax(axis=1)
         p = self.tree.tree[i * u_max + u + self.tree.size] / self.tree.total
         return i, u, self._pairs * np.maximum(p, 1e-12)
 
@@ -355,6 +377,7 @@ class LeanStepConfig:
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.crm = None  # CRMMachines: replay counterfactual experience (harness.rl.crm)
         self.crm_real = 0.0  # the fraction of a batch drawn at the lived machine state
+        self.crm_consistent = False  # counterfactuals only from states consistent with s
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
         self.intrinsic_decay = 0.0
 
@@ -367,10 +390,12 @@ class LeanStepConfig:
         self.intrinsic_decay = float(intrinsic_decay)
         return self
 
-    def counterfactual(self, crm: CRMMachines | None, real: float = 0.0) -> "LeanDQNConfig":
+    def counterfactual(self, crm: CRMMachines | None, real: float = 0.0,
+                       consistent: bool = False) -> "LeanDQNConfig":
         """Replay counterfactual experience over ``crm``'s machines (None: off), ``real`` of
-        each uniform batch at the machine state the agent was in."""
-        self.crm, self.crm_real = crm, float(real)
+        each uniform batch at the machine state the agent was in; ``consistent``: only from
+        the states consistent with each transition's s."""
+        self.crm, self.crm_real, self.crm_consistent = crm, float(real), bool(consistent)
         return self
 
 
@@ -428,7 +453,8 @@ class LeanDQN(DQN):
                                        buffer.get("alpha", 0.6) if prioritized else None,
                                        seed=self.config.seed or 0, crm=self.config.crm,
                                        action_space=module.action_space,
-                                       crm_real=self.config.crm_real)
+                                       crm_real=self.config.crm_real,
+                                       crm_consistent=self.config.crm_consistent)
         self.intrinsic = intrinsic_of(self.config, space, module.action_space,
                                       self._learner._device)
         self._owed_updates = 0.0

@@ -40,7 +40,9 @@ NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01, "intrinsic_d
 #: The replaying learners' counterfactual mix (with --crm): the fraction of each batch drawn at
 #: the machine state the agent was in, the rest uniformly over (transition, state) pairs. 0 is
 #: the paper's CRM (harness.rl.crm); it needs uniform replay, so Rainbow keeps 0.
-CRM_MIX = {"crm_real": 0.0}
+#: crm_consistent: counterfactuals start only from the machine states the labels of s leave
+#: at rest (harness.rl.crm: the states the agent could be in at s); False is the paper's CRM.
+CRM_MIX = {"crm_real": 0.0, "crm_consistent": False}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "dqn": {  # Table: DQN hyperparameters, all MiniGrid and BabyAI experiments

@@ -162,6 +162,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     table_values = preset(family.preset(cfg.algo), cfg.overrides)
     shaping_gamma = table_values["gamma"] if cfg.shaping == "potential" else None
     crm_real = float(table_values.get("crm_real", 0.0))  # config.py refused it for Rainbow
+    crm_consistent = bool(table_values.get("crm_consistent", False))
 
     if cfg.reward == "clip" and not family.frames:
         raise TrainError(f"--reward clip on {taskset.name}: {family.title} envs are not "
@@ -187,7 +188,8 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
         from .crm import CRMMachines
 
         config.counterfactual(CRMMachines.build(*env.env.machines()) if vectorized else
-                              CRMMachines.of(env.larm_wrappers()), real=crm_real)
+                              CRMMachines.of(env.larm_wrappers()), real=crm_real,
+                              consistent=crm_consistent)
     env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
