@@ -359,6 +359,11 @@ def test_crm_refuses_what_it_cannot_expand(machines):
         replay.add_episodes([episode])
     with pytest.raises(CRMError, match="task 'elsewhere' is not one of"):
         replay.add_episodes([_episode("elsewhere", [0], [0.0], terminated=True)])
+    # consistent, an ended one-step episode keeps only its lived pair, here unknown: none
+    ended = _replay(machines, 1, crm_consistent=True)
+    ended.add_episodes([_episode("task-a", [0], [0.0], terminated=True)])
+    with pytest.raises(CRMError, match="none of the 1 stored records has a counterfactual"):
+        ended.sample(4)
     for kwargs, message in (({"algo": "ppo"}, "off-policy"),
                             ({"variant": "baseline"}, "sees z_u"),
                             ({"variant": "no-embedding"}, "sees z_u")):
