@@ -13,7 +13,7 @@ the episodes that ended in each training iteration against env steps, mean and s
 "Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
 With ``--eval-episodes N`` (default 16) every trained policy is also evaluated as
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
-for PPO): the success IQM over (run, task) with its 95% stratified-bootstrap interval
+for PPO, a Q-learner greedy or, with ``--eval-epsilon E``, epsilon-greedy): the success IQM over (run, task) with its 95% stratified-bootstrap interval
 (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+crm-real`` with it and ``--crm-real`` of each batch at the lived machine state
@@ -138,6 +138,9 @@ def main() -> None:
                         "drawn at the lived machine state (0: the paper's CRM)")
     p.add_argument("--eval-episodes", type=int, default=16,
                    help="evaluate each trained policy (0: curves only)")
+    p.add_argument("--eval-epsilon", type=float, default=0.0,
+                   help="a DQN / Rainbow policy's evaluation epsilon (harness evaluate "
+                        "--epsilon; 0: greedy); with --reuse, the same runs evaluated again")
     p.add_argument("--num-env-runners", type=int, default=None,
                    help="remote env runners per run (as harness train); 0 samples in the "
                         "run's own process, so DQN runs too go side by side, one per core")
@@ -212,7 +215,8 @@ def main() -> None:
 
             ev = evaluate(os.path.join(cfg.run_dir, "policy"), split="train",
                           seeds=(0, 1, 2), episodes=args.eval_episodes,
-                          tasks=[args.task] if args.task else (), progress=False)
+                          tasks=[args.task] if args.task else (), progress=False,
+                          epsilon=args.eval_epsilon)
             evals.setdefault(variant, []).append(ev.matrix("success"))
         took = result["seconds"]
         seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
@@ -260,7 +264,8 @@ def main() -> None:
     print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
                       "overrides": overrides, "final": finals, **summary,
-                      "evaluated": evaluated, "run_seconds": seconds,
+                      "evaluated": evaluated, "eval_epsilon": args.eval_epsilon,
+                      "run_seconds": seconds,
                       f"steps_to_success_{SUCCESS_BAR}": reached,
                       "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
 

@@ -39,6 +39,7 @@ class Budget:
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
     eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
+    eval_epsilon: float = 0.0  # a DQN / Rainbow policy's evaluation epsilon (0: greedy)
     # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u); off in
     # every budget until measured to pay (README).
     crm: bool = False
@@ -268,14 +269,16 @@ def train_stage(cfgs: Sequence[Any]) -> list[dict]:
 
 
 def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
-                   splits: dict[str, list[str]], embedder: str | None = None
-                   ) -> dict[str, Any]:
-    """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed)."""
+                   splits: dict[str, list[str]], embedder: str | None = None,
+                   epsilon: float = 0.0) -> dict[str, Any]:
+    """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed);
+    ``epsilon``: a Q-learner's evaluation epsilon."""
     from harness.eval.rollout import EvalResult, evaluate
 
     return {split: EvalResult.merge([
         evaluate(r["policy"], taskset, split, larms, budget.eval_seeds, budget.episodes,
-                 tasks=ids, max_steps=budget.eval_max_steps, embedder_model=embedder)
+                 tasks=ids, max_steps=budget.eval_max_steps, embedder_model=embedder,
+                 epsilon=epsilon)
         for r in runs]) for split, ids in splits.items() if ids}
 
 
@@ -357,6 +360,7 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
          variants: tuple[str, ...], steps: int | None, algo: str | None,
          models: tuple[str, ...], console, crm: bool, embedder: str,
          per_task: bool = False) -> RunResult:
+    from harness.rl.policy import Q_LEARNERS
     from harness.rl.train import task_larms
     from leaderboards.store import Store, board_name, default_uri
 
@@ -414,7 +418,8 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
         with timer(f"evaluate {learner}/{parse_arm(arm)[0]}" + (f" on {group[0]}" if per_task
                                                                  else "")):
             part = evaluate_stage(taskset, group_runs, larms, b, {
-                "train": group, "held-out": [] if per_task else held_ids}, embedder)
+                "train": group, "held-out": [] if per_task else held_ids}, embedder,
+                b.eval_epsilon if algo in Q_LEARNERS else 0.0)
         _, runs, parts = by_arm.setdefault(arm, (entry, [], []))
         runs += group_runs
         parts.append(part)

@@ -61,9 +61,18 @@ def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec
                            "train_steps": str(spec.steps), "crm": str(spec.crm).lower(),
                            "shaping": spec.shaping, "embedder": spec.embedder,
                            "intrinsic": spec.intrinsic, "reward": spec.reward,
-                           **(extra or {})})
+                           # how it was evaluated: greedy (0) or epsilon-greedy
+                           "eval_epsilon": f"{_epsilon(evals):g}", **(extra or {})})
     params = {f"hp.{k}": v for k, v in spec.overrides.items()}
     return store.record(record, metrics, params, scores, files or {}, rename=rename)
+
+
+def _epsilon(evals: dict[str, Any]) -> float:
+    """The evaluation epsilon of ``evals`` (one protocol for every split)."""
+    found = {float(getattr(ev, "epsilon", 0.0)) for ev in evals.values()}
+    if len(found) > 1:
+        raise BoardError(f"one entry evaluated with several epsilons: {sorted(found)}")
+    return found.pop() if found else 0.0
 
 
 def correctness_digest(verdicts: Sequence) -> str:
@@ -95,13 +104,14 @@ def record_correctness(store: Store, taskset, fm: str, family: str, size_b: floa
 
 def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
            larms: str = "reference", seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
-           progress: bool = True, embedder: str | None = None
+           progress: bool = True, embedder: str | None = None, epsilon: float = 0.0
            ) -> tuple[str, bool, dict[str, Any]]:
     """Evaluate a submitted policy folder with the harness and record it on
     ``policy/<taskset>``. The submitter's numbers are never read: only the spec and weights,
     loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
-    the packaged one is loaded only when the board's keeper names it (``embedder``). Returns
-    (run id, created, {split: EvalResult})."""
+    the packaged one is loaded only when the board's keeper names it (``embedder``); a DQN or
+    Rainbow policy acts epsilon-greedily with ``epsilon`` (0: greedy). Returns (run id,
+    created, {split: EvalResult})."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import read_policy
     from tasksets.registry import load_taskset
@@ -122,7 +132,7 @@ def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | No
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
     splits = [s for s in ("train", "held-out") if taskset.split(s)]
     evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
-                         embedder_model=embedder) for s in splits}
+                         embedder_model=embedder, epsilon=epsilon) for s in splits}
     recorded = record_policy(store, taskset, name, evals, files.spec, ident, source="submission",
                              fm=larms)
     return recorded.run_id, recorded.created, evals

@@ -35,6 +35,9 @@ def evaluate_cmd(
     fm: Optional[str] = typer.Option(None, "--fm", help="The model of --agent react."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
                                             help="Cut every episode at this many steps."),
+    epsilon: float = typer.Option(0.0, "--epsilon", min=0.0, max=1.0,
+                                  help="A DQN / Rainbow policy acts uniformly at random with "
+                                  "this probability (0: greedy)."),
     models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="Where --agent "
                                                "react is recorded (policy/<taskset>)."),
@@ -50,6 +53,9 @@ def evaluate_cmd(
     if agent == "react":
         if policy is not None or fm is None or taskset is None:
             raise UsageError("--agent react takes --fm and --taskset, and no policy folder")
+        if epsilon:
+            raise UsageError("--epsilon is a DQN / Rainbow policy's; --agent react acts as "
+                             "its FM answers")
         ev = _react(fm, taskset, split, larms or "reference", seeds(seeds_), episodes, task,
                     max_steps, models, tracking_uri, record)
     elif agent != "policy":
@@ -59,11 +65,13 @@ def evaluate_cmd(
     else:
         folder = policy / "policy" if (policy / "policy").is_dir() else policy
         ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
-                      max_steps=max_steps, address=address, embedder_model=embedder)
+                      max_steps=max_steps, address=address, embedder_model=embedder,
+                      epsilon=epsilon)
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
     out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
-              f"mean {ev.matrix('success').mean():.3f}", highlight=False)
+              f"mean {ev.matrix('success').mean():.3f}"
+              + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""), highlight=False)
     if as_json:
         as_json.write_text(json.dumps(ev.to_json(), indent=1))
 
@@ -171,6 +179,9 @@ def submit_cmd(
     embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's embedder, "
                                            "when not the packaged MiniLM (loaded only when "
                                            "named here)."),
+    epsilon: float = typer.Option(0.0, "--epsilon", min=0.0, max=1.0,
+                                  help="A DQN / Rainbow policy's evaluation epsilon (0: "
+                                  "greedy); the entry records it."),
 ) -> None:
     """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
@@ -178,7 +189,7 @@ def submit_cmd(
     from leaderboards.records import submit
 
     rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
-                                 seeds(seeds_), episodes, embedder=embedder)
+                                 seeds(seeds_), episodes, embedder=embedder, epsilon=epsilon)
     if not created:
         out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
                   highlight=False)

@@ -87,6 +87,7 @@ class EvalResult:
     taskset: str
     split: str
     results: list[TaskResult]
+    epsilon: float = 0.0  # the Q-learner's evaluation epsilon (0: greedy)
 
     SEED_STRIDE = 1000
 
@@ -99,7 +100,7 @@ class EvalResult:
         results = [replace(r, seed=k * cls.SEED_STRIDE + r.seed)
                    for k, ev in enumerate(evals) for r in ev.results]
         return cls(",".join(e.policy for e in evals), evals[0].taskset, evals[0].split,
-                   results)
+                   results, evals[0].epsilon)
 
     def per_train_seed(self, metric: str = "success") -> list[float]:
         """Each training seed's mean of ``metric`` over its tasks, evaluation seeds and
@@ -129,15 +130,16 @@ class EvalResult:
 
     def to_json(self) -> dict[str, Any]:
         return {"policy": self.policy, "taskset": self.taskset, "split": self.split,
-                "tasks": self.tasks, "seeds": self.seeds,
+                "epsilon": self.epsilon, "tasks": self.tasks, "seeds": self.seeds,
                 "results": [asdict(r) for r in self.results]}
 
 
 def rollout(policy, pairs, table, seed: int, episodes: int,
-            max_steps: int | None = None) -> list[TaskResult]:
+            max_steps: int | None = None, epsilon: float = 0.0) -> list[TaskResult]:
     """``episodes`` episodes of every (split, task, LARM, labeling source) in ``pairs`` with
-    one seed; the body of one Ray task. A vectorized family (XLand, Craftax) runs all of them
-    in one compiled vector env (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
+    one seed, a Q-learner acting epsilon-greedily with ``epsilon``; the body of one Ray task.
+    A vectorized family (XLand, Craftax) runs all of them in one compiled vector env
+    (compiling costs about 10 s, stepping 300 sub-envs a few ms)."""
     import torch
 
     from harness.cluster import where
@@ -151,12 +153,13 @@ def rollout(policy, pairs, table, seed: int, episodes: int,
     if pairs[0][1].kind.vectorized:
         triples = [(task, larm, src) for _, task, larm, src in pairs]
         env = vector_train_env(triples, table, variant, episodes * len(pairs))
-        pol = load_policy(policy, env.single_observation_space, env.single_action_space)
+        pol = load_policy(policy, env.single_observation_space, env.single_action_space,
+                          epsilon=epsilon)
         _vector_episodes(pol, env, results, seed, max_steps)
         return results
     for (_, task, larm, src), result in zip(pairs, results):
         env = product_env(task, table, variant, larm, src)
-        pol = load_policy(policy, env.observation_space, env.action_space)
+        pol = load_policy(policy, env.observation_space, env.action_space, epsilon=epsilon)
         _episodes(pol, env, result, seed, episodes, max_steps)
     return results
 
@@ -292,21 +295,22 @@ def split_pairs(taskset: str, split: str, larms: str, tasks: Sequence[str] = ())
 def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
-             progress: bool = True, embedder=None, embedder_model: str | None = None
-             ) -> EvalResult:
+             progress: bool = True, embedder=None, embedder_model: str | None = None,
+             epsilon: float = 0.0) -> EvalResult:
     """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
     :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
     ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
     ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
     (task, seed). ``embedder_model``: the user's ``--embedder``, which must name the policy's
-    own when that is not the packaged default (a policy file alone never loads a model)."""
+    own when that is not the packaged default (a policy file alone never loads a model).
+    ``epsilon``: a Q-learner acts uniformly at random with this probability (0: greedy)."""
     import ray
 
     from harness.cluster import init_ray
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
-    from harness.rl.policy import PolicyError, PolicyFiles, read_policy
+    from harness.rl.policy import Q_LEARNERS, PolicyError, PolicyFiles, read_policy
 
     if split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
@@ -314,6 +318,11 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
     files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
     spec = files.spec
+    if not 0.0 <= epsilon <= 1.0 or (epsilon > 0 and spec.algo not in Q_LEARNERS):
+        raise EvalError(f"--epsilon {epsilon}: a probability in [0, 1], for "
+                        f"{' and '.join(Q_LEARNERS)} policies only; {files.folder} holds a "
+                        f"{spec.algo} policy" + (", which samples its own distribution"
+                                                  if spec.algo not in Q_LEARNERS else ""))
     _check_embedder(spec.embedder, embedder_model, files.folder)
     taskset = taskset or spec.taskset
     if not taskset:
@@ -334,7 +343,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     # A vectorized family (XLand): one Ray task per seed (one compiled vector env for every
     # task); else per (task, seed).
     groups = [flat] if ts.tasks[0].kind.vectorized else [[p] for p in flat]
-    pending = {remote.remote(policy_ref, group, table_ref, seed, episodes, max_steps):
+    pending = {remote.remote(policy_ref, group, table_ref, seed, episodes, max_steps, epsilon):
                (", ".join(p[1].id for p in group[:3]), seed)
                for group in groups for seed in seeds}
     order = {(p[1].id, seed): i for i, (p, seed) in
@@ -354,4 +363,4 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
             del pending[ready[0]]
             bar.advance()
     done.sort(key=lambda r: order[(r.task_id, r.seed)])
-    return EvalResult(os.path.abspath(files.folder), ts.name, split, done)
+    return EvalResult(os.path.abspath(files.folder), ts.name, split, done, float(epsilon))

@@ -277,16 +277,29 @@ def digest(folder: str) -> str:
     return read_policy(folder).digest
 
 
+#: The learners whose policy is the argmax of Q: the ones an evaluation epsilon applies to.
+Q_LEARNERS = ("dqn", "rainbow")
+
+
 class Policy:
     """A loaded policy: ``act(obs)`` for a batch of product observations
     ``{"obs": [B, ...], "larm": [B, dim]}``. Q-learners act greedily; PPO and SAC sample
-    from their action distribution unless ``greedy``."""
+    from their action distribution unless ``greedy``. ``epsilon`` (Q-learners only): each
+    row's action is uniformly random with that probability, drawn from ``act``'s ``rng``, as
+    Atari's DQN evaluations do (a greedy policy can repeat one action forever: MiniGrid's
+    turns, a pickup in front of a wall)."""
 
-    def __init__(self, spec: PolicySpec, module, greedy: bool | None = None):
+    def __init__(self, spec: PolicySpec, module, greedy: bool | None = None,
+                 epsilon: float = 0.0):
         from .encoders import memory_size
 
         self.spec, self.module = spec, module
-        self.greedy = spec.algo in ("dqn", "rainbow") if greedy is None else greedy
+        self.greedy = spec.algo in Q_LEARNERS if greedy is None else greedy
+        if not 0.0 <= epsilon <= 1.0 or (epsilon > 0 and spec.algo not in Q_LEARNERS):
+            raise PolicyError(f"epsilon {epsilon}: an evaluation epsilon is a probability in "
+                              f"[0, 1] and applies to {' and '.join(Q_LEARNERS)} policies only "
+                              f"(a {spec.algo} policy samples its own distribution)")
+        self.epsilon = float(epsilon)
         self.module.eval()
         # a recurrent PPO module carries a GRU state per row of the batch between calls
         self.memory = memory_size(module) if spec.algo == "ppo" else 0
@@ -320,20 +333,28 @@ class Policy:
             else:
                 out = self.module.forward_inference(batch)
             if Columns.ACTIONS in out:
-                return out[Columns.ACTIONS].cpu().numpy()
-            dist = self.module.get_inference_action_dist_cls().from_logits(
-                out[Columns.ACTION_DIST_INPUTS])
-            if self.greedy:
-                dist = dist.to_deterministic()
-            if rng is not None:
-                torch.manual_seed(int(rng.integers(2**31)))
-            return dist.sample().cpu().numpy()
+                actions = out[Columns.ACTIONS].cpu().numpy()
+            else:
+                dist = self.module.get_inference_action_dist_cls().from_logits(
+                    out[Columns.ACTION_DIST_INPUTS])
+                if self.greedy:
+                    dist = dist.to_deterministic()
+                if rng is not None:
+                    torch.manual_seed(int(rng.integers(2**31)))
+                actions = dist.sample().cpu().numpy()
+        if self.epsilon > 0:
+            rng = rng if rng is not None else np.random.default_rng()
+            explore = rng.random(len(actions)) < self.epsilon
+            actions = np.where(explore, rng.integers(self.module.action_space.n,
+                                                     size=len(actions)), actions)
+        return actions
 
 
 def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
-                greedy: bool | None = None) -> Policy:
+                greedy: bool | None = None, epsilon: float = 0.0) -> Policy:
     """Build the module from ``folder``'s spec for these spaces and load its weights; a
-    mismatch (another task family, another architecture) is an error naming the tensors."""
+    mismatch (another task family, another architecture) is an error naming the tensors.
+    ``epsilon``: :class:`Policy`'s evaluation epsilon."""
     files = folder if isinstance(folder, PolicyFiles) else read_policy(folder)
     spec, state, folder = files.spec, files.state(), files.folder
     try:
@@ -349,8 +370,8 @@ def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
                           f"task set: missing {missing[:3]}, unexpected {extra[:3]}, shapes "
                           f"differ for {sorted(shapes)[:3]}")
     module.load_state_dict(state)
-    return Policy(spec, module, greedy)
+    return Policy(spec, module, greedy, epsilon)
 
 
-__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "export_policy", "load_policy",
-           "read_policy", "read_spec", "read_weights", "digest"]
+__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "Q_LEARNERS", "export_policy",
+           "load_policy", "read_policy", "read_spec", "read_weights", "digest"]

@@ -1,0 +1,102 @@
+"""The evaluation epsilon of Q-learners: an untrained RLlib DQN policy acts greedily at 0,
+uniformly at 1, and in between replaces the share of greedy actions the probability says; a
+PPO policy, a ReAct agent or a value outside [0, 1] is refused by name; a submission records
+the epsilon it was evaluated with."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from harness.cli import app
+from harness.eval.rollout import EvalError, EvalResult, evaluate
+from harness.rl.policy import (SPEC_FILE, Policy, PolicyError, PolicySpec, export_policy,
+                               load_policy)
+from leaderboards.records import _epsilon, submit
+from leaderboards.store import BoardError, Store
+
+from test_leaderboards import TASKSET
+
+
+@pytest.fixture(scope="module")
+def dqn(tmp_path_factory, local_ray):
+    """An exported DQN policy (RLlib's module, untrained) and its greedy actions on a batch."""
+    import torch
+
+    from harness.rl.train import TrainConfig, build_algorithm, trained_module
+
+    root = tmp_path_factory.mktemp("dqn")
+    path = root / "doorkey-tiny.yaml"
+    path.write_text(TASKSET.replace("{ref}", os.path.abspath("tasksets/reference/minigrid")))
+    algo, _ = build_algorithm(TrainConfig(taskset=str(path), algo="dqn", steps=100,
+                                          num_env_runners=0))
+    module = trained_module(algo)
+    algo.stop()
+    folder = export_policy(module, PolicySpec(algo="dqn", taskset=str(path)),
+                           str(root / "policy"))
+    spaces = (module.observation_space, module.action_space)
+    obs = {k: np.stack([spaces[0][k].sample() for _ in range(400)]) for k in spaces[0]}
+    with torch.no_grad():
+        q = module.forward_inference({"obs": {k: torch.from_numpy(v) for k, v in obs.items()}})
+    return {"taskset": str(path), "policy": folder, "spaces": spaces, "obs": obs,
+            "greedy": q["actions"].numpy(), "n": spaces[1].n}
+
+
+def test_epsilon_zero_is_greedy_and_one_is_uniform(dqn):
+    greedy = load_policy(dqn["policy"], *dqn["spaces"])
+    assert greedy.act(dqn["obs"], np.random.default_rng(0)).tolist() == dqn["greedy"].tolist()
+    uniform = load_policy(dqn["policy"], *dqn["spaces"], epsilon=1.0)
+    actions = np.concatenate([uniform.act(dqn["obs"], np.random.default_rng(s))
+                              for s in range(5)])
+    counts = np.bincount(actions, minlength=dqn["n"])
+    # 2,000 uniform draws over n actions: each share within 0.05 of 1/n (about 6 sd)
+    assert np.abs(counts / counts.sum() - 1 / dqn["n"]).max() < 0.05, counts
+
+
+def test_epsilon_replaces_its_share_of_greedy_actions_reproducibly(dqn):
+    pol = load_policy(dqn["policy"], *dqn["spaces"], epsilon=0.3)
+    runs = [pol.act(dqn["obs"], np.random.default_rng(7)) for _ in range(2)]
+    assert runs[0].tolist() == runs[1].tolist()  # the rollout's seeded rng decides
+    changed = np.mean(np.concatenate([pol.act(dqn["obs"], np.random.default_rng(s))
+                                      for s in range(5)]) != np.tile(dqn["greedy"], 5))
+    expected = 0.3 * (1 - 1 / dqn["n"])  # a random action may be the greedy one
+    assert abs(changed - expected) < 0.04, changed
+
+
+@pytest.mark.parametrize("epsilon", [-0.1, 1.5])
+def test_an_epsilon_outside_zero_to_one_is_refused(dqn, epsilon):
+    with pytest.raises(PolicyError, match=f"epsilon {epsilon}: .*probability in \\[0, 1\\]"):
+        load_policy(dqn["policy"], *dqn["spaces"], epsilon=epsilon)
+    with pytest.raises(EvalError, match=f"--epsilon {epsilon}: a probability in \\[0, 1\\]"):
+        evaluate(dqn["policy"], epsilon=epsilon, progress=False)
+
+
+def test_a_ppo_policy_or_a_react_agent_takes_no_epsilon(dqn, tmp_path):
+    ppo = PolicySpec(algo="ppo", taskset=dqn["taskset"])
+    with pytest.raises(PolicyError, match="a ppo policy samples its own distribution"):
+        Policy(ppo, None, epsilon=0.1)
+    # a folder whose spec says PPO is refused before its weights, an env or a Ray task load
+    folder = tmp_path / "ppo"
+    shutil.copytree(dqn["policy"], folder)
+    spec = json.loads((folder / SPEC_FILE).read_text())
+    (folder / SPEC_FILE).write_text(json.dumps({**spec, "algo": "ppo", "preset": None}))
+    with pytest.raises(EvalError, match="holds a ppo policy, which samples its own"):
+        evaluate(str(folder), epsilon=0.05, progress=False)
+    result = CliRunner().invoke(app, ["evaluate", "--agent", "react", "--fm", "x",
+                                      "--taskset", dqn["taskset"], "--epsilon", "0.1"])
+    assert result.exit_code != 0 and "--epsilon is a DQN / Rainbow policy's" in result.output
+
+
+def test_a_submission_records_the_epsilon_it_was_evaluated_with(dqn, tmp_path):
+    uri = f"sqlite:///{tmp_path}/m.db"
+    rid, created, evals = submit(dqn["policy"], dqn["taskset"], "untrained-dqn", uri,
+                                 seeds=(0,), episodes=1, progress=False, epsilon=0.05)
+    assert created and {ev.epsilon for ev in evals.values()} == {0.05}
+    assert Store(uri).client.get_run(rid).data.tags["extra.eval_epsilon"] == "0.05"
+    mixed = {"train": EvalResult("p", "t", "train", [], 0.0),
+             "held-out": EvalResult("p", "t", "held-out", [], 0.05)}
+    with pytest.raises(BoardError, match="several epsilons"):
+        _epsilon(mixed)
