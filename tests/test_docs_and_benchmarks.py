@@ -68,6 +68,24 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     assert Path(result["plot"]).stat().st_size > 1000
 
 
+def test_dqn_policy_churn_compares_learning_and_frozen_episodes_of_one_run():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/dqn_policy_churn.py"),
+                           "--task", "tiles-red-blue-yellow", "--steps", "1200", "--window",
+                           "1200", "--episodes", "2", "--churn-iterations", "2",
+                           "--hp", "learning_starts=200", "--hp", "exploration_fraction=0.5"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["steps"] >= 1200 and result["frozen_episodes"] == 2
+    assert result["epsilon"] == pytest.approx(0.01)  # past exploration: the table's final one
+    for key in ("frozen_success", "frozen_greedy_success"):
+        assert 0 <= result[key] <= 1
+    assert len(result["churn_per_iteration"]) == 2
+    assert all(0 <= c <= 1 for c in result["churn_per_iteration"])
+    # learning episodes: those ended in the window, each once (None when none ended)
+    assert (result["learning_success"] is None) == (result["learning_episodes"] == 0)
+
+
 def test_learning_check_refuses_a_negative_runner_count():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
                            "--num-env-runners", "-1"], capture_output=True, text=True,
