@@ -8,6 +8,7 @@ trains to ``--steps``. Then, in the same process and the same env runner:
   training (epsilon at its final value, weights updated every few steps);
 - ``frozen``: ``--episodes`` episodes of the final weights, no update, at that epsilon
   (RLlib's exploration path) and greedy (its inference path);
+  ``frozen_actions`` counts the actions those episodes took, by index;
 - ``churn``: the share of replayed states whose greedy action changes over one training
   iteration (Schaul et al. 2022, "The phenomenon of policy churn"), measured on
   ``--churn-iterations`` iterations after the run.
@@ -110,11 +111,14 @@ def main() -> None:
     learning = [s for t, s in ENDED if t > trained - args.window]
     epsilon = float(runner.module.epsilon_schedule.get_current_value())
 
-    frozen = {}
+    frozen, actions = {}, {}
     for mode, explore in (("explore", True), ("greedy", False)):
         n0 = len(ENDED)
-        runner.sample(num_episodes=args.episodes, explore=explore, random_actions=False)
+        episodes = runner.sample(num_episodes=args.episodes, explore=explore,
+                                 random_actions=False)
         frozen[mode] = [s for _, s in ENDED[n0:]]
+        taken = np.concatenate([np.asarray(e.get_actions()) for e in episodes])
+        actions[mode] = np.bincount(taken, minlength=runner.env.single_action_space.n).tolist()
 
     module = trained_module(algo)
     _, batch = algo.replay.sample(1024)
@@ -134,6 +138,7 @@ def main() -> None:
           f"{args.window} of {trained:.0f} env steps (epsilon {epsilon:.3f})")
     print(f"frozen, epsilon {epsilon:.3f}: success {share(frozen['explore'])} over "
           f"{len(frozen['explore'])} episodes; greedy: {share(frozen['greedy'])}")
+    print(f"frozen greedy actions taken, by action index: {actions['greedy']}")
     print(f"churn: {share(churn)} of 1,024 replayed states change their greedy action per "
           f"iteration ({churn})")
     print(json.dumps({"benchmark": "dqn_policy_churn", "taskset": args.taskset,
@@ -142,7 +147,8 @@ def main() -> None:
                       "learning_episodes": len(learning),
                       "frozen_success": share(frozen["explore"]),
                       "frozen_greedy_success": share(frozen["greedy"]),
-                      "frozen_episodes": args.episodes, "churn_per_iteration": churn,
+                      "frozen_episodes": args.episodes, "frozen_actions": actions,
+                      "churn_per_iteration": churn,
                       "overrides": overrides,
                       "wall_s": round(time.perf_counter() - start, 1)}))
 

@@ -81,6 +81,8 @@ def test_dqn_policy_churn_compares_learning_and_frozen_episodes_of_one_run():
     for key in ("frozen_success", "frozen_greedy_success"):
         assert 0 <= result[key] <= 1
     assert len(result["churn_per_iteration"]) == 2
+    # MiniGrid's seven actions, each frozen episode's steps counted once per mode
+    assert all(len(c) == 7 and sum(c) >= 2 for c in result["frozen_actions"].values())
     assert all(0 <= c <= 1 for c in result["churn_per_iteration"])
     # learning episodes: those ended in the window, each once (None when none ended)
     assert (result["learning_success"] is None) == (result["learning_episodes"] == 0)
