@@ -78,12 +78,12 @@ def main() -> None:
     import ray
     import torch
 
+    from benchmarks.learning_check import FAST
     from harness.errors import HarnessError
     from harness.rl.train import TrainConfig, build_algorithm, trained_module
 
     torch.set_num_threads(1)
-    overrides = {"learning_starts": 5000, "exploration_fraction": 0.2,
-                 "target_update_freq": 1000, "buffer_size": 200_000}
+    overrides = dict(FAST["dqn"])  # the budget parts learning_check.py's DQN runs use
     for item in args.hp:
         name, sep, value = item.partition("=")
         if not sep:

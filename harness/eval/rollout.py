@@ -310,7 +310,8 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
-    from harness.rl.policy import Q_LEARNERS, PolicyError, PolicyFiles, read_policy
+    from harness.rl.policy import (Q_LEARNERS, PolicyError, PolicyFiles, epsilon_applies,
+                                   read_policy)
 
     if split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
@@ -318,7 +319,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
     files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
     spec = files.spec
-    if not 0.0 <= epsilon <= 1.0 or (epsilon > 0 and spec.algo not in Q_LEARNERS):
+    if not epsilon_applies(epsilon, spec.algo):  # here, before any Ray task loads it
         raise EvalError(f"--epsilon {epsilon}: a probability in [0, 1], for "
                         f"{' and '.join(Q_LEARNERS)} policies only; {files.folder} holds a "
                         f"{spec.algo} policy" + (", which samples its own distribution"

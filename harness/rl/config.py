@@ -10,7 +10,7 @@ from typing import Any
 from harness.errors import HarnessError
 from harness.larm.embeddings import DEFAULT_MODEL
 
-from .presets import ALGOS, BOOL_WORDS, INTRINSICS, PRESETS
+from .presets import ALGOS, INTRINSICS, PRESETS, bool_word
 
 
 #: What ``--reward`` takes: the env's own, or CLIP's (harness.rl.clip_reward).
@@ -122,9 +122,7 @@ class TrainConfig:
     def _crm_consistent(self) -> bool:
         """The override's crm_consistent as a bool (False where absent or not a word presets
         take: a bad value fails there, naming the key)."""
-        value = self.overrides.get("crm_consistent", False)
-        return value if isinstance(value, bool) else \
-            BOOL_WORDS.get(str(value).strip().lower(), False)
+        return bool(bool_word(self.overrides.get("crm_consistent", False)))
 
     @property
     def run_dir(self) -> str:

@@ -281,6 +281,12 @@ def digest(folder: str) -> str:
 Q_LEARNERS = ("dqn", "rainbow")
 
 
+def epsilon_applies(epsilon: float, algo: str) -> bool:
+    """Whether ``algo``'s policy can be evaluated with ``epsilon``: a probability, above 0
+    only for a Q-learner (the others sample their own distribution)."""
+    return 0.0 <= epsilon <= 1.0 and (epsilon == 0 or algo in Q_LEARNERS)
+
+
 class Policy:
     """A loaded policy: ``act(obs)`` for a batch of product observations
     ``{"obs": [B, ...], "larm": [B, dim]}``. Q-learners act greedily; PPO and SAC sample
@@ -295,7 +301,7 @@ class Policy:
 
         self.spec, self.module = spec, module
         self.greedy = spec.algo in Q_LEARNERS if greedy is None else greedy
-        if not 0.0 <= epsilon <= 1.0 or (epsilon > 0 and spec.algo not in Q_LEARNERS):
+        if not epsilon_applies(epsilon, spec.algo):
             raise PolicyError(f"epsilon {epsilon}: an evaluation epsilon is a probability in "
                               f"[0, 1] and applies to {' and '.join(Q_LEARNERS)} policies only "
                               f"(a {spec.algo} policy samples its own distribution)")
@@ -373,5 +379,5 @@ def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
     return Policy(spec, module, greedy, epsilon)
 
 
-__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "Q_LEARNERS", "export_policy",
-           "load_policy", "read_policy", "read_spec", "read_weights", "digest"]
+__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "Q_LEARNERS", "epsilon_applies",
+           "export_policy", "load_policy", "read_policy", "read_spec", "read_weights", "digest"]

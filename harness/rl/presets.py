@@ -115,6 +115,12 @@ BOUNDS: dict[str, tuple[float, float]] = {
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
+def bool_word(value: Any) -> bool | None:
+    """``value`` as a bool: itself, or one of :data:`BOOL_WORDS` ("--hp x=false" arrives as
+    a string, and bool("false") is True); None for anything else."""
+    return value if isinstance(value, bool) else BOOL_WORDS.get(str(value).strip().lower())
+
+
 class PresetError(HarnessError, ValueError):
     pass
 
@@ -135,12 +141,11 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
             raise PresetError(f"preset {name}: no hyperparameter {key!r}; it has "
                               f"{', '.join(sorted(out))}")
         kind = type(out[key])
-        if kind is bool and not isinstance(value, bool):
-            # "--hp clip_vloss=false" arrives as a string, and bool("false") is True
-            word = str(value).strip().lower()
-            if word not in BOOL_WORDS:
+        if kind is bool:
+            word = bool_word(value)
+            if word is None:
                 raise PresetError(f"preset {name}: {key} must be true or false, not {value!r}")
-            value = BOOL_WORDS[word]
+            value = word
         elif key in CHOICES:
             value = str(value).strip().lower()
             if value not in CHOICES[key]:
