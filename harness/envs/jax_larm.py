@@ -29,6 +29,7 @@ import numpy as np
 from harness.errors import HarnessError
 from harness.larm.diagnostics import has_errors
 from harness.larm.labeling import SandboxPolicy, check_source
+from harness.larm.sandbox import compile_guarded
 from harness.larm.runtime import batch_step, compile_larm, stack_tables
 
 
@@ -91,8 +92,7 @@ def _lift(fn: ast.FunctionDef, tree: ast.Module, module_ns: Callable[[], dict]) 
     key = ast.dump(body) + (ast.dump(tree) if helpers else "")
     if key not in _LIFTED_CODE:
         ns = module_ns()
-        exec(compile(ast.fix_missing_locations(ast.Module(body=[body], type_ignores=[])),  # noqa: S102 - checked source
-                     "<labeling>", "exec"), ns)
+        exec(compile_guarded(ast.Module(body=[body], type_ignores=[])), ns)  # noqa: S102 - checked, guarded
         _LIFTED_CODE[key] = ns.pop("_lifted")
     return _Lifted(key, tuple(lifter.constants), _LIFTED_CODE[key])
 
@@ -115,7 +115,7 @@ def lift_labeling(source: str, events: Sequence[str], task_id: str, policy: Sand
             ns.update(policy.namespace())
             kept = [n for n in tree.body if isinstance(n, ast.FunctionDef) and
                     checked.get(n.name) is n or isinstance(n, ast.Assign)]
-            exec(compile(ast.Module(body=kept, type_ignores=[]), "<labeling>", "exec"), ns)  # noqa: S102
+            exec(compile_guarded(ast.Module(body=kept, type_ignores=[])), ns)  # noqa: S102
         return ns
 
     return [_lift(checked[e], tree, module_ns) for e in events]

@@ -56,6 +56,7 @@ def main() -> None:
     names, payload = _split(sys.stdin.buffer.read())
     job = pickle.loads(payload)
     from harness.larm.labeling import _build_namespace, check_source, is_boolean
+    from harness.larm.sandbox import SandboxViolation
 
     policy, limits = job["policy"], job["limits"]
     tree, checked, _ = check_source(job["source"], policy)
@@ -93,6 +94,10 @@ def main() -> None:
             except MemoryError:
                 signal.setitimer(signal.ITIMER_PROF, 0)
                 failure = dict(kind="memory", detail=f"exceeded {limits.memory_mb} MB")
+            except SandboxViolation as e:
+                signal.setitimer(signal.ITIMER_PROF, 0)
+                failure = dict(kind="forbidden", detail=str(e)[:300],
+                               line=_model_line(e.__traceback__))
             except RecursionError as e:
                 signal.setitimer(signal.ITIMER_PROF, 0)
                 failure = dict(kind="exception", detail=f"RecursionError: {e}",

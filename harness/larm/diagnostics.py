@@ -61,6 +61,9 @@ CODES: dict[str, tuple[str, str]] = {
     "labeling-signature": (ERROR, "a labeling function has the wrong parameters"),
     "labeling-duplicate-function": (ERROR, "a labeling function is defined twice"),
     "labeling-probe-exception": (ERROR, "a labeling function raised on a sample input"),
+    "labeling-probe-forbidden": (ERROR, "a labeling function reached for something the "
+                                        "sandbox does not give it (a module, a file method, "
+                                        "an unlisted attribute)"),
     "labeling-probe-timeout": (ERROR, "a labeling function ran past its time limit"),
     "labeling-probe-memory": (ERROR, "a labeling function ran out of its memory limit"),
     "labeling-probe-crash": (ERROR, "the probe process died while running a function"),

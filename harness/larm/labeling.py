@@ -17,21 +17,20 @@ Admission has two gates (docs/design.md):
    exhaustion, crashes, non-boolean results and mutation of the input become diagnostics. The
    child answers in JSON lines, never pickle, so nothing it says can run code in the caller.
 
+What the gates admit is harmless by construction, not by spelling (:mod:`harness.larm.sandbox`):
+the functions' globals hold no module, only frozen namespaces of numeric functions, and every
+attribute read (``x.a``, ``getattr``, ``hasattr``) is rewritten into the guard, which answers
+only listed attributes of listed types. So the in-process hot path, which runs admitted
+functions for speed, reaches nothing the guard does not give it, whatever the code spells.
+
 Only functions that pass both gates are admitted (:class:`LabelingFunctions`). The machine never
 imports the code: it knows event names, the registry maps names to admitted functions (PyCRM).
-
-Warning:
-    The static gate is the security boundary for the hot path, which runs admitted functions
-    in-process for speed. It is built for model mistakes and the known escape routes of
-    restricted Python; do not run code from a hostile party without the probe's process limits.
 """
 
 from __future__ import annotations
 
 import ast
 import atexit
-import builtins
-import importlib
 import json
 import os
 import pickle
@@ -45,30 +44,23 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from .diagnostics import Diagnostic, diagnostic
+from .sandbox import (GUARD_NAME, LINALG_FUNCTIONS, NEVER, NUMERIC_FUNCTIONS, Guard, SandboxViolation, compile_guarded,
+                      numeric_namespace)
 from .verifier import coverage_diagnostics
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MAX_SOURCE_CHARS = 100_000
 MAX_AST_NODES = 20_000
 
-SAFE_BUILTINS = frozenset({
-    "abs", "all", "any", "bool", "dict", "enumerate", "filter", "float", "frozenset", "getattr",
-    "hasattr", "int", "isinstance", "len", "list", "map", "max", "min", "range", "reversed",
-    "round", "set", "sorted", "str", "sum", "tuple", "zip", "next", "iter",
-})
 # Builtins that are absent from the sandbox anyway; named so the diagnostic can say why.
 DANGEROUS_NAMES = frozenset({
     "eval", "exec", "compile", "open", "input", "print", "breakpoint", "globals", "locals",
     "vars", "dir", "setattr", "delattr", "type", "object", "super", "memoryview", "help", "exit",
     "quit", "classmethod", "staticmethod", "property",
 })
-# Attributes that reach frames, code objects or the interpreter, or read attributes by name.
-FORBIDDEN_ATTRIBUTES = frozenset({
-    "format", "format_map", "mro", "gi_frame", "gi_code", "gi_yieldfrom", "cr_frame", "cr_code",
-    "cr_await", "ag_frame", "ag_code", "f_globals", "f_locals", "f_builtins", "f_back", "f_code",
-    "tb_frame", "tb_next", "func_globals", "func_code", "ctypes", "tofile", "dump", "dumps",
-    "setflags", "fill", "itemset", "put", "resize", "byteswap", "partition", "system", "popen",
-})
+# Attributes that reach frames, code objects, files or the interpreter, or read attributes by
+# name: refused statically with a diagnostic, and never answered by the guard either.
+FORBIDDEN_ATTRIBUTES = NEVER | {"cr_await"}
 # Environment methods that change the environment: never reachable, called or not.
 ENV_MUTATORS = frozenset({
     "step", "reset", "close", "render", "seed", "gen_obs", "set", "put_obj", "place_obj",
@@ -81,15 +73,8 @@ CONTAINER_MUTATORS = frozenset({
     "append", "extend", "insert", "remove", "pop", "clear", "update", "setdefault", "popitem",
     "add", "discard", "sort", "reverse",
 })
-NUMERIC_MODULE_ATTRIBUTES = frozenset({
-    "abs", "absolute", "all", "allclose", "any", "arange", "argmax", "argmin", "array",
-    "asarray", "bool_", "clip", "concatenate", "cos", "count_nonzero", "diff", "dot", "equal",
-    "exp", "float32", "float64", "greater", "hypot", "inf", "int32", "int64", "isclose",
-    "isfinite", "isnan", "less", "linalg", "logical_and", "logical_not", "logical_or",
-    "logical_xor", "max", "maximum", "mean", "min", "minimum", "nan", "nonzero", "norm", "ones",
-    "pi", "prod", "round", "shape", "sign", "sin", "size", "sqrt", "square", "stack", "sum",
-    "take", "where", "zeros",
-})
+# The static gate's early word on ``np.x`` / ``jnp.x``; the namespaces themselves decide.
+NUMERIC_MODULE_ATTRIBUTES = NUMERIC_FUNCTIONS | LINALG_FUNCTIONS | {"linalg"}
 
 _ALLOWED_NODES = tuple(getattr(ast, n) for n in """
     Module FunctionDef arguments arg Return Assign AugAssign For While If Break Continue Pass
@@ -110,31 +95,56 @@ _WHY_FORBIDDEN = {
 @dataclass(frozen=True)
 class SandboxPolicy:
     """What a family's labeling functions may use. Plain data, so the probe child can rebuild
-    it: ``modules`` maps a global name to an importable numeric module (``("np", "numpy")``)."""
+    it: ``modules`` maps a global name to a numeric module given as a frozen namespace of its
+    allow-listed functions (``("np", "numpy")``), ``views`` the family's state classes whose
+    public data fields, and the read-only methods named beside them, the guard answers
+    (:class:`harness.larm.sandbox.Guard`)."""
 
     arity: int = 1
     modules: tuple[tuple[str, str], ...] = ()
     allow_bool_arrays: bool = False  # 0-d boolean arrays count as booleans (JAX predicates)
     preload: tuple[str, ...] = ()  # modules a spare probe child imports ahead (sample types)
+    views: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     def namespace(self) -> dict[str, Any]:
-        safe = {n: getattr(builtins, n) for n in SAFE_BUILTINS if hasattr(builtins, n)}
-        ns: dict[str, Any] = {"__builtins__": safe, "__name__": "labeling"}
+        """The globals model-written code runs in: guarded builtins, the guard, and frozen
+        numeric namespaces; no module."""
+        guard = _guard(self.views)
+        ns: dict[str, Any] = {"__builtins__": guard.builtins(), "__name__": "labeling",
+                              GUARD_NAME: guard.getattr}
         for name, module in self.modules:
-            ns[name] = importlib.import_module(module)
+            ns[name] = numeric_namespace(name, module)
         return ns
 
 
+_GUARDS: dict[tuple, Guard] = {}
+
+
+def _guard(views: tuple) -> Guard:
+    """One guard per set of views in a process: its per-type rules are cached."""
+    if views not in _GUARDS:
+        _GUARDS[views] = Guard(views)
+    return _GUARDS[views]
+
+
+_MINIGRID_VIEWS = (
+    ("minigrid.minigrid_env:MiniGridEnv", ("front_pos", "dir_vec", "right_vec", "in_view",
+                                           "relative_coords")),
+    ("minigrid.core.grid:Grid", ("get",)),
+    ("minigrid.core.world_object:WorldObj", ("can_pickup", "can_overlap", "can_contain",
+                                             "see_behind", "encode")),
+)
 #: MiniGrid / BabyAI: ``def event(env) -> bool`` over the unwrapped env.
-MINIGRID = SandboxPolicy(arity=1)
+MINIGRID = SandboxPolicy(arity=1, views=_MINIGRID_VIEWS)
 #: Meta-World: ``def event(obs, info) -> bool``.
 METAWORLD = SandboxPolicy(arity=2, modules=(("np", "numpy"),))
 #: XLand-MiniGrid: ``def event(state) -> bool array``, traced by jax.
 XLAND = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True,
-                      preload=("xminigrid.types",))
+                      preload=("xminigrid.types",), views=(("xminigrid.types:*", ()),))
 #: Craftax-Classic: ``def event(state) -> bool array`` over the Craftax ``EnvState``, traced.
 CRAFTAX = SandboxPolicy(arity=1, modules=(("jnp", "jax.numpy"),), allow_bool_arrays=True,
-                        preload=("craftax.craftax_classic.envs.craftax_state",))
+                        preload=("craftax.craftax_classic.envs.craftax_state",),
+                        views=(("craftax.craftax_classic.envs.craftax_state:*", ()),))
 
 
 def check_source(source: str, policy: SandboxPolicy = MINIGRID
@@ -330,7 +340,7 @@ def _build_namespace(functions: Mapping[str, ast.FunctionDef], tree: ast.Module,
             functions.get(n.name) is n]
     module = ast.Module(body=[n for n in kept if not isinstance(n, ast.Expr)], type_ignores=[])
     ns = policy.namespace()
-    exec(compile(module, "<labeling>", "exec"), ns)  # noqa: S102 - checked above
+    exec(compile_guarded(module), ns)  # noqa: S102 - checked above, guarded by construction
     return ns
 
 
