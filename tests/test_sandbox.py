@@ -209,3 +209,61 @@ def test_a_namespace_is_frozen_and_holds_no_module():
     module = imp("numpy._core._methods")  # what numpy's C code asks for: a module, inert
     with pytest.raises(SandboxViolation):
         ns[GUARD_NAME](module, "save")
+
+
+# ---- JAX families: model-written code is traced in the child, never here -----------------------
+
+def _xland_env(source: str, events=("event",)):
+    from harness.envs.xland import XLandTask, XLandVectorEnv
+    from harness.larm import parse_larm
+    from tasksets.registry import load_taskset
+
+    task = load_taskset("xland-1").tasks[0]
+    larm = parse_larm("STATES: u0, u1\nINITIAL_STATE: u0\nFINAL_STATES: u1\n"
+                      "TRANSITION_FUNCTION:\n(u0, event) -> u1\n(u0, else) -> u0\n"
+                      "(u1, else) -> u1\nREWARD_FUNCTION:\n(u0, event, u1) -> 1\n")
+    return XLandVectorEnv([XLandTask(task.id, task.ruleset, larm, source,
+                                     np.zeros((2, 4), np.float32))] * 2, task.env)
+
+
+def test_the_vector_env_never_compiles_model_code_in_this_process(monkeypatch):
+    import harness.larm.sandbox as sandbox
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("model-written code was compiled in the training process")
+
+    monkeypatch.setattr(sandbox, "compile_guarded", refuse)
+    source = fn("return jnp.any(state.agent.pocket != jnp.array([0, 0]))", "state")
+    env = _xland_env(source)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2, int))
+    assert info["larm_labels"].shape == (2,)
+
+
+@pytest.mark.parametrize("body, words", [
+    ("x = [0] * (10 ** 10)\nreturn jnp.array(True)", "memory"),
+    ("return state.replace(grid=state.grid).grid.sum() > 0", "cannot be traced"),
+    ("return jnp.array([1, 2])", "not one boolean"),
+])
+def test_a_function_that_fails_only_while_traced_fails_in_the_child(body, words):
+    from harness.envs.xland import XLandTaskError
+
+    with pytest.raises(XLandTaskError, match=f"labeling function event .*{words}"):
+        _xland_env(fn(body, "state"))
+
+
+def test_a_loop_that_runs_only_while_traced_is_cut_by_the_childs_limits():
+    from harness.larm.labeling import ProbeLimits, trace_in_child
+    from tasksets.registry import load_taskset
+    import jax
+
+    task = load_taskset("xland-1").tasks[0]
+    shape = jax.eval_shape(lambda s: s, task.kind.samples(task, 1, 0)[0][0])
+    # str() of a traced array names its tracer: eager probes pass, tracing would hang
+    code = fn("while 'Tracer' in str(state.grid):\n    pass\nreturn jnp.array(True)",
+              "state, _k").replace("def event", "def _lifted")
+    done, failed = trace_in_child([{"name": "0", "code": code, "rows": 2, "consts": 0}],
+                                  shape, XLAND, ("cpu",),
+                                  ProbeLimits(call_seconds=1, total_seconds=60,
+                                              cpu_seconds=30, memory_mb=1024))
+    assert done == {} and failed["0"].startswith("timeout"), failed

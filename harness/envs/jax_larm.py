@@ -7,7 +7,8 @@ env's reset, step and outcome; everything about LARMs lives here.
 Labeling functions are traced once per *shape*: functions that differ only in the integers
 inside ``jnp.array(...)`` literals (the XLand reference compiler writes tile codes there)
 share one traced function, vmapped over their literals; so 1,024 tasks compile to a handful
-of functions.
+of functions. They are traced in a sandboxed child process and come back as ``jax.export``
+computations: model-written Python never runs in the process that trains.
 
 Autoreset is gymnasium's NEXT_STEP mode (what RLlib assumes): a sub-env whose episode ended
 returns its reset observation on the next call and ignores that action. Only the ended
@@ -28,8 +29,7 @@ import numpy as np
 
 from harness.errors import HarnessError
 from harness.larm.diagnostics import has_errors
-from harness.larm.labeling import SandboxPolicy, check_source
-from harness.larm.sandbox import compile_guarded
+from harness.larm.labeling import SandboxPolicy, check_source, trace_in_child
 from harness.larm.runtime import batch_step, compile_larm, stack_tables
 
 
@@ -43,7 +43,7 @@ class VectorTaskError(HarnessError, ValueError):
 class _Lifted:
     key: str  # the function's code with its jnp.array integer literals taken out
     constants: tuple[int, ...]
-    function: Callable[[Any, jax.Array], jax.Array]  # (state, constants) -> bool
+    code: str  # a checked module defining _lifted(state, constants) -> bool, as source
 
 
 def _is_array_call(node: ast.AST) -> bool:
@@ -75,11 +75,7 @@ class _LiftLiterals(ast.NodeTransformer):
         return node
 
 
-#: Traced-once functions by their lifted code, shared by every env built in this process.
-_LIFTED_CODE: dict[str, Callable] = {}
-
-
-def _lift(fn: ast.FunctionDef, tree: ast.Module, module_ns: Callable[[], dict]) -> _Lifted:
+def _lift(fn: ast.FunctionDef, tree: ast.Module, kept: list[ast.stmt]) -> _Lifted:
     lifter = _LiftLiterals()
     body = lifter.visit(ast.parse(ast.unparse(fn)).body[0])
     body.name = "_lifted"
@@ -90,17 +86,16 @@ def _lift(fn: ast.FunctionDef, tree: ast.Module, module_ns: Callable[[], dict]) 
     helpers = {n.id for n in ast.walk(body) if isinstance(n, ast.Name)} & module_names
     # A function that calls module helpers shares code only with the same module.
     key = ast.dump(body) + (ast.dump(tree) if helpers else "")
-    if key not in _LIFTED_CODE:
-        ns = module_ns()
-        exec(compile_guarded(ast.Module(body=[body], type_ignores=[])), ns)  # noqa: S102 - checked, guarded
-        _LIFTED_CODE[key] = ns.pop("_lifted")
-    return _Lifted(key, tuple(lifter.constants), _LIFTED_CODE[key])
+    code = ast.unparse(ast.fix_missing_locations(ast.Module(
+        body=(kept if helpers else []) + [body], type_ignores=[])))
+    return _Lifted(key, tuple(lifter.constants), code)
 
 
 def lift_labeling(source: str, events: Sequence[str], task_id: str, policy: SandboxPolicy,
                   error: type[Exception] = None) -> list[_Lifted]:
-    """Admit ``source`` through the family's sandbox ``policy`` and lift each event's
-    function. Raises ``error`` (:class:`VectorTaskError`) naming the task and the problem."""
+    """Admit ``source`` through the family's sandbox ``policy`` (the static gate: nothing of
+    it runs here) and lift each event's function. Raises ``error`` (:class:`VectorTaskError`)
+    naming the task and the problem."""
     error = error or VectorTaskError
     tree, checked, diags = check_source(source, policy)
     missing = [e for e in events if e not in checked]
@@ -108,61 +103,78 @@ def lift_labeling(source: str, events: Sequence[str], task_id: str, policy: Sand
         problems = [f"{d.code}: {d.message}" for d in diags if d.severity == "error"]
         problems += [f"no admitted labeling function for event {e}" for e in missing]
         raise error(f"task {task_id}: " + "; ".join(problems))
-    ns: dict[str, Any] = {}
+    kept = [n for n in tree.body if isinstance(n, ast.FunctionDef) and
+            checked.get(n.name) is n or isinstance(n, ast.Assign)]
+    return [_lift(checked[e], tree, kept) for e in events]
 
-    def module_ns() -> dict:  # the module's checked definitions, executed once, on demand
-        if not ns:
-            ns.update(policy.namespace())
-            kept = [n for n in tree.body if isinstance(n, ast.FunctionDef) and
-                    checked.get(n.name) is n or isinstance(n, ast.Assign)]
-            exec(compile_guarded(ast.Module(body=kept, type_ignores=[])), ns)  # noqa: S102
-        return ns
 
-    return [_lift(checked[e], tree, module_ns) for e in events]
+#: Exported computations by (lifted code, rows, constants, state shape, platforms), shared by
+#: every env built in this process: each is traced once, in a child.
+_EXPORTED: dict[tuple, Any] = {}
+
+
+def _platforms() -> tuple[str, ...]:
+    """What the exported computations are lowered for: this process's backend."""
+    backend = jax.default_backend()
+    return ("cuda",) if backend == "gpu" else (backend,)
 
 
 class BatchLabeling:
     """Truth of every sub-env's events on a batch of states: ``holds(states) -> [B, E_max]``.
     Pure and traceable; sub-env ``b`` evaluates its own task's functions, column order as in
-    its LARM."""
+    its LARM.
+
+    The model-written functions never run in this process: a sandboxed child traces each
+    distinct one, vmapped over the sub-envs that use it, and answers a ``jax.export``
+    serialization (:func:`harness.larm.labeling.trace_in_child`); this process only
+    deserializes and calls the computations."""
 
     def __init__(self, lifted: Sequence[Sequence[_Lifted]], e_max: int,
                  names: Sequence[tuple[str, Sequence[str]]], state_shape: Any,
-                 error: type[Exception] = None):
+                 policy: SandboxPolicy, error: type[Exception] = None):
         """``names[b]`` is (task id, event names) of sub-env ``b``; ``state_shape`` one state's
-        ``jax.eval_shape``, to check each traced function once, naming a task that uses it."""
-        groups: dict[str, tuple[Callable, list[int], list[int], list[tuple[int, ...]]]] = {}
+        ``jax.eval_shape``, to trace each function once, naming a task that uses it."""
+        from jax import export
+
+        groups: dict[str, tuple[str, list[int], list[int], list[tuple[int, ...]]]] = {}
         for b, functions in enumerate(lifted):
             for j, f in enumerate(functions):
-                fn, rows, cols, consts = groups.setdefault(f.key, (f.function, [], [], []))
+                code, rows, cols, consts = groups.setdefault(f.key, (f.code, [], [], []))
                 rows.append(b)
                 cols.append(j)
                 consts.append(f.constants)
-        self.groups = [(fn, np.array(r, np.int32), np.array(c, np.int32),
-                        np.array(k, np.int32).reshape(len(r), -1))
-                       for fn, r, c, k in groups.values()]
+        built = [(code, np.array(r, np.int32), np.array(c, np.int32),
+                  np.array(k, np.int32).reshape(len(r), -1))
+                 for code, r, c, k in groups.values()]
         self.n_envs, self.e_max = len(lifted), e_max
         error = error or VectorTaskError
-        for fn, rows, cols, consts in self.groups:
-            task_id, events = names[rows[0]]
-            where = f"task {task_id}: labeling function {events[cols[0]]}"
-            try:
-                out = jax.eval_shape(fn, state_shape, jax.ShapeDtypeStruct(consts.shape[1:],
-                                                                          np.int32))
-            except Exception as e:  # noqa: BLE001 - model code: any tracing failure
-                raise error(f"{where} cannot be traced by JAX ({type(e).__name__}: "
-                                     f"{str(e).splitlines()[0] if str(e) else ''})") from None
-            shape = getattr(out, "shape", ())
-            if shape != () or not (out.dtype == bool if hasattr(out, "dtype") else True):
-                raise error(f"{where} returns {getattr(out, 'dtype', type(out))}"
-                                     f"{list(shape)}, not one boolean")
+        leaves, treedef = jax.tree.flatten(state_shape)
+        shape_key = (str(treedef), tuple((x.shape, str(x.dtype)) for x in leaves))
+        keys = [(code, len(rows), consts.shape[1], shape_key, _platforms())
+                for code, rows, _, consts in built]
+        jobs = [{"name": str(i), "code": code, "rows": len(rows), "consts": consts.shape[1]}
+                for i, ((code, rows, _, consts), key) in enumerate(zip(built, keys))
+                if key not in _EXPORTED]
+        if jobs:
+            done, failed = trace_in_child(jobs, state_shape, policy, _platforms())
+            for job in jobs:
+                i = int(job["name"])
+                task_id, events = names[built[i][1][0]]
+                where = f"task {task_id}: labeling function {events[built[i][2][0]]}"
+                if job["name"] in failed:
+                    kind, _, detail = failed[job["name"]].partition(": ")
+                    raise error(f"{where} returns {detail.removeprefix('returns ')}"
+                                if kind == "shape" else
+                                f"{where} cannot be traced by JAX ({detail})")
+                _EXPORTED[keys[i]] = export.deserialize(bytearray(done[job["name"]]))
+        self.groups = [(_EXPORTED[key], rows, cols, consts)
+                       for key, (_, rows, cols, consts) in zip(keys, built)]
 
     def __call__(self, states) -> jax.Array:
         holds = jnp.zeros((self.n_envs, self.e_max), bool)
-        for fn, rows, cols, consts in self.groups:
+        for exported, rows, cols, consts in self.groups:
             sub = jax.tree.map(lambda x, rows=rows: x[rows], states)
-            values = jax.vmap(lambda s, k, fn=fn: jnp.asarray(fn(s, k), bool))(
-                sub, jnp.asarray(consts))
+            values = exported.call(jax.tree.leaves(sub), jnp.asarray(consts))
             holds = holds.at[rows, cols].set(values)
         return holds
 
@@ -266,7 +278,7 @@ class LARMVectorEnv(gym.vector.VectorEnv):
             emb[:] = 0
         self.use_rm_reward = variant in ("full", "no-embedding")
         self.labels = BatchLabeling(lifted, batch.priority.shape[2], names, self._label_shape(),
-                                    self.Error)
+                                    self.policy, self.Error)
         # Ended sub-envs are reset in a fixed number of slots per call (one compiled step per
         # slot count): the smallest bucket that holds them, or all sub-envs. Every slot costs
         # a reset whether used or not, so a small first bucket keeps the usual step cheap.

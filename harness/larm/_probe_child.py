@@ -2,8 +2,9 @@
 
 argv: modules to import before reading stdin (the policy's numeric modules).
 stdin: a pickled list of function names, a newline, then the pickled payload (from the parent,
-trusted). stdout: one JSON object per line, ``{"start": name}`` before each function, then
-``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are set before any
+trusted): a probe (functions called on samples) or, with ``"kind": "trace"``, JAX functions
+traced and exported. stdout: one JSON object per line, ``{"start": name}`` before each
+function, then ``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are set before any
 model-written code runs: no file may grow (RLIMIT_FSIZE 0), CPU and address space are capped,
 each call has a wall-clock alarm, and recursion is shallow.
 """
@@ -55,6 +56,8 @@ def main() -> None:
     from harness.larm import labeling  # noqa: F401 - warm too
     names, payload = _split(sys.stdin.buffer.read())
     job = pickle.loads(payload)
+    if job.get("kind") == "trace":
+        return _trace(names, job)
     from harness.larm.labeling import _build_namespace, check_source, is_boolean
     from harness.larm.sandbox import SandboxViolation
 
@@ -62,22 +65,7 @@ def main() -> None:
     tree, checked, _ = check_source(job["source"], policy)
     namespace = _build_namespace({n: checked[n] for n in names if n in checked}, tree, policy)
     snapshots = [pickle.dumps(s) for s in job.pop("samples")]
-
-    resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
-    resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_seconds, limits.cpu_seconds + 1))
-    vm = _vm_bytes()
-    if vm is not None:
-        cap = vm + limits.memory_mb * 2**20
-        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
-    sys.setrecursionlimit(len(traceback.extract_stack()) + 150)
-
-    def alarm(signum, frame):
-        raise _CallTimeout()
-
-    # CPU time, not wall clock: a function must not fail because the machine is busy (a
-    # JAX function's first eager call compiles; under load that took over a second of wall
-    # clock and failed reference functions). A hang inside one C call is the parent's to cut.
-    signal.signal(signal.SIGPROF, alarm)
+    _confine(limits, 150)
     for name in names:
         _emit(start=name)
         fn, values, failure = namespace.get(name), set(), None
@@ -121,6 +109,83 @@ def main() -> None:
         else:
             _emit(done=name, constant=(values.pop() if len(values) == 1 else None),
                   values=answers)
+
+
+def _confine(limits, stack: int) -> None:
+    """The limits, set before any model-written code runs: no file may grow, CPU and address
+    space are capped, recursion is shallow, and SIGPROF (CPU time, not wall clock: a function
+    must not fail because the machine is busy; a hang inside one C call is the parent's to
+    cut) interrupts a call that runs past ``limits.call_seconds``."""
+    resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+    resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_seconds, limits.cpu_seconds + 1))
+    vm = _vm_bytes()
+    if vm is not None:
+        cap = vm + limits.memory_mb * 2**20
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    sys.setrecursionlimit(len(traceback.extract_stack()) + stack)
+
+    def alarm(signum, frame):
+        raise _CallTimeout()
+
+    signal.signal(signal.SIGPROF, alarm)
+
+
+def _trace(names, job) -> None:
+    """Trace each job's ``_lifted`` under the limits and answer its ``jax.export``
+    serialization (base64), so that the parent runs the computation without running the
+    Python that built it (:func:`harness.larm.labeling.trace_in_child`)."""
+    import ast
+    import base64
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax import export
+
+    from harness.larm.sandbox import compile_guarded
+
+    policy, limits, shape = job["policy"], job["limits"], job["state_shape"]
+    leaves, treedef = jax.tree.flatten(shape)
+    jobs = {j["name"]: j for j in job["jobs"]}
+    _confine(limits, 400)  # JAX's own tracing recurses deeper than a probe call
+    for name in names:
+        _emit(start=name)
+        spec = jobs[name]
+        signal.setitimer(signal.ITIMER_PROF, limits.call_seconds)
+        try:
+            ns = policy.namespace()
+            exec(compile_guarded(ast.parse(spec["code"])), ns)  # noqa: S102 - checked, guarded
+            fn = ns["_lifted"]
+            out = jax.eval_shape(fn, shape, jax.ShapeDtypeStruct((spec["consts"],), np.int32))
+            dims, dtype = getattr(out, "shape", ()), getattr(out, "dtype", None)
+            if dims != () or (dtype is not None and dtype != bool):
+                signal.setitimer(signal.ITIMER_PROF, 0)
+                _emit(fail=name, kind="shape", detail=f"returns {dtype or type(out).__name__}"
+                      f"{list(dims)}, not one boolean")
+                continue
+
+            def batched(arrays, k, fn=fn):
+                states = jax.tree.unflatten(treedef, arrays)
+                return jax.vmap(lambda s, c: jnp.asarray(fn(s, c), bool))(states, k)
+
+            rows = spec["rows"]
+            exported = export.export(jax.jit(batched), platforms=job["platforms"])(
+                [jax.ShapeDtypeStruct((rows, *x.shape), x.dtype) for x in leaves],
+                jax.ShapeDtypeStruct((rows, spec["consts"]), np.int32))
+            data = exported.serialize()
+            signal.setitimer(signal.ITIMER_PROF, 0)
+        except _CallTimeout:
+            _emit(fail=name, kind="timeout",
+                  detail=f"tracing took more than {limits.call_seconds}s of CPU")
+        except MemoryError:
+            signal.setitimer(signal.ITIMER_PROF, 0)
+            _emit(fail=name, kind="memory", detail=f"tracing ran past its memory limit ({limits.memory_mb} MB)")
+        except BaseException as e:  # noqa: BLE001 - everything model code can raise
+            signal.setitimer(signal.ITIMER_PROF, 0)
+            first = str(e).splitlines()[0] if str(e) else ""
+            _emit(fail=name, kind="trace", detail=f"{type(e).__name__}: {first[:300]}")
+        else:
+            _emit(done=name, exported=base64.b64encode(bytes(data)).decode("ascii"))
 
 
 def _split(raw: bytes):

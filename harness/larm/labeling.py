@@ -437,40 +437,77 @@ def probe(source: str, names: Sequence[str], samples: Sequence[tuple],
                             "limits": limits})
     failed: set[str] = set()
     out: list[Diagnostic] = []
+    for name, rec in _in_children(payload, names, limits, policy, workdir):
+        if rec.get("done"):
+            if values is not None:
+                values[name] = list(rec.get("values", []))
+            if rec.get("constant") is not None and len(samples) > 1:
+                out.append(diagnostic("labeling-probe-constant", f"{name} returned "
+                                      f"{rec['constant']} on all {len(samples)} "
+                                      "samples", function=name))
+            continue
+        failed.add(name)
+        where = f"{name}: " if "sample" not in rec else f"{name} on sample {rec['sample']}: "
+        out.append(diagnostic(f"labeling-probe-{rec['kind']}", where + rec["detail"],
+                              rec.get("line"), function=name,
+                              **({"sample": rec["sample"]} if "sample" in rec else {})))
+    return failed, out
+
+
+#: Tracing is heavier than a probe call (JAX builds the whole computation), so more room.
+TRACE_LIMITS = ProbeLimits(call_seconds=30.0, total_seconds=300.0, cpu_seconds=280,
+                           memory_mb=1024)
+
+
+def trace_in_child(jobs: Sequence[dict[str, Any]], state_shape: Any, policy: SandboxPolicy,
+                   platforms: Sequence[str], limits: ProbeLimits = TRACE_LIMITS,
+                   workdir: str | None = None) -> tuple[dict[str, bytes], dict[str, str]]:
+    """Trace JAX labeling functions in a sandboxed child, never in this process, and bring
+    each back as a serialized ``jax.export`` computation (StableHLO: loading it runs no
+    Python). ``jobs``: ``{"name", "code", "rows", "consts"}``, ``code`` a checked module whose
+    ``_lifted(state, k)`` is vmapped over ``rows`` states of ``state_shape`` (a pytree of
+    ``jax.ShapeDtypeStruct``) and their ``consts`` integers. Returns the serialized
+    computations and, for the jobs that failed, why (``"shape: ..."`` where the function does
+    not return one boolean)."""
+    import base64
+
+    payload = pickle.dumps({"kind": "trace", "jobs": list(jobs), "state_shape": state_shape,
+                            "policy": policy, "limits": limits, "platforms": tuple(platforms)})
+    done: dict[str, bytes] = {}
+    failed: dict[str, str] = {}
+    for name, rec in _in_children(payload, [j["name"] for j in jobs], limits, policy,
+                                  workdir):
+        if rec.get("done") and isinstance(rec.get("exported"), str):
+            done[name] = base64.b64decode(rec["exported"])
+        else:
+            failed[name] = f"{rec.get('kind', 'crash')}: {rec.get('detail', 'no answer')}"
+    return done, failed
+
+
+def _in_children(payload: bytes, names: Sequence[str], limits: ProbeLimits,
+                 policy: SandboxPolicy, workdir: str | None):
+    """Run the child's job for each of ``names``; yields (name, record): the child's
+    ``done`` or ``fail`` record, or a ``fail`` of kind timeout or crash for the name that was
+    running when its child died. The others go on in a fresh child."""
     pending = list(names)
     while pending:
         records, running, crash = _run_child(payload, pending, limits, policy, workdir)
         for rec in records:
-            if rec.get("done"):
-                name = rec["done"]
-                if values is not None:
-                    values[name] = list(rec.get("values", []))
-                if rec.get("constant") is not None and len(samples) > 1:
-                    out.append(diagnostic("labeling-probe-constant", f"{name} returned "
-                                          f"{rec['constant']} on all {len(samples)} "
-                                          "samples", function=name))
+            name = rec.get("done") or rec.get("fail")
+            if name in pending:
                 pending.remove(name)
-            elif rec.get("fail"):
-                name = rec["fail"]
-                failed.add(name)
-                pending.remove(name)
-                out.append(diagnostic(f"labeling-probe-{rec['kind']}", f"{name} on sample "
-                                      f"{rec['sample']}: {rec['detail']}", rec.get("line"),
-                                      function=name, sample=rec["sample"]))
+                yield name, rec
         if running is not None and running in pending:
-            failed.add(running)
             pending.remove(running)
             kind = "timeout" if crash == "timeout" else "crash"
             why = "ran past its time limit" if kind == "timeout" else crash
-            out.append(diagnostic(f"labeling-probe-{kind}", f"{running}: the probe process "
-                                  f"{why}", function=running))
+            yield running, {"fail": running, "kind": kind,
+                            "detail": f"the probe process {why}"}
         elif crash and pending:  # died before starting any function: inputs unusable
             for name in pending:
-                failed.add(name)
-                out.append(diagnostic("labeling-probe-crash", f"{name}: the probe process "
-                                      f"could not run ({crash})", function=name))
+                yield name, {"fail": name, "kind": "crash",
+                             "detail": f"the probe process could not run ({crash})"}
             pending = []
-    return failed, out
 
 
 class _WarmChild:
