@@ -342,10 +342,11 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     variants = arms(BUDGETS[budget], ts.tasks[0].kind, variants)
     if per_task and not isinstance(per_task, bool):  # from a --config file
         raise PipelineError(f"per_task = {per_task!r}: expected true or false")
-    out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
-    os.makedirs(out, exist_ok=True)
     if address is not None and not isinstance(address, str):  # from a --config file
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
+    _check_training(taskset, ts, budget, variants, steps, algo, crm, str(embedder))
+    out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
+    os.makedirs(out, exist_ok=True)
     with quiet(out):
         if address:
             from harness.cluster import init_ray
@@ -354,6 +355,34 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
                     console or Console(), BUDGETS[budget].crm if crm is None else crm,
                     str(embedder), per_task)
+
+
+def _check_training(taskset: str, ts, budget: str, variants: Sequence[str], steps, algo,
+                    crm, embedder: str) -> None:
+    """Every training run's config made now, before generation writes a file: a bad
+    ``steps``, ``algo``, variant or hyperparameter (from the command line or ``--config``)
+    is refused here, not after the LARMs are written and checked."""
+    from harness.rl.config import TrainError
+
+    family = ts.tasks[0].kind
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)
+                              or steps < 1):
+        raise PipelineError(f"steps = {steps!r}: give a positive number of env steps")
+    algo = algo or family.budget_algo[budget]
+    if algo not in family.algos:
+        raise PipelineError(f"--algo {algo}: {family.title} trains with "
+                            f"{', '.join(family.algos)}")
+    b = BUDGETS[budget]
+    hp = dict(b.hp.get(family.preset(algo), {}))
+    for arm in variants:
+        variant, bonus = parse_arm(arm)
+        try:
+            run_configs(taskset, "reference", algo, variant, b,
+                        steps or family.budget_steps[budget], hp, "runs", [], "",
+                        crm=uses_crm(BUDGETS[budget].crm if crm is None else crm, algo,
+                                     variant), embedder=embedder, intrinsic=bonus)
+        except TrainError as e:
+            raise PipelineError(str(e)) from None
 
 
 def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,

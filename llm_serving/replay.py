@@ -13,6 +13,13 @@ from typing import Iterable, Sequence
 from .base import Completion, FMError, Request
 
 
+def _json(text: str, where: str):
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as e:
+        raise FMError(f"{where}: not JSON ({type(e).__name__}: {str(e)[:120]})") from None
+
+
 class ReplayBackend:
     constraints = frozenset()
 
@@ -20,18 +27,41 @@ class ReplayBackend:
         self.answers = list(answers)
         self.requests: list[Request] = []  # what was asked, in order
 
+    #: A transcript's bound: a real one is a few hundred kB.
+    MAX_BYTES = 256 * 2**20
+
     @classmethod
     def from_file(cls, path: str) -> "ReplayBackend":
         """The answers of a ``transcript.jsonl`` written by the generation loop (its
-        ``answer`` records, in order), or of a JSON list of strings."""
-        with open(path, encoding="utf-8") as f:
-            text = f.read()
+        ``answer`` records, in order), or of a JSON list of strings. A file that is not one
+        is an :class:`FMError` naming the file (and the line)."""
+        import os
+
+        try:
+            if os.path.getsize(path) > cls.MAX_BYTES:
+                raise FMError(f"replay {path}: larger than {cls.MAX_BYTES:,} bytes")
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except (OSError, UnicodeDecodeError) as e:
+            raise FMError(f"replay {path}: cannot read it ({e})") from None
         if path.endswith(".jsonl"):
-            records = [json.loads(line) for line in text.splitlines() if line.strip()]
-            return cls(r["text"] for r in records if r.get("kind") == "answer")
-        answers = json.loads(text)
+            answers = []
+            for i, line in enumerate(text.splitlines(), 1):
+                if not line.strip():
+                    continue
+                record = _json(line, f"replay {path}, line {i}")
+                if not isinstance(record, dict):
+                    raise FMError(f"replay {path}, line {i}: a JSON {type(record).__name__}, "
+                                  "not a transcript record (an object)")
+                if record.get("kind") == "answer":
+                    if not isinstance(record.get("text"), str):
+                        raise FMError(f"replay {path}, line {i}: an answer record without "
+                                      "its text")
+                    answers.append(record["text"])
+            return cls(answers)
+        answers = _json(text, f"replay {path}")
         if not isinstance(answers, list) or not all(isinstance(a, str) for a in answers):
-            raise ValueError("expected a JSON list of strings")
+            raise FMError(f"replay {path}: expected a JSON list of strings")
         return cls(answers)
 
     def generate(self, requests: Sequence[Request]) -> list[Completion]:

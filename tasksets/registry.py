@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from harness import families
+from harness import families, safe_yaml
 from harness.envs.xland_rules import Ruleset, RulesetError, benchmark_arrays, read_benchmark
 from harness.errors import HarnessError
 from harness.families import Family, TaskReader
@@ -159,23 +159,10 @@ def load_taskset(name_or_path: str) -> TaskSet:
     return _load(os.path.abspath(path))
 
 
-#: A task-set file's bounds: its size, and how many aliases (``*name``) it may use. PyYAML
-#: shares an alias's node, so a 541-byte "billion laughs" file is cheap to load but explodes
-#: (47 s, 3 GB) once walked; no real task set uses more than a few aliases.
+#: A task-set file's size bound; its aliases are bounded by what they expand to
+#: (:mod:`harness.safe_yaml`): a 541-byte "billion laughs" file is cheap to load but explodes
+#: once walked.
 MAX_YAML_BYTES = 1 << 20
-MAX_YAML_ALIASES = 100
-
-
-class _BoundedLoader(yaml.SafeLoader):
-    """SafeLoader (no Python objects) that counts aliases and refuses past the bound."""
-
-    def compose_node(self, parent, index):
-        if self.check_event(yaml.AliasEvent):
-            self.aliases = getattr(self, "aliases", 0) + 1
-            if self.aliases > MAX_YAML_ALIASES:
-                raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} aliases (*name): a task "
-                                     "set needs a few, an alias bomb needs thousands")
-        return super().compose_node(parent, index)
 
 
 def _read_yaml(path: str) -> Any:
@@ -185,7 +172,7 @@ def _read_yaml(path: str) -> Any:
                                f"at most {MAX_YAML_BYTES:,}")
         with open(path, "rb") as f:
             text = f.read().decode("utf-8")
-        return yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+        return safe_yaml.load(text)
     except IsADirectoryError:
         raise TaskSetError(f"{path}: is a folder, not a task-set file") from None
     except UnicodeDecodeError as e:

@@ -76,8 +76,17 @@ def test_overrides_are_typed_and_unknown_keys_are_errors():
     assert rllib_config("dqn", overrides={"lr": 3e-4}).lr == 3e-4
     with pytest.raises(PresetError, match="preset dqn: no hyperparameter 'n_step'"):
         preset("dqn", {"n_step": 3})
-    with pytest.raises(PresetError, match="preset ppo: lr must be a number \\(float\\), not 'abc'"):
+    with pytest.raises(PresetError, match="preset ppo: lr must be a finite number, not 'abc'"):
         preset("ppo", {"lr": "abc"})
+    # NaN, infinities, negative rates and fractions of steps are refused by name, not raised
+    # later as ZeroDivisionError or OverflowError
+    for key, value, words in (("lr", "nan", "finite number"), ("lr", -1e-3, "out of bounds"),
+                              ("lr", 0, "out of bounds"), ("gamma", 1.5, "out of bounds"),
+                              ("num_envs", "inf", "finite whole number"),
+                              ("num_envs", 2.5, "finite whole number"),
+                              ("num_envs", True, "finite whole number")):
+        with pytest.raises(PresetError, match=f"ppo: {key} .*{words}"):
+            preset("ppo", {key: value})
     # booleans arrive as text from --hp: "false" must not read as a non-empty, true string
     assert preset("ppo", {"clip_vloss": "false"})["clip_vloss"] is False
     assert preset("ppo", {"clip_vloss": "Yes"})["clip_vloss"] is True

@@ -48,6 +48,10 @@ app = typer.Typer(cls=HarnessGroup,
                   no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
 
 
+#: A config file's bound (a few options; a real one is under a kilobyte).
+CONFIG_CHARS = 1 << 20
+
+
 def read_text(path: Path, what: str, limit: int | None = None) -> str:
     """A UTF-8 file's text; ``limit`` (characters) is checked on the size before reading."""
     try:
@@ -73,10 +77,12 @@ def with_config(ctx, path: Path | None, options: dict, where: str) -> dict:
     one value in the file."""
     import yaml
 
+    from harness import safe_yaml
+
     if path is None:
         return options
     try:
-        data = yaml.safe_load(read_text(path, "YAML")) or {}
+        data = safe_yaml.load(read_text(path, "YAML", CONFIG_CHARS)) or {}
     except yaml.YAMLError as e:
         raise UsageError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(data, dict):
@@ -87,14 +93,29 @@ def with_config(ctx, path: Path | None, options: dict, where: str) -> dict:
         raise UsageError(f"{path}: {', '.join(unknown)}: not an option of {where} (it has "
                          f"{', '.join(sorted(options))})")
     out = dict(options)
+    params = {p.name: p for p in ctx.command.params}
     for name, value in given.items():
         source = ctx.get_parameter_source(name)
         if source is None or source.name == "DEFAULT":
-            out[name] = value
             if isinstance(options[name], list):
-                out[name] = list(value) if isinstance(value, (list, tuple)) else \
+                value = list(value) if isinstance(value, (list, tuple)) else \
                     [] if value is None else [value]
+            out[name] = _typed(ctx, params.get(name), name, value, path)
     return out
+
+
+def _typed(ctx, param, name: str, value, path: Path):
+    """A config file's value through its option's own type and range (typer's ``min=``,
+    ``int``, ``float``, ``bool``), as the command line's would be: one schema for both."""
+    if param is None or value is None:
+        return value
+    if isinstance(value, dict) or (isinstance(value, bool) and param.is_bool_flag is False
+                                   and not isinstance(param.default, bool)):
+        raise UsageError(f"{path}: {name}: {value!r} is not a value of this option")
+    try:
+        return param.process_value(ctx, value)
+    except typer.BadParameter as e:
+        raise UsageError(f"{path}: {name}: {e.message}") from None
 
 
 def seeds(text: str) -> list[int]:

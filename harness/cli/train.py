@@ -13,7 +13,7 @@ from rich.markup import escape
 
 from harness.rl.config import TrainConfig
 
-from .common import UsageError, app, out, read_text
+from .common import CONFIG_CHARS, UsageError, app, out, read_text
 
 _D = TrainConfig.__dataclass_fields__
 
@@ -26,10 +26,12 @@ def overrides_of(config: Path | None, hp: List[str]) -> dict:
     """Preset overrides from ``--config FILE.yaml`` then ``--hp NAME=VALUE`` (YAML values)."""
     import yaml
 
+    from harness import safe_yaml
+
     overrides: dict = {}
     try:
         if config is not None:
-            loaded = yaml.safe_load(read_text(config, "YAML")) or {}
+            loaded = safe_yaml.load(read_text(config, "YAML", CONFIG_CHARS)) or {}
             if not isinstance(loaded, dict):
                 raise UsageError(f"{config}: expected a mapping of hyperparameters")
             overrides.update(loaded)
@@ -37,7 +39,7 @@ def overrides_of(config: Path | None, hp: List[str]) -> dict:
             key, sep, value = item.partition("=")
             if not sep:
                 raise UsageError(f"--hp {item}: expected NAME=VALUE")
-            overrides[key.strip()] = yaml.safe_load(value)
+            overrides[key.strip()] = safe_yaml.load(value)
     except yaml.YAMLError as e:
         raise UsageError(f"{config if config is not None else '--hp'}: not valid YAML: "
                          f"{e}") from None

@@ -58,6 +58,15 @@ class Tile:
     kind: int
     color: int
 
+    def __post_init__(self) -> None:
+        # xminigrid stores both as uint8: a code past that range is refused here, by name,
+        # not as an OverflowError where it is encoded.
+        for what, value in (("tile kind", self.kind), ("colour", self.color)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
+                    not 0 <= int(value) <= 255:
+                raise RulesetError(f"{what} {value!r} is not a tile code (a whole number "
+                                   "from 0 to 255)")
+
     @property
     def name(self) -> str:
         return f"{COLOR_NAMES.get(self.color, f'color{self.color}')} " \
@@ -304,7 +313,60 @@ class _ArraysOnly(pickle.Unpickler):
         if (module, name) not in self.ALLOWED:
             raise pickle.UnpicklingError(f"it names {module}.{name}, and a benchmark pickle "
                                          "may only build numpy arrays (a pickle can run code)")
-        return super().find_class(module, name)
+        found = super().find_class(module, name)
+        if name == "ndarray":  # ndarray(shape, dtype) allocates: bounded first
+            return _BoundedArray
+        if name == "_reconstruct":  # _reconstruct(subtype, shape, dtype) allocates too
+            return _bounded(found, 1)
+        return found
+
+
+def _check_npz(path: str) -> None:
+    """Bound an ``.npz`` by what its members declare (shape times dtype, read from each
+    ``.npy`` header) before any member is decompressed: a few MB of zeros can claim GBs."""
+    import zipfile
+
+    total = 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            with zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read(f)
+            if dtype.hasobject:
+                raise ValueError(f"member {info.filename} holds Python objects")
+            total += int(np.prod(shape, dtype=object)) * dtype.itemsize
+            if total > MAX_PICKLE_BYTES:
+                raise ValueError(f"its arrays declare more than {MAX_PICKLE_BYTES:,} bytes")
+
+
+def _check_shape(args: tuple, kwargs: dict, shape_at: int) -> None:
+    """Refuse an array constructor's shape (at ``args[shape_at]``, dtype after it) whose
+    bytes pass the bound, before it allocates."""
+    shape = args[shape_at] if len(args) > shape_at else kwargs.get("shape", ())
+    dtype = np.dtype(args[shape_at + 1] if len(args) > shape_at + 1
+                     else kwargs.get("dtype", float))
+    dims = (shape,) if isinstance(shape, int) else tuple(shape)
+    if not all(isinstance(d, int) and d >= 0 for d in dims) or \
+            int(np.prod(dims, dtype=object)) * dtype.itemsize > MAX_PICKLE_BYTES:
+        raise pickle.UnpicklingError(f"an array of shape {dims} is past the "
+                                     f"{MAX_PICKLE_BYTES:,}-byte bound")
+
+
+def _bounded(make, shape_at: int):
+    def checked(*args, **kwargs):
+        _check_shape(args, kwargs, shape_at)
+        return make(*args, **kwargs)
+    return checked
+
+
+class _BoundedArray(np.ndarray):
+    """``numpy.ndarray`` as a benchmark pickle may call it: bounded first."""
+
+    def __new__(cls, *args, **kwargs):
+        _check_shape(args, kwargs, 0)
+        return np.ndarray.__new__(cls, *args, **kwargs)
 
 
 def benchmark_arrays(path: str) -> dict[str, np.ndarray]:
@@ -314,6 +376,7 @@ def benchmark_arrays(path: str) -> dict[str, np.ndarray]:
         raise RulesetError(f"{path}: no such benchmark file")
     try:
         if path.endswith(".npz"):
+            _check_npz(path)
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         else:

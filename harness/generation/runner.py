@@ -26,7 +26,7 @@ from harness.larm.verifier import verify
 from llm_serving.base import FMError
 from llm_serving.registry import ModelSpec, get_model, make_backend
 
-from .artifacts import is_done, write_result
+from .artifacts import is_done, write_result, writer_lock
 from .checks import function_names
 from .loop import GenerationConfig, HumanReview, GenerationResult, generate_tasks
 
@@ -175,10 +175,18 @@ def generate(taskset, fms: Sequence[str], out: str, cfg: GenerationConfig = Gene
              human: Callable[[HumanReview], str] | None = None, tasks: Sequence | None = None,
              models: Sequence[str] = (), progress: bool = True,
              on_start: Callable[[list], None] | None = None) -> list[RunSummary]:
-    """Generate artifacts for ``tasks`` (default: all tasks of ``taskset``) with each FM."""
+    """Generate artifacts for ``tasks`` (default: all tasks of ``taskset``) with each FM,
+    holding ``out``'s one-writer lock throughout."""
+    tasks = list(taskset.tasks if tasks is None else tasks)
+    with writer_lock(out):
+        return _generate(taskset, fms, out, cfg, workers, address, batch_size, human, tasks,
+                         models, progress, on_start)
+
+
+def _generate(taskset, fms, out, cfg, workers, address, batch_size, human, tasks, models,
+              progress, on_start) -> list[RunSummary]:
     from harness.progress import progress_bar
 
-    tasks = list(taskset.tasks if tasks is None else tasks)
     summaries = []
     for fm in fms:
         spec = get_model(fm, models)

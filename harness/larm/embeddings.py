@@ -78,11 +78,16 @@ class SentenceTransformerEmbedder:
         from sentence_transformers import SentenceTransformer
 
         self.model_name = model
-        self._model = SentenceTransformer(resolve_model_path(model), device=device,
-                                          local_files_only=True)
-        self.dim = int(self._model.get_embedding_dimension()
-                       if hasattr(self._model, "get_embedding_dimension")
-                       else self._model.get_sentence_embedding_dimension())
+        path = resolve_model_path(model)
+        try:
+            self._model = SentenceTransformer(path, device=device, local_files_only=True)
+            self.dim = int(self._model.get_embedding_dimension()
+                           if hasattr(self._model, "get_embedding_dimension")
+                           else self._model.get_sentence_embedding_dimension())
+        except Exception as e:  # noqa: BLE001 - a broken folder fails in many libraries' ways
+            raise EmbedderError(f"embedding model {path}: not a sentence-transformers model "
+                                f"folder that loads ({type(e).__name__}: "
+                                f"{str(e).splitlines()[0][:200] if str(e) else ''})") from None
         self.batch_size, self.normalize = batch_size, normalize
         self._cache: dict[str, np.ndarray] = {}
 

@@ -108,6 +108,21 @@ class TrainConfig:
                 raise TrainError(f"--hp crm_real={self._crm_real:g} with --algo rainbow: the "
                                  "mix needs uniform replay (dqn, sac); prioritized replay "
                                  "draws every pair by its priority")
+        self._check_overrides()
+        self.run_dir  # noqa: B018 - its parts are checked when it is made, before any folder
+
+    def _check_overrides(self) -> None:
+        """Every ``--hp`` typed and bounded now, before it names a folder or reaches a
+        stage: against the algo's preset of each family that has all of its keys."""
+        from .presets import PresetError, preset, presets_of
+
+        names = presets_of(self.algo)
+        fitting = [n for n in names if set(self.overrides) <= set(PRESETS[n])] or names[:1]
+        for name in fitting:
+            try:
+                preset(name, self.overrides)
+            except PresetError as e:
+                raise TrainError(f"--hp: {e}") from None
 
     @property
     def _crm_real(self) -> float:
@@ -148,4 +163,7 @@ class TrainConfig:
                 algo += f"-{tag}{int(value)}"
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
+        for what, part in (("task set", taskset), ("--larms", name), ("algo", algo)):
+            if part in ("", ".", "..") or os.sep in part:
+                raise TrainError(f"{what} {part!r} cannot name a run folder under {self.out}")
         return os.path.join(self.out, taskset, name, algo, self.variant, f"seed{self.seed}")

@@ -24,6 +24,8 @@ translation into RLlib 2.61 (new API stack) configs.
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, Mapping
 
 from harness import families
@@ -111,6 +113,15 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "policy_frequency": (1, 1000),
     "intrinsic_coef": (0, 1e6),
     "intrinsic_decay": (0, 0.999999), "crm_real": (0, 1),
+    # Rates and fractions: a negative or zero learning rate trains nothing (or ascends), a
+    # discount past 1 diverges; and a step count past 2**62 is no budget.
+    "lr": (1e-12, 10), "gamma": (0, 1), "gae_lambda": (0, 1), "tau": (0, 1),
+    "epsilon_start": (0, 1), "epsilon_end": (0, 1), "exploration_fraction": (0, 1),
+    "per_alpha": (0, 10), "per_beta0": (0, 1), "clip_coef": (0, 100),
+    "max_grad_norm": (0, 1e9), "ent_coef": (0, 1e3), "vf_coef": (0, 1e3),
+    "v_min": (-1e9, 1e9), "v_max": (-1e9, 1e9), "total_timesteps": (1, 2**62),
+    "learning_starts": (0, 2**62), "target_update_freq": (1, 2**62), "train_freq": (1, 2**40),
+    "critic_frequency": (1, 1000),
 }
 BOOL_WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
@@ -153,10 +164,16 @@ def preset(name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, A
                                   f"{', '.join(CHOICES[key])}, not {value!r}")
         elif kind in (int, float):
             try:
-                value = kind(float(value)) if kind is int else kind(value)
-            except (TypeError, ValueError):
-                raise PresetError(f"preset {name}: {key} must be a number "
-                                  f"({kind.__name__}), not {value!r}") from None
+                number = float(value)
+                if not math.isfinite(number) or isinstance(value, bool):
+                    raise ValueError("not finite")
+                value = int(number) if kind is int else number
+                if kind is int and value != number:
+                    raise ValueError("not whole")
+            except (TypeError, ValueError, OverflowError):
+                raise PresetError(f"preset {name}: {key} must be a finite "
+                                  f"{'whole number' if kind is int else 'number'}, not "
+                                  f"{value!r}") from None
         if key in BOUNDS and not BOUNDS[key][0] <= value <= BOUNDS[key][1]:
             low, high = BOUNDS[key]
             raise PresetError(f"preset {name}: {key} = {value!r} is out of bounds "

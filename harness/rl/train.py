@@ -292,6 +292,59 @@ def train(cfg: TrainConfig, progress: bool = True,
         return _train(cfg, progress, on_iteration, triples)
 
 
+def read_state(state_path: str, run_dir: str) -> dict[str, Any]:
+    """A ``state.json`` to resume from, checked as untrusted input: an object whose
+    checkpoint is a folder inside the run's own ``checkpoints/`` (RLlib restores pickles from
+    it, so a path that leads elsewhere is refused), whose curve is a list of metric records
+    and whose counters are finite. Any problem is one :class:`TrainError` naming the file."""
+    if not os.path.isfile(state_path):
+        raise TrainError(f"--resume: no earlier run in {run_dir}")
+
+    def refuse(why: str):
+        raise TrainError(f"--resume: {state_path} is not a training state ({why}); move it "
+                         "away to train this run from the start")
+
+    try:
+        if os.path.getsize(state_path) > 256 * 2**20:
+            refuse("larger than 256 MB")
+        with open(state_path, encoding="utf-8") as f:
+            state = json.load(f)
+    except (OSError, ValueError, RecursionError) as e:
+        refuse(f"{type(e).__name__}: {str(e)[:200]}")
+    if not isinstance(state, dict):
+        refuse(f"a JSON {type(state).__name__}, not an object")
+    checkpoint = state.get("checkpoint")
+    if checkpoint is not None:
+        root = os.path.realpath(os.path.join(run_dir, "checkpoints"))
+        if not isinstance(checkpoint, str) or not checkpoint:
+            refuse("'checkpoint' is not a path")
+        real = os.path.realpath(os.path.join(run_dir, checkpoint))
+        if os.path.commonpath([root, real]) != root or real == root:
+            refuse(f"its checkpoint {checkpoint!r} is outside {root}; a run resumes only "
+                   "from its own checkpoints")
+        if not os.path.isdir(real):
+            refuse(f"its checkpoint {checkpoint!r} does not exist")
+        state["checkpoint"] = real
+    curve = state.get("curve", [])
+    if not isinstance(curve, list) or not all(
+            isinstance(m, dict) and isinstance(m.get("env_steps"), (int, float))
+            and not isinstance(m.get("env_steps"), bool) and math.isfinite(m["env_steps"])
+            for m in curve):
+        refuse("'curve' is not a list of metric records with finite env_steps")
+    seconds = state.get("seconds", 0.0)
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or \
+            not math.isfinite(seconds) or seconds < 0:
+        refuse("'seconds' is not a finite, non-negative number")
+    run_id = state.get("run_id")
+    if run_id is not None and not (isinstance(run_id, str) and run_id.isalnum()
+                                   and len(run_id) <= 64):
+        refuse("'run_id' is not an MLflow run id")
+    ran_on = state.get("ran_on", {})
+    if not isinstance(ran_on, dict) or not isinstance(ran_on.get("env_runners", []), list):
+        refuse("'ran_on' is not an object with a list of env runners")
+    return state
+
+
 def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str, Any]:
     import mlflow
 
@@ -307,18 +360,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
     run_dir = os.path.abspath(cfg.run_dir)
     ckpt_root = os.path.join(run_dir, "checkpoints")
     state_path = os.path.join(run_dir, "state.json")
-    state = {}
-    if cfg.resume:
-        if not os.path.isfile(state_path):
-            raise TrainError(f"--resume: no earlier run in {run_dir}")
-        try:
-            with open(state_path) as f:
-                state = json.load(f)
-            if not isinstance(state, dict):
-                raise ValueError(f"a JSON {type(state).__name__}, not an object")
-        except (OSError, ValueError) as e:
-            raise TrainError(f"--resume: {state_path} is not a training state ({e}); "
-                             "move it away to train this run from the start") from None
+    state = read_state(state_path, run_dir) if cfg.resume else {}
     os.makedirs(run_dir, exist_ok=True)
     init_ray(cfg.address)
     algo, taskset = build_algorithm(cfg, triples=triples)
@@ -335,7 +377,13 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             console.print(f"[yellow]LARM warning[/]: and {len(found) - shown} more "
                           "(larm-warnings.txt in the MLflow run)", highlight=False)
     if state.get("checkpoint"):
-        algo.restore_from_path(state["checkpoint"])
+        try:
+            algo.restore_from_path(state["checkpoint"])
+        except Exception as e:  # noqa: BLE001 - a damaged checkpoint: any error of RLlib's
+            algo.stop()
+            raise TrainError(f"--resume: the checkpoint {state['checkpoint']} cannot be "
+                             f"restored ({type(e).__name__}: {str(e)[:200]}); move "
+                             f"{state_path} away to train this run from the start") from None
     uri = open_experiment(cfg, taskset.name)
     curve: list[dict] = list(state.get("curve", []))
     earlier_s = float(state.get("seconds", 0.0))  # training time before a resume
