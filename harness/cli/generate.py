@@ -87,8 +87,10 @@ def generate_cmd(
                               "(their requests reach the backend as one batch)."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address "
                                           "(default: a local Ray)."),
-    seed: int = typer.Option(_DEFAULT.seed, "--seed"),
-    temperature: float = typer.Option(_DEFAULT.temperature, "--temperature", min=0.0),
+    seed: int = typer.Option(_DEFAULT.seed, "--seed", min=0, max=2**32 - 1,
+                             help="The sampling seed of the FM and the probes."),
+    temperature: float = typer.Option(_DEFAULT.temperature, "--temperature", min=0.0,
+                                      max=10.0, help="Sampling temperature."),
     no_grammar: bool = typer.Option(not _DEFAULT.constrain, "--no-grammar",
                                     help="Do not constrain decoding."),
     max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every "

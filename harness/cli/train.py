@@ -58,7 +58,8 @@ def train_cmd(
                                 "no-embedding | baseline."),
     steps: int = typer.Option(_default("steps"), "--steps", min=1,
                               help="Env steps to train for."),
-    seed: int = typer.Option(_default("seed"), "--seed"),
+    seed: int = typer.Option(_default("seed"), "--seed", min=0, max=2**32 - 1,
+                             help="The training seed (RLlib, torch, the envs)."),
     task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
     num_env_runners: Optional[int] = typer.Option(
         _default("num_env_runners"), "--num-env-runners", min=0,
