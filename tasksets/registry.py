@@ -335,7 +335,7 @@ def _ruleset(entry: dict, data: dict, base: str, where: str, benchmarks: dict) -
     try:
         return Ruleset.decode(b["goals"][index], b["rules"][index], b["init_tiles"][index],
                               f"{where} ({path}[{index}])")
-    except (RulesetError, IndexError, ValueError) as e:
+    except (RulesetError, IndexError, ValueError, OverflowError, TypeError) as e:
         raise TaskSetError(f"{where}: {path}[{index}]: {e}") from None
 
 

@@ -291,3 +291,23 @@ def test_a_broken_replay_transcript_is_one_message(tmp_path, content, words):
     path.write_text(content)
     with pytest.raises(FMError, match=f"replay {path}.*{words}"):
         ReplayBackend.from_file(str(path))
+
+
+def test_goal_and_tile_codes_out_of_range_in_a_benchmark_file_are_one_message(tmp_path):
+    from harness.envs.xland_rules import GOAL_LEN, RULE_LEN
+
+    goals = np.zeros((3, GOAL_LEN), np.float64)
+    goals[:, 0] = 1  # hold a tile
+    goals[0, 1:3] = (1e12, 1)  # a tile kind past uint8
+    goals[1, 1:3] = (np.inf, 1)  # not a whole number at all
+    goals[2, 0] = 5  # tile_on_position, and a position past the grid's codes
+    goals[2, 1:5] = (1, 1, 300, 2)
+    np.savez(tmp_path / "bench.npz", goals=goals, rules=np.zeros((3, 1, RULE_LEN)),
+             init_tiles=np.zeros((3, 1, 2)), num_rules=np.zeros(3, np.int64))
+    for index in range(3):
+        text = (f"family: xland\nbenchmark: bench.npz\n"
+                f"tasks: [{{id: t, ruleset: {index}}}]\n")
+        (tmp_path / "ts.yaml").write_text(text)
+        res = invoke("tasksets", "show", tmp_path / "ts.yaml")
+        assert res.exit_code == 2 and "bench.npz" in res.output, res.output
+        assert len(res.output.strip().splitlines()) == 1, res.output

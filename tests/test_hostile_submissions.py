@@ -66,7 +66,7 @@ def test_weights_that_fit_no_module_end_as_one_message(tiny, tmp_path):  # noqa:
     ("rainbow", {"atoms": 10**9}, "atoms = 1000000000 is out of bounds"),
     ("rainbow", {"atoms": 200_000}, "atoms = 200000 is out of bounds"),
     ("ppo", {"atoms": 51}, "no hyperparameter 'atoms'"),
-    ("ppo", {"num_envs": "many"}, "num_envs must be a number"),
+    ("ppo", {"num_envs": "many"}, "num_envs must be a finite whole number"),
 ])
 def test_a_spec_asking_for_a_huge_or_unknown_module_is_refused_when_read(
         tiny, tmp_path, algo, overrides, message):  # noqa: F811

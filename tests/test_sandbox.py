@@ -76,7 +76,7 @@ MINIGRID_ESCAPES = [
     ("rng", "return env.np_random.integers(3) > 0"),
     ("spec-entry-point", "return env.spec.entry_point is None"),
     ("spaces", "return env.observation_space.sample() is None"),
-    ("unwrapped", "return env.unwrapped.step(0) is None"),
+    ("unwrapped-step", "return env.unwrapped.step(0) is None"),
     ("toggle-door", "obj = env.grid.get(1, 1)\nreturn obj.toggle(env, (1, 1)) is None"),
     ("grid-set", "env.grid.set(1, 1, None)\nreturn True"),
     ("gen-obs", "return env.gen_obs() is None"),

@@ -92,6 +92,13 @@ class Goal:
     direction: str | None = None
     position: tuple[int, int] | None = None  # (row, column)
 
+    def __post_init__(self) -> None:
+        if self.position is not None and not all(
+                isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                and 0 <= int(v) <= 255 for v in self.position):
+            raise RulesetError(f"goal position {self.position!r} is not a grid cell (two whole "
+                               "numbers from 0 to 255)")
+
     def encode(self) -> np.ndarray:
         body: list[int] = [v for t in self.tiles for v in t.encode()]
         if self.position is not None:

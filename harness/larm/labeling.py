@@ -128,8 +128,9 @@ def _guard(views: tuple) -> Guard:
 
 
 _MINIGRID_VIEWS = (
+    # unwrapped: the env itself (the functions already get the unwrapped env)
     ("minigrid.minigrid_env:MiniGridEnv", ("front_pos", "dir_vec", "right_vec", "in_view",
-                                           "relative_coords")),
+                                           "relative_coords", "unwrapped")),
     ("minigrid.core.grid:Grid", ("get",)),
     ("minigrid.core.world_object:WorldObj", ("can_pickup", "can_overlap", "can_contain",
                                              "see_behind", "encode")),
