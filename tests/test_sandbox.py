@@ -109,6 +109,8 @@ def _run_unchecked(source: str, policy, args: tuple):
 
 
 REFUSALS = (SandboxViolation, AttributeError, NameError, ImportError, TypeError)
+#: Diagnostic codes this file triggers for real (tests/test_verifier.py gathers them).
+CODES_EXERCISED = {"labeling-probe-forbidden"}
 
 
 @pytest.fixture(scope="module")
@@ -168,6 +170,17 @@ def test_jax_escapes_are_refused_by_both_gates(tmp_path):
                            samples[0][0])
         assert not canary.exists(), name
         assert set(sys.modules) == before, (name, set(sys.modules) - before)
+
+
+def test_an_escape_the_static_gate_cannot_see_is_refused_by_the_guard_in_the_probe(tmp_path):
+    # `m = np; m.f2py...`: no module is spelled where the attribute is read
+    canary = tmp_path / "canary"
+    lab = load_labeling(_source("m = np\nm.f2py.subprocess.run(['touch', CANARY])\nreturn True",
+                                "obs, info", canary),
+                        ["event"], METAWORLD, samples=NUMPY_SAMPLES, workdir=str(tmp_path))
+    [d] = [d for d in lab.diagnostics if d.severity == "error"]
+    assert d.code == "labeling-probe-forbidden" and "np.f2py" in d.message, d
+    assert d.line == 3 and not canary.exists()
 
 
 def test_the_guard_answers_what_labeling_functions_need(minigrid_samples):

@@ -35,9 +35,9 @@ def test_runs_share_the_cores_only_where_each_fits_its_share():
 
 
 def test_a_bad_hyperparameter_stops_every_run_before_any_starts(tmp_path):
-    cfgs = _cfgs("ppo", 2, out=str(tmp_path), overrides={"rollout_stepz": 8})
-    with pytest.raises(Exception, match="no hyperparameter 'rollout_stepz'"):
-        train_side_by_side(cfgs, progress=False)
+    # refused when the runs' configs are made, before any is handed to train_side_by_side
+    with pytest.raises(TrainError, match="no hyperparameter 'rollout_stepz'"):
+        _cfgs("ppo", 2, out=str(tmp_path), overrides={"rollout_stepz": 8})
     assert not any(tmp_path.iterdir())
 
 

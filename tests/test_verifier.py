@@ -116,8 +116,10 @@ def test_every_code_has_a_trigger_somewhere():
     import test_generation  # the FM answers' codes are triggered by the generation tests
     import test_hostile_answers
     import test_labeling  # the sandbox's codes are triggered by its corpus
+    import test_sandbox  # and by the escape corpus
 
     covered = set(TRIGGERS) | test_labeling.CODES_EXERCISED | test_generation.CODES_EXERCISED \
+        | test_sandbox.CODES_EXERCISED \
         | test_hostile_answers.CODES_EXERCISED \
         | {"discounted-positive-cycle"}  # needs a gamma: the discounted-cycle tests below
     assert covered == set(CODES), set(CODES) ^ covered
