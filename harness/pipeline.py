@@ -344,6 +344,7 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         raise PipelineError(f"per_task = {per_task!r}: expected true or false")
     if address is not None and not isinstance(address, str):  # from a --config file
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
+    crm = BUDGETS[budget].crm if crm is None else crm
     _check_training(taskset, ts, budget, variants, steps, algo, crm, str(embedder))
     out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
     os.makedirs(out, exist_ok=True)
@@ -353,12 +354,11 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
 
             init_ray(address)  # every stage uses the Ray it finds initialised: this one
         return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
-                    console or Console(), BUDGETS[budget].crm if crm is None else crm,
-                    str(embedder), per_task)
+                    console or Console(), crm, str(embedder), per_task)
 
 
 def _check_training(taskset: str, ts, budget: str, variants: Sequence[str], steps, algo,
-                    crm, embedder: str) -> None:
+                    crm: bool, embedder: str) -> None:
     """Every training run's config made now, before generation writes a file: a bad
     ``steps``, ``algo``, variant or hyperparameter (from the command line or ``--config``)
     is refused here, not after the LARMs are written and checked."""
@@ -379,8 +379,8 @@ def _check_training(taskset: str, ts, budget: str, variants: Sequence[str], step
         try:
             run_configs(taskset, "reference", algo, variant, b,
                         steps or family.budget_steps[budget], hp, "runs", [], "",
-                        crm=uses_crm(BUDGETS[budget].crm if crm is None else crm, algo,
-                                     variant), embedder=embedder, intrinsic=bonus)
+                        crm=uses_crm(crm, algo, variant), embedder=embedder,
+                        intrinsic=bonus)
         except TrainError as e:
             raise PipelineError(str(e)) from None
 

@@ -4,9 +4,9 @@ argv: modules to import before reading stdin (the policy's numeric modules).
 stdin: a pickled list of function names, a newline, then the pickled payload (from the parent,
 trusted): a probe (functions called on samples) or, with ``"kind": "trace"``, JAX functions
 traced and exported. stdout: one JSON object per line, ``{"start": name}`` before each
-function, then ``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are set before any
-model-written code runs: no file may grow (RLIMIT_FSIZE 0), CPU and address space are capped,
-each call has a wall-clock alarm, and recursion is shallow.
+function, then ``{"done": name, ...}`` or ``{"fail": name, "kind": ..., ...}``. Limits are
+set before any model-written code runs: no file may grow (RLIMIT_FSIZE 0), CPU and address
+space are capped, each call has a CPU-time alarm, and recursion is shallow.
 """
 
 import json
@@ -159,7 +159,6 @@ def _trace(names, job) -> None:
             out = jax.eval_shape(fn, shape, jax.ShapeDtypeStruct((spec["consts"],), np.int32))
             dims, dtype = getattr(out, "shape", ()), getattr(out, "dtype", None)
             if dims != () or (dtype is not None and dtype != bool):
-                signal.setitimer(signal.ITIMER_PROF, 0)
                 _emit(fail=name, kind="shape", detail=f"returns {dtype or type(out).__name__}"
                       f"{list(dims)}, not one boolean")
                 continue
@@ -173,19 +172,19 @@ def _trace(names, job) -> None:
                 [jax.ShapeDtypeStruct((rows, *x.shape), x.dtype) for x in leaves],
                 jax.ShapeDtypeStruct((rows, spec["consts"]), np.int32))
             data = exported.serialize()
-            signal.setitimer(signal.ITIMER_PROF, 0)
         except _CallTimeout:
             _emit(fail=name, kind="timeout",
                   detail=f"tracing took more than {limits.call_seconds}s of CPU")
         except MemoryError:
-            signal.setitimer(signal.ITIMER_PROF, 0)
-            _emit(fail=name, kind="memory", detail=f"tracing ran past its memory limit ({limits.memory_mb} MB)")
+            _emit(fail=name, kind="memory",
+                  detail=f"tracing ran past its memory limit ({limits.memory_mb} MB)")
         except BaseException as e:  # noqa: BLE001 - everything model code can raise
-            signal.setitimer(signal.ITIMER_PROF, 0)
             first = str(e).splitlines()[0] if str(e) else ""
             _emit(fail=name, kind="trace", detail=f"{type(e).__name__}: {first[:300]}")
         else:
             _emit(done=name, exported=base64.b64encode(bytes(data)).decode("ascii"))
+        finally:
+            signal.setitimer(signal.ITIMER_PROF, 0)
 
 
 def _split(raw: bytes):

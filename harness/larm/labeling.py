@@ -44,8 +44,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from .diagnostics import Diagnostic, diagnostic
-from .sandbox import (GUARD_NAME, LINALG_FUNCTIONS, NEVER, NUMERIC_FUNCTIONS, Guard, SandboxViolation, compile_guarded,
-                      numeric_namespace)
+from .sandbox import (GUARD_NAME, LINALG_FUNCTIONS, NEVER, NUMERIC_FUNCTIONS, Guard,
+                      compile_guarded, numeric_namespace)
 from .verifier import coverage_diagnostics
 
 _PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

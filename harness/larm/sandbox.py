@@ -1,5 +1,5 @@
 """The labeling sandbox's capability layer: what model-written code can *reach*, whatever it
-spells (docs/design.md, "Untrusted input").
+spells (the README's "Untrusted input" and "Labeling functions").
 
 The static gate (:mod:`harness.larm.labeling`) refuses syntax; this module makes the checked
 code harmless by construction:
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ast
 import builtins
+import functools
 import importlib
 import inspect
 import sys
@@ -128,8 +129,10 @@ class Namespace:
         return f"<sandbox namespace {self._label}>"
 
 
+@functools.lru_cache(maxsize=None)
 def numeric_namespace(label: str, module_name: str) -> Namespace:
-    """``numpy`` or ``jax.numpy`` as a :class:`Namespace` of :data:`NUMERIC_FUNCTIONS`."""
+    """``numpy`` or ``jax.numpy`` as a :class:`Namespace` of :data:`NUMERIC_FUNCTIONS`; built
+    once per process (it is immutable, so every labeling module may share it)."""
     module = importlib.import_module(module_name)
     members = {n: getattr(module, n) for n in NUMERIC_FUNCTIONS if hasattr(module, n)}
     linalg = getattr(module, "linalg", None)
@@ -155,14 +158,14 @@ def _jax_types() -> dict[type, frozenset[str]]:
     if "jax" not in sys.modules:
         return {}
     import jax
-    import jax.numpy as jnp
-
     from jax._src.core import Tracer  # what traced arrays are (jax.Array only by isinstance)
+    # the types of x.at and x.at[i], named rather than made: making an array would start
+    # JAX's backend (and its imports) in a process that only has JAX loaded
+    from jax._src.numpy.array_methods import _IndexUpdateHelper, _IndexUpdateRef
 
-    at = jnp.zeros(1).at
     updates = frozenset({"set", "get", "add", "multiply", "min", "max"})
-    return {jax.Array: _ARRAY | {"at"}, Tracer: _ARRAY | {"at"}, type(at): frozenset(),
-            type(at[0]): updates}
+    return {jax.Array: _ARRAY | {"at"}, Tracer: _ARRAY | {"at"}, _IndexUpdateHelper: frozenset(),
+            _IndexUpdateRef: updates}
 
 
 class Guard:
@@ -199,8 +202,7 @@ class Guard:
                 names |= methods
                 fields = True
         rule = None if not names and not fields else (frozenset(names), fields)
-        if cls is not Namespace:
-            self._cache[cls] = rule
+        self._cache[cls] = rule
         return rule
 
     def getattr(self, obj: Any, name: Any, *default: Any) -> Any:
