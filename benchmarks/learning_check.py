@@ -5,8 +5,8 @@
     python benchmarks/learning_check.py --taskset xland-10 --task '' --algo ppo --steps 3000000 \
         --variants full no-rm-reward no-embedding baseline --eval-episodes 16
 
-Each (variant, seed) is a real `harness train` run, side by side with the others where a run
-fits one core (harness.rl.side_by_side) (RLlib, the reference LARMs or --larms, the
+Each (variant, seed) is a real `harness train` run, a Ray Tune trial beside the others where
+the cores allow (harness.rl.tuning) (RLlib, the reference LARMs or --larms, the
 whole train split when ``--task`` is empty); the plot shows the success rate and the env return of
 the episodes that ended in each training iteration against env steps, mean and std over seeds
 (and the RM return: with ``--larms reference paper`` it shows a machine being farmed).
@@ -158,8 +158,8 @@ def main() -> None:
     import torch
 
     from harness.rl.presets import INTRINSICS
-    from harness.rl.side_by_side import train_side_by_side
     from harness.rl.train import TrainConfig
+    from harness.rl.tuning import train_trials
 
     metrics = ("success", "return_env", "return_rm")
     curves: dict[str, dict[str, list]] = {m: {} for m in metrics}
@@ -199,9 +199,9 @@ def main() -> None:
     results = [reused(cfg) if args.reuse else None for *_, cfg in planned]
     todo = [i for i, r in enumerate(results) if r is None]
     torch.set_num_threads(1)
-    # side by side, one pinned core each, where a run fits one (harness.rl.side_by_side)
-    for i, result in zip(todo, train_side_by_side([planned[i][2] for i in todo],
-                                                  progress=False)):
+    # Tune trials, each pinned to its share of the cores (harness.rl.tuning)
+    for i, result in zip(todo, train_trials([planned[i][2] for i in todo], args.out,
+                                            progress=False)):
         results[i] = result
     for (variant, seed, cfg), result in zip(planned, results):
         for metric in metrics:  # iterations in which no episode ended have no point

@@ -241,31 +241,30 @@ def arms(budget: Budget, family, chosen: Sequence[str] | None = None) -> tuple[s
     return out
 
 
-def run_configs(taskset: str, larms: str, algo: str, variant: str, budget: Budget,
+def run_configs(taskset: str, larms: str, algo: str, variant: str, seeds: Sequence[int],
                 steps: int, hp: dict, out: str, tasks: Sequence[str], uri: str,
                 crm: bool = False, embedder: str = DEFAULT_MODEL,
                 intrinsic: str | None = None) -> list:
-    """One training run per seed of the budget; a run with a state in its folder resumes."""
+    """One training run per training seed; a run with a state in its folder resumes."""
     from harness.rl.train import TrainConfig
 
-    cfgs = []
-    for seed in budget.seeds:
-        cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
-                          steps=steps, seed=seed, out=os.path.join(out, "train"),
-                          tasks=list(tasks), overrides=hp, tracking_uri=uri,
-                          checkpoint_every=50, crm=crm, embedder=embedder,
-                          intrinsic=intrinsic)
-        cfgs.append(replace(cfg, resume=os.path.isfile(os.path.join(cfg.run_dir,
-                                                                    "state.json"))))
-    return cfgs
+    return [TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
+                        steps=steps, seed=seed, out=os.path.join(out, "train"),
+                        tasks=list(tasks), overrides=hp, tracking_uri=uri,
+                        checkpoint_every=CHECKPOINT_EVERY, crm=crm, embedder=embedder,
+                        intrinsic=intrinsic) for seed in seeds]
 
 
-def train_stage(cfgs: Sequence[Any]) -> list[dict]:
-    """Every run of ``cfgs``, side by side where the cores allow (harness.rl.side_by_side);
-    a finished run is resumed, not redone."""
-    from harness.rl.side_by_side import train_side_by_side
+#: A run's checkpoint period in iterations: what a lost node or a stop costs at most.
+CHECKPOINT_EVERY = 50
 
-    return train_side_by_side(cfgs)
+
+def train_stage(cfgs: Sequence[Any], storage: str, progress: bool = True) -> list[dict]:
+    """Every run of ``cfgs`` as a Ray Tune trial under ``storage`` (harness.rl.tuning), on
+    whatever nodes and cores fit them; a finished run is read back, not redone."""
+    from harness.rl.tuning import train_trials
+
+    return train_trials(cfgs, storage, progress=progress)
 
 
 def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
@@ -319,7 +318,8 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
         console=None, crm: bool | None = None, address: str | None = None,
-        embedder: str = DEFAULT_MODEL, per_task: bool = False) -> RunResult:
+        embedder: str = DEFAULT_MODEL, per_task: bool = False,
+        train_seeds: Sequence[int] | None = None) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
     Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
     ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
@@ -327,81 +327,168 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     instructions (``harness train --embedder``). ``per_task``: one policy per train task, each
     evaluated on its own task (the paper's MiniGrid protocol), one board entry per arm.
     ``variants`` are arms: a variant, or a variant with an exploration bonus
-    (``baseline+icm``); the ``paper`` budget adds the family's baselines."""
+    (``baseline+icm``); the ``paper`` budget adds the family's baselines. ``train_seeds``:
+    the training seeds (default the budget's)."""
     from rich.console import Console
 
     from harness.quiet import quiet
-    from tasksets.registry import load_taskset
 
-    if budget not in BUDGETS:
-        raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
-    if crm is not None and not isinstance(crm, bool):  # from a --config file
-        raise PipelineError(f"crm = {crm!r}: expected true or false")
-    resolve_model_path(str(embedder))  # a missing embedder: an error before any stage runs
-    ts = load_taskset(taskset)
-    variants = arms(BUDGETS[budget], ts.tasks[0].kind, variants)
-    if per_task and not isinstance(per_task, bool):  # from a --config file
-        raise PipelineError(f"per_task = {per_task!r}: expected true or false")
+    plan = RunPlan.make(taskset, fm, budget, out, tracking_uri, variants, steps, algo,
+                        models, crm, embedder, per_task, train_seeds)
     if address is not None and not isinstance(address, str):  # from a --config file
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
-    crm = BUDGETS[budget].crm if crm is None else crm
-    _check_training(taskset, ts, budget, variants, steps, algo, crm, str(embedder))
-    out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
-    os.makedirs(out, exist_ok=True)
-    with quiet(out):
+    os.makedirs(plan.out, exist_ok=True)
+    console = console or Console()
+    with quiet(plan.out):
         if address:
             from harness.cluster import init_ray
 
             init_ray(address)  # every stage uses the Ray it finds initialised: this one
-        return _run(taskset, ts, fm, budget, out, tracking_uri, variants, steps, algo, models,
-                    console or Console(), crm, str(embedder), per_task)
+        prepared = prepare(plan, console)
+        if prepared.result.stopped:
+            return _finish(prepared.result, prepared.timer)
+        with prepared.timer(_train_title(prepared.cfgs), "train"):
+            trained = train_stage(prepared.cfgs, plan.out)
+        return conclude(prepared, trained, console)
 
 
-def _check_training(taskset: str, ts, budget: str, variants: Sequence[str], steps, algo,
-                    crm: bool, embedder: str) -> None:
-    """Every training run's config made now, before generation writes a file: a bad
-    ``steps``, ``algo``, variant or hyperparameter (from the command line or ``--config``)
-    is refused here, not after the LARMs are written and checked."""
-    from harness.rl.config import TrainError
-
-    family = ts.tasks[0].kind
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)
-                              or steps < 1):
-        raise PipelineError(f"steps = {steps!r}: give a positive number of env steps")
-    algo = algo or family.budget_algo[budget]
-    if algo not in family.algos:
-        raise PipelineError(f"--algo {algo}: {family.title} trains with "
-                            f"{', '.join(family.algos)}")
-    b = BUDGETS[budget]
-    hp = dict(b.hp.get(family.preset(algo), {}))
-    for arm in variants:
-        variant, bonus = parse_arm(arm)
-        try:
-            run_configs(taskset, "reference", algo, variant, b,
-                        steps or family.budget_steps[budget], hp, "runs", [], "",
-                        crm=uses_crm(crm, algo, variant), embedder=embedder,
-                        intrinsic=bonus)
-        except TrainError as e:
-            raise PipelineError(str(e)) from None
+def _is_bool(name: str, value) -> None:
+    if value is not None and not isinstance(value, bool):  # from a --config file
+        raise PipelineError(f"{name} = {value!r}: expected true or false")
 
 
-def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | None,
-         variants: tuple[str, ...], steps: int | None, algo: str | None,
-         models: tuple[str, ...], console, crm: bool, embedder: str,
-         per_task: bool = False) -> RunResult:
-    from harness.rl.policy import Q_LEARNERS
-    from harness.rl.train import task_larms
+@dataclass(frozen=True)
+class RunPlan:
+    """What one task set's run is to do, checked whole before any stage writes a file: a bad
+    budget, ``steps``, ``algo``, variant, seed or hyperparameter (from the command line, a
+    ``--config`` or a sweep's grid) is refused here, not after the LARMs are written."""
+
+    taskset: str
+    ts: Any  # tasksets.registry.TaskSet
+    fm: str
+    budget: str
+    out: str
+    tracking_uri: str | None
+    variants: tuple[str, ...]
+    steps: int
+    algo: str
+    models: tuple[str, ...]
+    crm: bool
+    embedder: str
+    per_task: bool
+    seeds: tuple[int, ...]
+    hp: dict[str, Any]  # overrides on top of the budget's (a sweep's hp axis)
+    generation: str  # harness generate's --out (a sweep shares one per task set and FM)
+    spec: Budget  # the budget, with a sweep's evaluation seeds and episodes where it has them
+    splits: tuple[str, ...] = ("train", "held-out")  # evaluated where the set has the tasks
+    num_gpus: float = 0  # each run's learner
+    checkpoint_every: int = 50  # iterations: what a lost node or a stop costs at most
+
+    @classmethod
+    def make(cls, taskset: str, fm: str = "reference", budget: str = "small",
+             out: str | None = None, tracking_uri: str | None = None,
+             variants: Sequence[str] | None = None, steps: int | None = None,
+             algo: str | None = None, models: Sequence[str] = (), crm: bool | None = None,
+             embedder: str = DEFAULT_MODEL, per_task: bool = False,
+             seeds: Sequence[int] | None = None, hp: dict[str, Any] | None = None,
+             generation: str | None = None, eval_seeds: Sequence[int] | None = None,
+             episodes: int | None = None, splits: Sequence[str] = ("train", "held-out"),
+             num_gpus: float = 0, checkpoint_every: int | None = None) -> "RunPlan":
+        from harness.rl.config import TrainError
+        from tasksets.registry import load_taskset
+
+        if budget not in BUDGETS:
+            raise PipelineError(f"--budget {budget}: use one of {', '.join(BUDGETS)}")
+        _is_bool("crm", crm)
+        _is_bool("per_task", per_task)
+        resolve_model_path(str(embedder))  # a missing embedder: an error before any stage
+        ts = load_taskset(taskset)
+        b, family = BUDGETS[budget], ts.tasks[0].kind
+        variants = arms(b, family, variants)
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int)
+                                  or steps < 1):
+            raise PipelineError(f"steps = {steps!r}: give a positive number of env steps")
+        algo = algo or family.budget_algo[budget]
+        if algo not in family.algos:
+            raise PipelineError(f"--algo {algo}: {family.title} trains with "
+                                f"{', '.join(family.algos)}")
+        seeds = tuple(b.seeds if seeds is None else seeds)
+        if not seeds or len(set(seeds)) != len(seeds) or not all(
+                isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31
+                for s in seeds):
+            raise PipelineError(f"--train-seeds {','.join(map(str, seeds)) or '(none)'}: give "
+                                "distinct whole numbers from 0 to 2^31-1")
+        if checkpoint_every is not None and (isinstance(checkpoint_every, bool) or not
+                                             isinstance(checkpoint_every, int)
+                                             or checkpoint_every < 1):
+            raise PipelineError(f"checkpoint_every = {checkpoint_every!r}: give a whole "
+                                "number of iterations, at least 1")
+        if eval_seeds is not None:
+            b = replace(b, eval_seeds=tuple(eval_seeds))
+        if episodes is not None:
+            b = replace(b, episodes=episodes)
+        out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
+        plan = cls(taskset, ts, fm, budget, out, tracking_uri, variants,
+                   steps or family.budget_steps[budget], algo, tuple(models),
+                   b.crm if crm is None else crm, str(embedder), bool(per_task), seeds,
+                   dict(hp or {}), generation or os.path.join(out, "generation"), b,
+                   tuple(splits), float(num_gpus), checkpoint_every or CHECKPOINT_EVERY)
+        for arm in variants:
+            variant, bonus = parse_arm(arm)
+            try:
+                plan.configs("reference", variant, bonus, [], "", out)
+            except TrainError as e:
+                raise PipelineError(str(e)) from None
+        return plan
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The budget's hyperparameters for this family's preset, then the plan's own."""
+        return {**self.spec.hp.get(self.ts.tasks[0].kind.preset(self.algo), {}), **self.hp}
+
+    def configs(self, larms: str, variant: str, bonus: str | None, tasks: Sequence[str],
+                uri: str, where: str) -> list:
+        return [replace(c, num_gpus=self.num_gpus, checkpoint_every=self.checkpoint_every)
+                for c in run_configs(
+            self.taskset, larms, self.algo, variant, self.seeds, self.steps, self.overrides,
+            where, tasks, uri, crm=uses_crm(self.crm, self.algo, variant),
+            embedder=self.embedder, intrinsic=bonus)]
+
+
+@dataclass
+class Prepared:
+    """Stages 1-3 of a run done (LARMs generated, verified, judged) and its training runs
+    planned: the runs can be trained together with other task sets' (harness sweep)."""
+
+    plan: RunPlan
+    result: RunResult
+    timer: Any  # _Timer
+    store: Any  # leaderboards.store.Store
+    gen: Generated
+    larms: str
+    train_ids: list[str]
+    held_ids: list[str]
+    new_entries: list[str]
+    groups: list[tuple]  # (arm, entry, learner, tasks, its runs' configs)
+
+    @property
+    def cfgs(self) -> list:
+        return [c for *_, group_cfgs in self.groups for c in group_cfgs]
+
+
+def prepare(plan: RunPlan, console) -> Prepared:
+    """Generation, verification and correctness (the ``larm-correctness`` board), then every
+    training run's config; ``result.stopped`` says why nothing is to be trained."""
     from leaderboards.store import Store, board_name, default_uri
 
-    b = BUDGETS[budget]
-    family = ts.tasks[0].kind
-    algo = algo or family.budget_algo[budget]
-    uri = tracking_uri or default_uri()
+    ts, fm, budget, b = plan.ts, plan.fm, plan.budget, plan.spec
+    algo = plan.algo
+    uri = plan.tracking_uri or default_uri()
     store = Store(uri)
     timer = _Timer(console)
 
     with timer("generate + verify"):
-        gen = generate_stage(ts, fm, os.path.join(out, "generation"), models, console)
+        gen = generate_stage(ts, fm, plan.generation, plan.models, console)
         console.print(f"{len(gen.verified)}/{len(ts.tasks)} LARMs verified", highlight=False)
     with timer("correctness"):
         corr = correctness_stage(ts, [fm], gen.folder, samples=b.samples[0],
@@ -413,41 +500,61 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
     train_ids = [t.id for t in ts.split("train") if t.id in gen.verified]
     held_ids = [t.id for t in ts.split("held-out") if t.id in gen.verified]
     result = RunResult(
-        ts.name, fm, budget, algo, out, uri, f"{len(gen.verified)}/{len(ts.tasks)}",
+        ts.name, fm, budget, algo, plan.out, uri, f"{len(gen.verified)}/{len(ts.tasks)}",
         {c: sum(bool(getattr(v, c)) for v in verdicts) / len(verdicts)
          for c in ("parses", "verifies", "structure", "labeling", "fully_correct")},
         [board_name("larm-correctness", ts.name)])
+    groups = []  # (arm, entry, learner, tasks, its runs' configs)
     if not train_ids:
         result.stopped = f"no train task of {ts.name} has a verified LARM from {fm}"
-        return _finish(result, timer)
-
-    n_steps = steps or family.budget_steps[budget]
-    hp = dict(b.hp.get(family.preset(algo), {}))
-    curves: dict[str, list] = {}
     # one policy for the whole train split, or (per_task) one per train task on its own
-    groups = [[t] for t in train_ids] if per_task else [train_ids]
-    plan = []  # (arm, entry, learner, group, its runs' configs)
-    for arm in variants:
+    parts = [[t] for t in train_ids] if plan.per_task else [train_ids] if train_ids else []
+    # a sweep's hyperparameter setting names its entries
+    tag = "/" + hp_tag(plan.hp) if plan.hp else ""
+    for arm in plan.variants:
         variant, bonus = parse_arm(arm)
-        counterfactual = uses_crm(crm, algo, variant)
+        counterfactual = uses_crm(plan.crm, algo, variant)
         # the entry names how it learned: dqn, dqn+crm, dqn+icm, ...
         learner = algo + ("+crm" if counterfactual else "") + (f"+{bonus}" if bonus else "")
-        entry = f"{fm}/{learner}/{variant}/{budget}" + ("/per-task" if per_task else "")
-        for group in groups:
-            where = os.path.join(out, "per-task", group[0]) if per_task else out
-            plan.append((arm, entry, learner, group, run_configs(
-                taskset, larms, algo, variant, b, n_steps, hp, where, group, uri,
-                crm=counterfactual, embedder=embedder, intrinsic=bonus)))
-    cfgs = [c for *_, group_cfgs in plan for c in group_cfgs]
-    with timer(_train_title(cfgs), "train"):
-        trained = iter(train_stage(cfgs))
+        entry = f"{fm}/{learner}/{variant}/{budget}" + ("/per-task" if plan.per_task
+                                                         else "") + tag
+        for part in parts:
+            where = os.path.join(plan.out, "per-task", part[0]) if plan.per_task else plan.out
+            groups.append((arm, entry, learner, part,
+                           plan.configs(larms, variant, bonus, part, uri, where)))
+    return Prepared(plan, result, timer, store, gen, larms, train_ids, held_ids, new_entries,
+                    groups)
+
+
+def hp_tag(hp: dict[str, Any]) -> str:
+    """A hyperparameter setting as a name part: ``lr=0.0003,num_envs=16``."""
+    return ",".join(f"{k}={v}" for k, v in sorted(hp.items()))
+
+
+def conclude(prepared: Prepared, trained: list[dict], console) -> RunResult:
+    """Stages 5-7 for a prepared run whose runs ``trained`` (in ``prepared.cfgs``' order):
+    evaluation on the train and held-out splits, the ``policy`` board entries, ReAct where
+    the budget has it, plots and ``summary.json``."""
+    from harness.rl.policy import Q_LEARNERS
+    from harness.rl.train import task_larms
+    from leaderboards.store import board_name
+
+    p, timer, store, result = prepared.plan, prepared.timer, prepared.store, prepared.result
+    ts, fm, budget, algo, b = p.ts, p.fm, p.budget, p.algo, p.spec
+    family = ts.tasks[0].kind
+    larms, train_ids, held_ids = prepared.larms, prepared.train_ids, prepared.held_ids
+    new_entries, models, embedder = prepared.new_entries, p.models, p.embedder
+    taskset, per_task, gen = p.taskset, p.per_task, prepared.gen
+    trained = iter(trained)
+    curves: dict[str, list] = {}
     by_arm: dict[str, tuple[str, list, list]] = {}  # arm -> (entry, runs, evaluations)
-    for arm, entry, learner, group, group_cfgs in plan:
+    for arm, entry, learner, group, group_cfgs in prepared.groups:
         group_runs = [next(trained) for _ in group_cfgs]
         with timer(f"evaluate {learner}/{parse_arm(arm)[0]}" + (f" on {group[0]}" if per_task
                                                                  else "")):
+            splits = {"train": group, "held-out": [] if per_task else held_ids}
             part = evaluate_stage(taskset, group_runs, larms, b, {
-                "train": group, "held-out": [] if per_task else held_ids}, embedder,
+                split: ids for split, ids in splits.items() if split in p.splits}, embedder,
                 b.eval_epsilon if algo in Q_LEARNERS else 0.0)
         _, runs, parts = by_arm.setdefault(arm, (entry, [], []))
         runs += group_runs
@@ -469,7 +576,7 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
         triples = task_larms(ts, larms, train_ids) + (
             task_larms(ts, larms, held_ids, "held-out") if held_ids else [])
         result.plots = plots_stage(store, ts, fm, algo, budget, curves,
-                                   [larm for _, larm, _ in triples], os.path.join(out, "plots"),
+                                   [larm for _, larm, _ in triples], os.path.join(p.out, "plots"),
                                    embedder)
         for rid in new_entries:
             for path in result.plots:
@@ -478,12 +585,8 @@ def _run(taskset: str, ts, fm: str, budget: str, out: str, tracking_uri: str | N
 
 
 def _train_title(cfgs: Sequence[Any]) -> str:
-    """The training stage's name: how many runs, and how many at once."""
-    from harness.rl.side_by_side import plan_slots, usable_cores
-
-    slots = len(plan_slots(cfgs, usable_cores()))
-    return f"train {len(cfgs)} run{'s' if len(cfgs) > 1 else ''}" + (
-        f", {slots} side by side" if slots > 1 else "")
+    """The training stage's name: how many runs (Tune trials)."""
+    return f"train {len(cfgs)} run{'s' if len(cfgs) != 1 else ''}"
 
 
 def _served(fm: str, models: Sequence[str]) -> bool:

@@ -6,7 +6,9 @@ console, each filtered where it starts:
 - gymnasium's ``Overriding environment ... already in registry`` (RLlib registers its env
   wrapper again for every algorithm built in one process);
 - RLlib's ``You are running ... on the new API stack!`` notice (the harness chose that stack);
-- transformers' "Loading weights" bar (the sentence embedder, loaded once per command).
+- transformers' "Loading weights" bar (the sentence embedder, loaded once per command);
+- everything Ray Tune and Ray Train log (``harness sweep`` and ``harness run`` train their runs
+  as Tune trials and show one progress line per trial instead).
 
 Everything else, warnings included, still reaches the console.
 """
@@ -24,8 +26,19 @@ from typing import Iterator
 QUIET_WARNINGS = ("os.fork() was called", "already in registry")
 #: Logger name -> substrings of its records that go to the log.
 QUIET_LOGS = {"ray.rllib.algorithms.algorithm_config": ("on the new API stack!",)}
+#: Loggers whose every record, their children's included, goes to the log.
+QUIET_TREES = ("ray.tune", "ray.train")
 LOG_NAME = "third-party.log"
 _ACTIVE: list[str] = []  # the log of the outermost block, while one is open
+
+
+class _ToLog(logging.Handler):
+    def __init__(self, log):
+        super().__init__()
+        self.log = log
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.log(f"{record.name} {record.levelname}: {record.getMessage()}")
 
 
 class _Divert(logging.Filter):
@@ -69,6 +82,11 @@ def quiet(folder: str) -> Iterator[str]:
                for name, patterns in QUIET_LOGS.items()]
     for logger, f in filters:
         logger.addFilter(f)
+    trees = [(logging.getLogger(name), _ToLog(log)) for name in QUIET_TREES]
+    propagate = [logger.propagate for logger, _ in trees]
+    for logger, handler in trees:
+        logger.addHandler(handler)
+        logger.propagate = False
     warnings.showwarning = showwarning
     _ACTIVE.append(path)
     bars = os.environ.get("HF_HUB_DISABLE_PROGRESS_BARS")
@@ -82,6 +100,9 @@ def quiet(folder: str) -> Iterator[str]:
         warnings.showwarning = shown
         for logger, f in filters:
             logger.removeFilter(f)
+        for (logger, handler), before in zip(trees, propagate):
+            logger.removeHandler(handler)
+            logger.propagate = before
         if bars is None:
             os.environ.pop("HF_HUB_DISABLE_PROGRESS_BARS", None)
         else:

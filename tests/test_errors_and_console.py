@@ -80,6 +80,8 @@ def test_third_party_chatter_goes_to_the_log_and_the_rest_to_the_console(tmp_pat
     handler.emit = seen.append
     rllib.addHandler(handler)
     bars_before = os.environ.get("HF_HUB_DISABLE_PROGRESS_BARS")
+    tune_before = (logging.getLogger("ray.tune").propagate,
+                   list(logging.getLogger("ray.tune").handlers))
     try:
         with warnings.catch_warnings(record=True) as shown:
             warnings.simplefilter("always")
@@ -91,6 +93,9 @@ def test_third_party_chatter_goes_to_the_log_and_the_rest_to_the_console(tmp_pat
                 rllib.warning("You are running PPO on the new API stack! This is the new "
                               "default behavior for this algorithm.")
                 rllib.warning("something else RLlib says")
+                # Ray Tune's loggers, children included: the harness shows its own lines
+                logging.getLogger("ray.tune.execution.tune_controller").warning(
+                    "Tune's own warning about a trial")
                 warnings.warn("a warning the user should see", UserWarning)
                 assert os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] == "1"
     finally:
@@ -98,6 +103,9 @@ def test_third_party_chatter_goes_to_the_log_and_the_rest_to_the_console(tmp_pat
         gym.registry.pop("ArmfmQuietCheck-v0", None)
     text = (tmp_path / "run" / LOG_NAME).read_text()
     assert "already in registry" in text and "on the new API stack!" in text
+    assert "ray.tune.execution.tune_controller WARNING: Tune's own warning" in text
+    tune = logging.getLogger("ray.tune")
+    assert (tune.propagate, tune.handlers) == tune_before  # put back as it was
     assert [str(w.message) for w in shown] == ["a warning the user should see"]
     assert [r.getMessage() for r in seen] == ["something else RLlib says"]
     assert os.environ.get("HF_HUB_DISABLE_PROGRESS_BARS") == bars_before  # restored

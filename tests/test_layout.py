@@ -31,6 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("harness.eval",),
     ("leaderboards",),
     ("harness.pipeline",),
+    ("harness.sweep",),
     ("harness.cli",),
 )
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import calendar
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -173,3 +174,111 @@ def test_evaluation_on_two_nodes_equals_one_node_and_reruns_a_lost_nodes_rollout
     ran = {r["ran_on"]["ray_node"] for r in
            json.loads((tmp_path / "lost.json").read_text())["results"]}
     assert ran == {nodes["node_a"]}  # b's rollout ran again on a
+
+
+# --- harness sweep: trials placed over both nodes, a lost node, a lost driver -------------
+
+def _grid(tmp_path) -> str:
+    """Six short PPO trials (two arms x three seeds, 2,048 env steps, a checkpoint every
+    iteration of 256 steps) on a one-task DoorKey set."""
+    from tasksets import registry
+
+    ref = tmp_path / "reference" / "minigrid"
+    ref.mkdir(parents=True)
+    for name in ("doorkey.rm", "doorkey_labels.py"):
+        shutil.copy(f"{registry.HERE}/reference/minigrid/{name}", ref / name)
+    taskset = tmp_path / "dk5.yaml"
+    taskset.write_text(
+        "name: dk5\ndescription: one DoorKey task\nfamily: minigrid\ntasks:\n"
+        "  - id: dk5\n    env: MiniGrid-DoorKey-5x5-v0\n"
+        "    mission: use the key to open the door and then get to the goal\n"
+        "    spec: {family: doorkey, size: 5}\n    larm: reference/minigrid/doorkey.rm\n"
+        "    labels: reference/minigrid/doorkey_labels.py\n    split: train\n")
+    grid = tmp_path / "six.yaml"
+    grid.write_text(f"tasksets: [{taskset}]\nvariants: [full, baseline]\ntrain_seeds: [0, 1, 2]\n"
+                    "budget: smoke\nsteps: 2048\ncheckpoint_every: 1\neval_seeds: [0]\n"
+                    "episodes: 1\nsplits: [train]\n")
+    return str(grid)
+
+
+def _states(folder: Path) -> list[dict]:
+    out = []
+    for path in folder.rglob("state.json"):
+        try:
+            out.append(json.loads(path.read_text()))
+        except ValueError:  # being replaced this instant
+            pass
+    return out
+
+
+def _wait(proc, condition, what: str):
+    deadline = time.monotonic() + COMMAND_TIMEOUT_S
+    while not (found := condition()):
+        if proc.poll() is not None:
+            pytest.fail(f"the sweep ended before {what}:\n{proc.stdout.read()[-3000:]}")
+        assert time.monotonic() < deadline, f"no {what} within {COMMAND_TIMEOUT_S} s"
+        time.sleep(0.2)
+    return found
+
+
+def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_other(
+        two_nodes, tmp_path):
+    nodes = two_nodes.alive()
+    storage = tmp_path / "storage"  # one folder both nodes reach, as NFS would be
+    proc = harness(two_nodes, "sweep", _grid(tmp_path), "--storage", str(storage),
+                   "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db", wait=False)
+
+    def on_b():  # a trial of node b with two checkpoints on record
+        return [s for s in _states(storage / "six" / "dk5")
+                if s["ran_on"]["drivers"][-1] == nodes["node_b"]
+                and len(s["curve"]) >= 2]
+
+    (seen,) = _wait(proc, on_b, "trial training on node b")[:1]
+    killed = time.monotonic()
+    two_nodes.kill_node("b")
+    rc, out = finish(proc)
+    assert rc == 0, out[-3000:]
+    results = json.loads((storage / "six" / "results.json").read_text())
+    trials = results["trials"]
+    assert len(trials) == 6 and all(t["env_steps"] >= 2048 for t in trials)
+    assert {n for t in trials for n in t["ran_on"]} == {nodes["node_a"], nodes["node_b"]}
+    # the trial b was training went on on a, from its last checkpoint, not from the start
+    [lost] = [t for t in trials if (t["seed"], t["arm"]) == (seen["config"]["seed"],
+                                                            seen["config"]["variant"])]
+    assert lost["ran_on"] == [nodes["node_b"], nodes["node_a"]]
+    assert len(lost["resumed_from"]) == 1
+    assert seen["curve"][-1]["env_steps"] <= lost["resumed_from"][0] < 2048
+    assert {(a["arm"], a["split"]) for a in results["arms"]} == {("full", "train"),
+                                                                ("baseline", "train")}
+    print(f"node b lost {time.monotonic() - killed:.0f} s before the sweep ended; "
+          f"resumed from {lost['resumed_from'][0]:.0f} steps")
+
+
+def test_a_sweep_whose_driver_is_killed_resumes_and_retrains_nothing_that_finished(
+        two_nodes, tmp_path):
+    storage = tmp_path / "storage"
+    args = ["sweep", _grid(tmp_path), "--storage", str(storage),
+            "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]
+    proc = harness(two_nodes, *args, wait=False)
+    runs = storage / "six" / "dk5"  # the run folders (Tune's copies are under trials-*)
+
+    def two_done_one_going():  # more states than results: a trial is training
+        done = list(runs.rglob("trained.json"))
+        return done if len(done) >= 2 and len(_states(runs)) > len(done) else None
+
+    _wait(proc, two_done_one_going, "two finished trials and one training")
+    proc.kill()  # SIGKILL: no handler runs, as after a preemption
+    proc.communicate()
+    done = {str(p.parent): json.loads(p.read_text()) for p in runs.rglob("trained.json")}
+    rc, out = harness(two_nodes, *args)
+    assert rc == 0, out[-3000:]
+    assert f"{len(done)} of 6 trials are done" in out
+    results = json.loads((storage / "six" / "results.json").read_text())
+    assert len(results["trials"]) == 6 and all(t["env_steps"] >= 2048
+                                               for t in results["trials"])
+    assert results["trained_now"] == 6 - len(done)
+    by_dir = {t["run_dir"]: t for t in results["trials"]}
+    for run_dir, before in done.items():  # read back, not trained again
+        after = by_dir[run_dir]
+        assert after["iterations"] == len(before["curve"])
+        assert after["wall_s"] == round(before["seconds_total"], 1)

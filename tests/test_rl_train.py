@@ -26,13 +26,16 @@ def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
     run_dir = tmp_path / "minigrid-doorkey" / "reference" / "ppo" / "full" / "seed0"
     state = json.loads((run_dir / "state.json").read_text())
     assert [c["env_steps"] for c in state["curve"]] == [256, 512]
-    assert os.path.isdir(state["checkpoint"])
+    # relative to the run folder, so that the folder can move (a sweep's storage)
+    assert not os.path.isabs(state["checkpoint"]) and (run_dir / state["checkpoint"]).is_dir()
+    assert state["resumed_from"] == []
     again = runner.invoke(app, args + ["--steps", "1024", "--resume"])
     assert again.exit_code == 0, again.output
     state2 = json.loads((run_dir / "state.json").read_text())
     # The run went on from 512 steps (the restored counters), in the same MLflow run.
     assert [c["env_steps"] for c in state2["curve"]] == [256, 512, 768, 1024]
     assert state2["run_id"] == state["run_id"]
+    assert state2["resumed_from"] == [512]
     import mlflow
     client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
     history = client.get_metric_history(state["run_id"], "env_steps")

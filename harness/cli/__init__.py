@@ -5,7 +5,7 @@ place (:class:`~harness.cli.common.HarnessGroup`)."""
 from .common import app
 
 # Imported for their commands, in the order `harness --help` lists them.
-from . import larm, tasksets, generate, train, evaluate, leaderboard, run  # noqa: E402,F401,I001
+from . import larm, tasksets, generate, train, evaluate, leaderboard, run, sweep  # noqa: E402,F401,I001
 
 
 def main() -> None:  # pragma: no cover - console entry

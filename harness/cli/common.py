@@ -118,13 +118,13 @@ def _typed(ctx, param, name: str, value, path: Path):
         raise UsageError(f"{path}: {name}: {e.message}") from None
 
 
-def seeds(text: str) -> list[int]:
+def seeds(text: str, flag: str = "--seeds") -> list[int]:
     try:
         out_ = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise UsageError(f"--seeds {text}: expected integers separated by commas") from None
+        raise UsageError(f"{flag} {text}: expected integers separated by commas") from None
     if not out_:
-        raise UsageError("--seeds: give at least one seed")
+        raise UsageError(f"{flag}: give at least one seed")
     return out_
 
 

@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import app, out, with_config
+from .common import app, out, seeds, with_config
 
 
 @app.command("run")
@@ -27,6 +27,9 @@ def run_cmd(
     per_task: bool = typer.Option(False, "--per-task", help="One policy per train task, each "
                                   "evaluated on its own task (the paper's MiniGrid protocol)."),
     steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Override env steps."),
+    train_seeds: Optional[str] = typer.Option(None, "--train-seeds", help="Training seeds, "
+                                              "comma-separated (default: the budget's); a "
+                                              "method's result needs several."),
     algo: Optional[str] = typer.Option(None, "--algo", help="Override the budget's algorithm."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
     models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
@@ -41,7 +44,8 @@ def run_cmd(
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
                                           "steps, algo, tracking_uri, models, crm, address, "
-                                          "embedder, per_task); the command line's own "
+                                          "embedder, per_task, train_seeds); the "
+                                          "command line's own "
                                           "options win."),
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
@@ -51,7 +55,8 @@ def run_cmd(
     opts = with_config(ctx, config, {
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
         "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models,
-        "crm": crm, "address": address, "embedder": embedder, "per_task": per_task},
+        "crm": crm, "address": address, "embedder": embedder, "per_task": per_task,
+        "train_seeds": train_seeds},
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
@@ -59,7 +64,9 @@ def run_cmd(
                  str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
                  tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
                  tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"],
-                 embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"])
+                 embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"],
+                 train_seeds=None if opts["train_seeds"] is None else
+                 seeds(str(opts["train_seeds"]), "--train-seeds"))
     print_summary(result)
 
 

@@ -4,6 +4,7 @@
   shaded min-max when there are several), smoothed by a trailing mean;
 - :func:`success_vs_tasks`: the paper's bar chart: success (IQM with its 95% interval) against
   the number of training tasks, one bar per variant;
+- :func:`arm_bars`: a sweep's arms side by side, success IQM with its interval per split;
 - :func:`embedding_pca`: the state instructions' embeddings in their first two principal
   components, coloured by the state's position in its machine (start, middle, end).
 """
@@ -80,27 +81,55 @@ def success_vs_tasks(estimates: Mapping[str, Mapping[int, object]], path: str,
 
     order = {m: i for i, m in enumerate(VARIANTS)}
     estimates = dict(sorted(estimates.items(), key=lambda kv: order.get(kv[0], len(order))))
-    plt = _plt()
     counts = sorted({n for per in estimates.values() for n in per})
-    fig, ax = plt.subplots(figsize=(6.4, 4))
-    width = 0.8 / max(1, len(estimates))
-    for i, (variant, per) in enumerate(estimates.items()):
-        xs = [j + i * width for j, n in enumerate(counts) if n in per]
-        est = [per[n] for n in counts if n in per]
-        ax.bar(xs, [e.point for e in est], width, label=variant,
-               yerr=np.array([[e.point - e.low for e in est], [e.high - e.point for e in est]]),
-               capsize=3)
-    ax.set_xticks([j + width * (len(estimates) - 1) / 2 for j in range(len(counts))],
-                  [str(n) for n in counts])
-    ax.set_xlabel("training tasks")
+    return _grouped_bars(
+        path, [str(n) for n in counts],
+        {variant: {str(n): (e.point, e.low, e.high) for n, e in per.items()}
+         for variant, per in estimates.items()},
+        title or "success against the number of tasks", xlabel="training tasks")
+
+
+def arm_bars(rows: Sequence[Mapping], path: str, title: str = "") -> str:
+    """``rows``: a sweep's arm rows (``arm``, ``algo``, ``split``, ``success_iqm`` with
+    point, low and high); one group of bars per arm, one bar per split."""
+    labels = list(dict.fromkeys(_arm_label(r) for r in rows))
+    series: dict[str, dict[str, tuple]] = {}
+    for r in rows:
+        e = r["success_iqm"]
+        series.setdefault(r["split"], {})[_arm_label(r)] = (e["point"], e["low"], e["high"])
+    return _grouped_bars(path, labels, series, title or "success per arm", rotate=True)
+
+
+def _grouped_bars(path: str, groups: Sequence[str],
+                  series: Mapping[str, Mapping[str, tuple[float, float, float]]], title: str,
+                  xlabel: str = "", rotate: bool = False) -> str:
+    """One group of bars per ``groups`` entry, one bar per series (point with its
+    interval's low and high as error bars), success on a 0-1 axis."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(max(6.4, 1.2 * len(groups) if rotate else 6.4), 4))
+    width = 0.8 / max(1, len(series))
+    for i, (name, per) in enumerate(series.items()):
+        xs = [j + i * width for j, g in enumerate(groups) if g in per]
+        est = [per[g] for g in groups if g in per]
+        ax.bar(xs, [p for p, _, _ in est], width, label=name, capsize=3,
+               yerr=np.array([[p - lo for p, lo, _ in est], [hi - p for p, _, hi in est]]))
+    ax.set_xticks([j + width * (len(series) - 1) / 2 for j in range(len(groups))], groups,
+                  **({"rotation": 20, "ha": "right"} if rotate else {}))
+    if xlabel:
+        ax.set_xlabel(xlabel)
     ax.set_ylabel("success (IQM, 95% CI)")
     ax.set_ylim(0, 1.05)
-    ax.set_title(title or "success against the number of tasks")
+    ax.set_title(title)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _arm_label(row: Mapping) -> str:
+    setting = ",".join(f"{k}={v}" for k, v in sorted((row.get("hp") or {}).items()))
+    return f"{row['algo']}/{row['arm']}" + (f" {setting}" if setting else "")
 
 
 def state_positions(larm) -> dict[str, str]:

@@ -272,9 +272,12 @@ def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
 
 
 def train(cfg: TrainConfig, progress: bool = True,
-          on_iteration: Callable[[dict], None] | None = None) -> dict[str, Any]:
+          on_iteration: Callable[[dict], None] | None = None,
+          on_checkpoint: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Train; returns {run_dir, checkpoint, run_id, curve (list of metric dicts), ran_on
-    (the driver's and the env runners' Ray nodes), seconds, policy}.
+    (the driver's and the env runners' Ray nodes, every driver node it ran on), resumed_from
+    (the env steps of each resume), seconds, policy}. ``on_checkpoint(run_dir)`` is called
+    each time ``state.json`` and its checkpoint are written (a Tune trial reports them).
     Third-party chatter goes to ``<run_dir>/third-party.log`` (:mod:`harness.quiet`)."""
     from harness.quiet import quiet
     from tasksets.registry import load_taskset
@@ -289,7 +292,7 @@ def train(cfg: TrainConfig, progress: bool = True,
 
         check_clip_model(cfg.clip_model)
     with quiet(os.path.abspath(cfg.run_dir)):
-        return _train(cfg, progress, on_iteration, triples)
+        return _train(cfg, progress, on_iteration, on_checkpoint, triples)
 
 
 def read_state(state_path: str, run_dir: str) -> dict[str, Any]:
@@ -345,7 +348,8 @@ def read_state(state_path: str, run_dir: str) -> dict[str, Any]:
     return state
 
 
-def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str, Any]:
+def _train(cfg: TrainConfig, progress: bool, on_iteration, on_checkpoint, triples
+           ) -> dict[str, Any]:
     import mlflow
 
     from harness.cluster import init_ray, where
@@ -410,9 +414,18 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                              "taskset": taskset.name, "algo": cfg.algo,
                              "variant": cfg.variant})
         remote = has_remote_runners(algo)
-        ran_on = {"driver": where(), "env_runners": sorted(
-            set(state.get("ran_on", {}).get("env_runners", ())) | env_runner_nodes(algo))}
         steps = curve[-1]["env_steps"] if curve else 0.0
+        earlier = state.get("ran_on", {})
+        driver = where()
+        # the cores the driver may run on: a trial pinned to its share shows it here
+        driver["cores"] = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else None
+        ran_on = {"driver": driver, "env_runners": sorted(
+            set(earlier.get("env_runners", ())) | env_runner_nodes(algo)),
+            # every node the driver trained on: a trial re-placed after a lost node has two
+            "drivers": list(dict.fromkeys([*earlier.get("drivers", ()),
+                                           driver["ray_node"] or driver["host"]]))}
+        resumed_from = [*state.get("resumed_from", ()), *([steps] if state else [])]
         iteration = len(curve)
         checkpoint = state.get("checkpoint")
         with progress_bar(f"{cfg.algo}/{cfg.variant}", cfg.steps, progress, steps,
@@ -434,13 +447,19 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
                     checkpoint = algo.save_to_path(os.path.join(ckpt_root, f"iter{iteration:06d}"))
                     ran_on["env_runners"] = sorted(set(ran_on["env_runners"])
                                                    | env_runner_nodes(algo))
-                    state = {"run_id": run.info.run_id, "checkpoint": checkpoint,
+                    # the checkpoint relative to the run: the folder may be moved, or
+                    # restored on another node from the sweep's storage
+                    state = {"run_id": run.info.run_id,
+                             "checkpoint": os.path.relpath(checkpoint, run_dir),
                              "curve": curve, "config": asdict(cfg), "ran_on": ran_on,
+                             "resumed_from": resumed_from,
                              "seconds": earlier_s + time.perf_counter() - start}
                     tmp = state_path + ".tmp"
                     with open(tmp, "w") as f:
                         json.dump(state, f)
                     os.replace(tmp, state_path)
+                    if on_checkpoint:
+                        on_checkpoint(run_dir)
         policy_dir = export_policy(trained_module(algo), PolicySpec(
             algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
             variant=cfg.variant, fusion=cfg.fusion,
@@ -473,8 +492,9 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, triples) -> dict[str,
             if not log.pending:
                 raise
     return {"run_dir": run_dir, "checkpoint": checkpoint, "run_id": run.info.run_id,
-            "curve": curve, "ran_on": ran_on, "seconds": time.perf_counter() - start,
-            "policy": policy_dir}
+            "curve": curve, "ran_on": ran_on, "resumed_from": resumed_from,
+            "seconds": time.perf_counter() - start,
+            "seconds_total": earlier_s + time.perf_counter() - start, "policy": policy_dir}
 
 
 def trained_module(algo):
