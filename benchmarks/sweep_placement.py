@@ -2,13 +2,16 @@
 
     python benchmarks/sweep_placement.py [--taskset xland-10] [--steps 150000] [--runs 2]
 
-Three ways of training the same ``--runs`` XLand PPO runs (the small budget's module, each
+Two ways of training the same ``--runs`` XLand PPO runs (the small budget's module, each
 seed its own run), each through :func:`harness.rl.tuning.train_trials`:
 
 - ``one_after_the_other``: one trial at a time, with every core (torch's threads = cores);
-- ``tune_unpinned``: Tune's placement alone, one CPU each, the OS scheduling their threads;
-- ``tune_pinned``: the same trials, each pinned to its own core (what ``harness run`` and
-  ``harness sweep`` do on one machine).
+- ``tune``: all at once as Tune places them, one CPU and one torch thread each (what
+  ``harness run`` and ``harness sweep`` do on one machine).
+
+At 431f8d1 a third way pinned each trial to a core of its own; it was no faster (1.386 and
+1.461 against 1.455 and 1.466 unpinned, docs/results/sweep-placement-2-cores.json), so
+the harness pins nothing.
 
 Each prints the env steps a second of the whole (every run's steps over the wall time of
 its training, start-up included) and the ratios to one after the other. The last line is
@@ -59,10 +62,9 @@ def main() -> None:
     for c in cfgs("one_after_the_other", cores):
         train_trials([c], os.path.join(root, "one_after_the_other"), progress=False)
     ways["one_after_the_other"] = time.perf_counter() - t0
-    for way, pin in (("tune_unpinned", False), ("tune_pinned", True)):
-        t0 = time.perf_counter()
-        train_trials(cfgs(way, 1), os.path.join(root, way), progress=False, pin=pin)
-        ways[way] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    train_trials(cfgs("tune", 1), os.path.join(root, "tune"), progress=False)
+    ways["tune"] = time.perf_counter() - t0
     total = args.steps * args.runs
     out["wall_s"] = {k: round(v, 1) for k, v in ways.items()}
     out["env_steps_per_s"] = {k: round(total / v) for k, v in ways.items()}

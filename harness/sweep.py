@@ -255,7 +255,8 @@ def run_sweep(sweep: Sweep, console, progress: bool = True, command: str = "") -
     table.update(seconds={"train": round(train_s, 1),
                           "total": round(time.perf_counter() - started, 1)},
                  provenance=provenance(), trained_now=len(cfgs) - done_before,
-                 command=command)
+                 command=command,
+                 trials_at_once=max((t.get("at_once", 0) for t in trained), default=0))
     table["plots"] = _plots(sweep, table)
     with open(os.path.join(sweep.out, "results.json"), "w", encoding="utf-8") as f:
         json.dump(table, f, indent=1, default=str)

@@ -221,8 +221,8 @@ def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
         state = json.loads((run / "state.json").read_text())
         assert state["config"]["tasks"] == [task]
         assert state["config"]["overrides"]["intrinsic_reward"] == "icm"
-    # Four runs on 2 cores as Tune trials: two at a time, each a process of its own, pinned
-    # to one core.
+    # Four runs on 2 cores as Tune trials: each a process of its own with one CPU and one
+    # torch thread.
     assert "train 4 runs" in result.output
     # the run folders' states (Tune's copies of them are under trials-*/)
     states = [json.loads(p.read_text()) for p in (tmp_path / "out" / "per-task").rglob(
@@ -230,8 +230,6 @@ def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
     assert len(states) == 4 and {s["config"]["overrides"]["torch_threads"] for s in states} == {1}
     assert len({s["ran_on"]["driver"]["pid"] for s in states}) == 4
     # two at a time: a trial claims a core no running trial holds
-    shares = {tuple(s["ran_on"]["driver"]["cores"]) for s in states}
-    assert len(shares) >= 2 and len(set().union(*shares)) == sum(map(len, shares))
     client = Store(uri).client
     trained = client.search_runs([client.get_experiment_by_name("train/two-doorkeys")
                                   .experiment_id])

@@ -74,11 +74,10 @@ def test_a_sweep_trains_its_trials_and_the_same_command_again_trains_nothing(tmp
     assert (out / "results.md").read_text().count("| xland-1 ") == 4  # 2 arms, 2 trials
     assert (out / "xland-1-success.png").read_bytes()[:4] == b"\x89PNG"
     assert any(p.name.startswith("trials-") for p in out.iterdir())  # Tune's experiment
-    # each trial in its own process: the two ran at once on the two cores, pinned apart
+    # each trial in its own process with one CPU and one thread: the two ran at once
     states = [json.loads(p.read_text()) for p in (out / "xland-1").rglob("state.json")]
     assert {s["config"]["overrides"]["torch_threads"] for s in states} == {1}
-    shares = {tuple(s["ran_on"]["driver"]["cores"]) for s in states}
-    assert len(shares) >= 2 and len(set().union(*shares)) == sum(map(len, shares))
+    assert results["trials_at_once"] == 2
 
     again = _sweep(tmp_path, text, "--tracking-uri", uri)
     assert again.exit_code == 0, again.output

@@ -417,9 +417,6 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, on_checkpoint, triple
         steps = curve[-1]["env_steps"] if curve else 0.0
         earlier = state.get("ran_on", {})
         driver = where()
-        # the cores the driver may run on: a trial pinned to its share shows it here
-        driver["cores"] = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-            else None
         ran_on = {"driver": driver, "env_runners": sorted(
             set(earlier.get("env_runners", ())) | env_runner_nodes(algo)),
             # every node the driver trained on: a trial re-placed after a lost node has two

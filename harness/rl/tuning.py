@@ -18,11 +18,11 @@ Where the storage is a local folder (one machine, or a folder every node mounts)
 folder is the one ``harness train`` would write (``cfg.run_dir``): ``harness run``'s outputs
 stay where they were, and a run folder with a state is resumed even by a new experiment.
 
-On one machine, trials share the cores: each asks for ``cores // runs`` of them (at least
-what it needs), and pins itself to a share of its own (``os.sched_setaffinity``, claimed
-with a lock file per share): two XLand PPO runs pinned to a core each train 1.45x the env
-steps a second of the same two one after the other, and unpinned they contend for both
-(benchmarks/sweep_placement.py measures the three).
+On one machine, trials share the cores as Tune places them: each asks for ``cores // runs``
+of them (at least what it needs) and sets torch's threads to its share. Two XLand PPO runs
+placed so on 2 cores train 1.46x the env steps a second of the same two one after the other,
+as fast as pinning each to a core of its own (benchmarks/sweep_placement.py, two runs:
+docs/results/sweep-placement-2-cores.json), so nothing is pinned.
 """
 
 from __future__ import annotations
@@ -143,35 +143,6 @@ def _absolute(cfg: TrainConfig) -> TrainConfig:
 
 # --- the trial (runs in a Tune actor, on any node) ---------------------------------------
 
-def _claim_cores(n: int) -> list[int] | None:
-    """Pin this process to a share of ``n`` of the machine's cores that no other trial holds
-    (one lock file per share, held while the process lives); None where no share is free or
-    the machine has no affinity masks."""
-    import fcntl
-
-    cores = usable_cores()
-    if not hasattr(os, "sched_setaffinity") or n >= len(cores):
-        return None
-    folder = os.path.join(tempfile.gettempdir(), f"armfm-cores-{os.getuid()}")
-    os.makedirs(folder, exist_ok=True)
-    for k in range(len(cores) // n):
-        share = cores[k * n:(k + 1) * n]
-        fd = os.open(os.path.join(folder, "-".join(map(str, share)) + ".lock"),
-                     os.O_CREAT | os.O_RDWR, 0o600)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        _HELD.append(fd)  # released when the trial's process ends
-        os.sched_setaffinity(0, share)
-        return share
-    return None
-
-
-_HELD: list[int] = []
-
-
 def _snapshot(run_dir: str, with_policy: bool) -> str:
     """A temporary folder with what resumes the run (its ``state.json`` and the checkpoint
     it names) and, at the end, its policy and result: what a trial reports to Tune."""
@@ -217,8 +188,6 @@ def run_trial(config: dict[str, Any]) -> None:
 
     config = config["trial"]
     cfg = TrainConfig(**config["cfg"])
-    if config["pin"]:
-        _claim_cores(config["pin"])
     if config["remote_storage"]:  # the run folder lives in the trial's own folder
         cfg = replace(cfg, out=os.path.join(tune.get_context().get_trial_dir(), "train"))
     run_dir = os.path.abspath(cfg.run_dir)
@@ -283,9 +252,13 @@ def _report_done(run_dir: str) -> None:
 
 # --- the driver ---------------------------------------------------------------------------
 
-#: The progress bars of the trials this driver trains now (a restored experiment brings back
-#: its callbacks from the storage, without this process's bars: they are found here).
-_BARS: list = []
+class _Live:
+    """What the driver's callback updates while trials train: their progress bars, and the
+    most trials that ran at once. A restored experiment brings back its callbacks from the
+    storage, without this process's objects: they are found here."""
+
+    bars: list = []
+    at_once = 0
 
 
 class TrialLines(tune.Callback):
@@ -293,10 +266,11 @@ class TrialLines(tune.Callback):
     (Tune's own reporter is off)."""
 
     def _update(self, trial, steps: float, note: str | None) -> None:
-        if _BARS:
-            _BARS[trial.config["trial"]["index"]].update(steps, note=note)
+        if _Live.bars:
+            _Live.bars[trial.config["trial"]["index"]].update(steps, note=note)
 
     def on_trial_result(self, iteration, trials, trial, result, **info):
+        _Live.at_once = max(_Live.at_once, sum(t.status == "RUNNING" for t in trials))
         rate = result.get("env_steps_per_s")
         self._update(trial, result.get("env_steps", 0), f"{rate:,.0f}/s" if rate else None)
 
@@ -320,12 +294,12 @@ def _cluster_cpus() -> tuple[int, int]:
 
 
 def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = True,
-                 pin: bool | None = None) -> list[dict[str, Any]]:
+) -> list[dict[str, Any]]:
     """Train every run of ``cfgs`` as a Tune trial under ``storage`` (a folder or a URI);
     returns their results (:func:`harness.rl.train.train`'s dicts, with ``ran_on`` and the
     trial's name) in order. Run again with the same runs, it resumes the same experiment:
-    finished trials are read back, not trained. ``pin``: each trial pinned to its share of
-    the cores (default: where several trials share one machine). A bucket's results are
+    finished trials are read back, not trained. Each result also says how many trials ran
+    at once at most (``at_once``). A bucket's results are
     downloaded into the runs' own folders. A run that failed does
     not stop the others; once every run that can finish has, the first failure is raised,
     naming its run folder."""
@@ -343,7 +317,6 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
     init_ray(cfgs[0].address if cfgs else None)
     total, per_node = _cluster_cpus()
     trials = plan_trials(cfgs, total, per_node)
-    local = len([n for n in ray.nodes() if n.get("Alive")]) == 1
     remote_storage = is_uri(storage)
     storage = storage if remote_storage else os.path.abspath(storage)
     name = experiment_name(cfgs)
@@ -352,9 +325,6 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
         threads = t.cpus - cpus_needed(t.cfg) + 1  # the driver's share of the trial's CPUs
         space.append({"index": i, "label": t.label, "bundles": t.bundles,
                       "remote_storage": remote_storage,
-                      # pinned where trials share one machine's cores
-                      "pin": threads if (local and len(trials) > 1 if pin is None else pin)
-                      else 0,
                       "cfg": asdict(replace(_with_threads(_absolute(t.cfg), threads),
                                             resume=False, address=None))})
     trainable = tune.with_resources(run_trial, lambda config: tune.PlacementGroupFactory(
@@ -376,12 +346,12 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
             tuner = tune.Tuner(trainable, param_space={"trial": tune.grid_search(space)},
                                tune_config=tune.TuneConfig(reuse_actors=False),
                                run_config=run_config)
-        _BARS[:] = bars
+        _Live.bars, _Live.at_once = bars, 0
         try:
             grid = tuner.fit()
         finally:
-            _BARS.clear()
-    return _collect(grid, cfgs, remote_storage)
+            _Live.bars = []
+    return [{**r, "at_once": _Live.at_once} for r in _collect(grid, cfgs, remote_storage)]
 
 
 def _collect(grid, cfgs: list[TrainConfig], remote_storage: bool) -> list[dict[str, Any]]:
