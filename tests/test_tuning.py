@@ -68,3 +68,15 @@ def test_a_run_that_fails_leaves_the_other_to_finish(local_ray, tmp_path):
     assert state["resumed_from"] == []
     result = json.loads(open(os.path.join(good.run_dir, "trained.json")).read())
     assert result["curve"] == state["curve"]
+
+
+@pytest.mark.parametrize("text", ["[1, 2", "[]", '{"curve": [1], "ran_on": {}, "seconds": 1}',
+                                  '{"curve": [], "ran_on": [], "seconds": 1}'])
+def test_a_damaged_run_record_is_one_message_naming_it(tmp_path, text):
+    from harness.rl.tuning import _read_trained, finished
+
+    path = tmp_path / "trained.json"
+    path.write_text(text)
+    with pytest.raises(TrainError, match="trained.json is not a finished run's record"):
+        _read_trained(str(path))
+    assert not finished(str(tmp_path), 1)  # and the run is trained again from its state

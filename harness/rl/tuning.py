@@ -147,7 +147,9 @@ def _snapshot(run_dir: str, with_policy: bool) -> str:
     """A temporary folder with what resumes the run (its ``state.json`` and the checkpoint
     it names) and, at the end, its policy and result: what a trial reports to Tune."""
     with open(os.path.join(run_dir, "state.json"), encoding="utf-8") as f:
-        checkpoint = json.load(f)["checkpoint"]
+        # relative to the run (a state written before checkpoints were kept so names its
+        # checkpoint by an absolute path inside the run)
+        checkpoint = os.path.relpath(os.path.join(run_dir, json.load(f)["checkpoint"]), run_dir)
     out = tempfile.mkdtemp(prefix="armfm-trial-")
     shutil.copy2(os.path.join(run_dir, "state.json"), out)
     shutil.copytree(os.path.join(run_dir, checkpoint), os.path.join(out, checkpoint))
@@ -366,8 +368,7 @@ def _collect(grid, cfgs: list[TrainConfig], remote_storage: bool) -> list[dict[s
             continue
         if remote_storage:  # the run's folder here, from the trial's last checkpoint
             r.checkpoint.to_directory(where)
-        with open(os.path.join(where, "trained.json"), encoding="utf-8") as f:
-            result = json.load(f)
+        result = _read_trained(os.path.join(where, "trained.json"))
         result.update(run_dir=where, policy=os.path.join(where, "policy"), trial=r.path)
         results[i] = result
     if failed:
@@ -376,6 +377,25 @@ def _collect(grid, cfgs: list[TrainConfig], remote_storage: bool) -> list[dict[s
                          "runs finished, and the same command again resumes where each "
                          "stopped")
     return results  # type: ignore[return-value]
+
+
+def _read_trained(path: str) -> dict[str, Any]:
+    """A finished run's record, checked as untrusted input (a run folder may have been
+    edited or damaged): one :class:`TrainError` naming the file."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            result = json.load(f)
+    except (OSError, ValueError, RecursionError) as e:
+        result, why = None, f"{type(e).__name__}: {str(e)[:200]}"
+    else:
+        why = "not an object with a curve list, a ran_on object and seconds"
+    if not (isinstance(result, dict) and isinstance(result.get("curve"), list)
+            and all(isinstance(m, dict) and "env_steps" in m for m in result["curve"])
+            and isinstance(result.get("ran_on"), dict)
+            and isinstance(result.get("seconds"), (int, float))):
+        raise TrainError(f"{path} is not a finished run's record ({why}); move it away and "
+                         "run the same command again to train the run from its state")
+    return result
 
 
 __all__ = ["MAX_FAILURES", "Trial", "cpus_needed", "experiment_name", "finished", "plan_trials",
