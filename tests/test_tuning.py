@@ -80,3 +80,13 @@ def test_a_damaged_run_record_is_one_message_naming_it(tmp_path, text):
     with pytest.raises(TrainError, match="trained.json is not a finished run's record"):
         _read_trained(str(path))
     assert not finished(str(tmp_path), 1)  # and the run is trained again from its state
+
+
+def test_a_trials_folder_is_named_short_and_plain():
+    from types import SimpleNamespace
+
+    from harness.rl.tuning import _trial_name
+
+    trial = SimpleNamespace(config={"trial": {"index": 3, "label": "xland-1 ppo/full seed 0 "
+                                                                   "(xland-medium-1)"}})
+    assert _trial_name(trial) == "trial-003-xland-1-ppo-full-seed-0-xland-medium-1"

@@ -287,6 +287,16 @@ class TrialLines(tune.Callback):
         self._update(trial, 0, "failed")
 
 
+def _trial_name(trial) -> str:
+    """``trial-003-xland-1-ppo-full-seed-0``: short, and a file name on every filesystem
+    (Tune's default spells the whole config)."""
+    spec = trial.config["trial"]
+    slug = "".join(c if c.isalnum() else "-" for c in spec["label"]).strip("-")
+    while "--" in slug:
+        slug = slug.replace("--", "-")
+    return f"trial-{spec['index']:03d}-{slug[:80]}"
+
+
 def _cluster_cpus() -> tuple[int, int]:
     """(CPUs of the cluster, CPUs of its largest node) of the Ray this process is on."""
     import ray
@@ -346,7 +356,9 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
                                        param_space={"trial": tune.grid_search(space)})
         else:
             tuner = tune.Tuner(trainable, param_space={"trial": tune.grid_search(space)},
-                               tune_config=tune.TuneConfig(reuse_actors=False),
+                               tune_config=tune.TuneConfig(
+                                   reuse_actors=False, trial_name_creator=_trial_name,
+                                   trial_dirname_creator=_trial_name),
                                run_config=run_config)
         _Live.bars, _Live.at_once = bars, 0
         try:
