@@ -93,9 +93,11 @@ def test_third_party_chatter_goes_to_the_log_and_the_rest_to_the_console(tmp_pat
                 rllib.warning("You are running PPO on the new API stack! This is the new "
                               "default behavior for this algorithm.")
                 rllib.warning("something else RLlib says")
-                # Ray Tune's loggers, children included: the harness shows its own lines
-                logging.getLogger("ray.tune.execution.tune_controller").warning(
-                    "Tune's own warning about a trial")
+                # Ray Tune's loggers, children included: the harness shows its own lines.
+                # (An error: after ray.init(logging_level="ERROR") Ray's loggers drop the
+                # rest before any handler sees it.)
+                logging.getLogger("ray.tune.execution.tune_controller").error(
+                    "Tune's own message about a trial")
                 warnings.warn("a warning the user should see", UserWarning)
                 assert os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] == "1"
     finally:
@@ -103,7 +105,7 @@ def test_third_party_chatter_goes_to_the_log_and_the_rest_to_the_console(tmp_pat
         gym.registry.pop("ArmfmQuietCheck-v0", None)
     text = (tmp_path / "run" / LOG_NAME).read_text()
     assert "already in registry" in text and "on the new API stack!" in text
-    assert "ray.tune.execution.tune_controller WARNING: Tune's own warning" in text
+    assert "ray.tune.execution.tune_controller ERROR: Tune's own message" in text
     tune = logging.getLogger("ray.tune")
     assert (tune.propagate, tune.handlers) == tune_before  # put back as it was
     assert [str(w.message) for w in shown] == ["a warning the user should see"]
