@@ -360,6 +360,9 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
                                    reuse_actors=False, trial_name_creator=_trial_name,
                                    trial_dirname_creator=_trial_name),
                                run_config=run_config)
+        for bar, c in zip(bars, cfgs):  # read back, not trained
+            if finished(os.path.abspath(c.run_dir), c.steps):
+                bar.update(c.steps, note="done before")
         _Live.bars, _Live.at_once = bars, 0
         try:
             grid = tuner.fit()
