@@ -13,8 +13,8 @@ the episodes that ended in each training iteration against env steps, mean and s
 "Final" is the mean over the last tenth of the run's iterations (single iterations are noisy).
 With ``--eval-episodes N`` (default 16) every trained policy is also evaluated as
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
-for PPO, a Q-learner greedy or, with ``--eval-epsilon E``, epsilon-greedy): the success IQM over (run, task) with its 95% stratified-bootstrap interval
-(rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
+for PPO, a Q-learner at the epsilon its training ended at, greedy with ``--eval-epsilon 0``):
+the success IQM over (run, task) with its 95% stratified-bootstrap interval (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+crm-real`` with it and ``--crm-real`` of each batch at the lived machine state
 (``--hp crm_real``), ``VARIANT+crm-consistent`` with counterfactuals only from the machine
@@ -138,9 +138,10 @@ def main() -> None:
                         "drawn at the lived machine state (0: the paper's CRM)")
     p.add_argument("--eval-episodes", type=int, default=16,
                    help="evaluate each trained policy (0: curves only)")
-    p.add_argument("--eval-epsilon", type=float, default=0.0,
+    p.add_argument("--eval-epsilon", type=float, default=None,
                    help="a DQN / Rainbow policy's evaluation epsilon (harness evaluate "
-                        "--epsilon; 0: greedy); with --reuse, the same runs evaluated again")
+                        "--epsilon; 0: greedy; default the epsilon its training ended at); "
+                        "with --reuse, the same runs evaluated again")
     p.add_argument("--num-env-runners", type=int, default=None,
                    help="remote env runners per run (as harness train); 0 samples in the "
                         "run's own process, so DQN runs too go side by side, one per core")
@@ -166,6 +167,7 @@ def main() -> None:
     finals: dict[str, dict[str, list]] = {m: {} for m in metrics}
     seconds: dict[str, list] = {}
     evals: dict[str, list] = {}  # variant -> one success matrix [eval seeds, tasks] per run
+    eval_epsilons: set[float] = set()  # the epsilon each Q-learner was evaluated at
     xland = args.taskset.startswith("xland")
     overrides = {} if args.paper_table else dict(
         FAST_XLAND_PPO if xland and args.algo == "ppo" else FAST.get(args.algo, {}))
@@ -218,6 +220,7 @@ def main() -> None:
                           tasks=[args.task] if args.task else (), progress=False,
                           epsilon=args.eval_epsilon)
             evals.setdefault(variant, []).append(ev.matrix("success"))
+            eval_epsilons.add(ev.epsilon)
         took = result["seconds"]
         seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
         print(f"{variant} seed {seed}: final success {finals['success'][variant][-1]:.2f}, "
@@ -264,7 +267,8 @@ def main() -> None:
     print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
                       "overrides": overrides, "final": finals, **summary,
-                      "evaluated": evaluated, "eval_epsilon": args.eval_epsilon,
+                      "evaluated": evaluated,
+                      "eval_epsilon": eval_epsilons.pop() if len(eval_epsilons) == 1 else None,
                       "run_seconds": seconds,
                       f"steps_to_success_{SUCCESS_BAR}": reached,
                       "wall_s": round(time.perf_counter() - start, 1), "plot": png}))

@@ -39,7 +39,9 @@ class Budget:
     hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
     eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
-    eval_epsilon: float = 0.0  # a DQN / Rainbow policy's evaluation epsilon (0: greedy)
+    # A DQN / Rainbow policy's evaluation epsilon (0: greedy; None: the epsilon its training
+    # ended at, as the field evaluates Q-learners)
+    eval_epsilon: float | None = None
     # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u); off in
     # every budget until measured to pay (README).
     crm: bool = False
@@ -269,9 +271,9 @@ def train_stage(cfgs: Sequence[Any], storage: str, progress: bool = True) -> lis
 
 def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
                    splits: dict[str, list[str]], embedder: str | None = None,
-                   epsilon: float = 0.0) -> dict[str, Any]:
+                   epsilon: float | None = None) -> dict[str, Any]:
     """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed);
-    ``epsilon``: a Q-learner's evaluation epsilon."""
+    ``epsilon``: a Q-learner's evaluation epsilon (None: each policy's final one)."""
     from harness.eval.rollout import EvalResult, evaluate
 
     return {split: EvalResult.merge([
@@ -289,9 +291,11 @@ def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any],
 
     policies = [read_policy(r["policy"]) for r in runs]  # each folder read once
     ident = _digest(*(p.digest for p in policies))
+    training = [last for last in (_ends([r["curve"]], "success")[1] for r in runs)
+                if last is not None]
     return record_policy(store, ts, entry, evals, policies[0].spec, ident,
                          fm=info.name, family=info.family, size_b=info.params_b, rename=True,
-                         extra={"budget": budget_name})
+                         extra={"budget": budget_name}, training_success=training)
 
 
 def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> VariantResult:

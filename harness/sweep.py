@@ -273,6 +273,8 @@ def _table(sweep: Sweep, prepared, results, trained) -> dict[str, Any]:
                 arms.append({"taskset": p.plan.ts.name, "algo": p.plan.algo,
                              "hp": p.plan.hp, "arm": arm, "split": split, "entry": v.entry,
                              "success_iqm": s.success, "success_mean_sd": s.success_mean_sd,
+                             # the paper's statistic: not an evaluation, labelled apart
+                             "training_episodes_success_last_tenth": v.train_success[1],
                              "train_seeds": list(p.plan.seeds)})
     i = 0
     for p in prepared:
@@ -292,9 +294,10 @@ def _table(sweep: Sweep, prepared, results, trained) -> dict[str, Any]:
                     "wall_s": round(t.get("seconds_total", t["seconds"]), 1)})
     return {"sweep": sweep.name, "grid": sweep.path, "out": sweep.out,
             "storage": sweep.storage,
-            "protocol": "success IQM with a 95% stratified-bootstrap interval over "
-                        "training seeds x evaluation seeds (harness.eval.stats); mean ± sd "
-                        "over training seeds",
+            "protocol": "evaluated success IQM with a 95% stratified-bootstrap interval "
+                        "over training seeds x evaluation seeds (harness.eval.stats); mean ± "
+                        "sd over training seeds; beside it, the success of the training "
+                        "episodes in the last tenth of training (mean over training seeds)",
             "arms": arms, "trials": trials}
 
 
@@ -314,14 +317,17 @@ def _markdown(table: dict) -> str:
     lines = [f"# Sweep {table['sweep']}", "", f"`{table['command']}`", "",
              f"Grid: `{table['grid']}`; git "
              f"{table['provenance'].get('harness_git_sha')}; {table['protocol']}.", "",
-             "| task set | algo | setting | arm | split | success IQM [95% CI] | "
-             "mean ± sd (train seeds) |", "|---|---|---|---|---|---|---|"]
+             "| task set | algo | setting | arm | split | evaluated success IQM [95% CI] | "
+             "mean ± sd (train seeds) | training episodes' success (last tenth) |",
+             "|---|---|---|---|---|---|---|---|"]
     for a in table["arms"]:
         e, m = a["success_iqm"], a["success_mean_sd"]
+        lived = a.get("training_episodes_success_last_tenth")
         lines.append(f"| {a['taskset']} | {a['algo']} | {hp_tag(a['hp']) or '-'} | "
                      f"{a['arm']} | {a['split']} | {e['point']:.3f} [{e['low']:.3f}, "
                      f"{e['high']:.3f}] | " + (f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})"
-                                              if m else "-") + " |")
+                                              if m else "-") + " | "
+                     + ("-" if lived is None else f"{lived:.3f}") + " |")
     lines += ["", "| trial | ran on (Ray nodes) | env steps | iterations | resumed from | "
               "wall s |", "|---|---|---|---|---|---|"]
     for t in table["trials"]:

@@ -3,6 +3,9 @@
 - policy entries: ``<split>.<metric>.<stat>`` (split ``train`` / ``held-out``; metric
   ``success`` / ``return_env``; stat ``iqm`` / ``low`` / ``high``, and ``mean`` / ``sd`` over
   training seeds), ``<split>.length.mean``, ``<split>.episodes`` and ``<split>.train_seeds``;
+  and, for policies the harness trained, ``training_episodes.success.mean|sd``: the success of
+  the training episodes in the last tenth of training, over training seeds (the paper's own
+  statistic, beside the frozen policy's evaluation; a submission has none);
 - correctness entries: ``<check>.rate|low|high`` and ``tasks``, and with a judge
   ``judge.<check>.kappa|agreement``.
 
@@ -32,6 +35,12 @@ def episodes(split: str) -> str:
 
 def train_seeds(split: str) -> str:
     return f"{split}.train_seeds"
+
+
+def training_success(stat: str = "mean") -> str:
+    """The success of the training episodes in the last tenth of training (mean / sd over
+    training seeds): what the paper's curves end at, not an evaluation."""
+    return f"training_episodes.success.{stat}"
 
 
 def check(name: str, stat: str = "rate") -> str:

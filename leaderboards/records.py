@@ -49,8 +49,17 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
 def record_policy(store: Store, taskset, entry: str, evals: dict[str, Any], spec, digest: str,
                   source: str = "harness", fm: str = "", family: str = "",
                   size_b: float | None = None, files: dict[str, str] | None = None,
-                  rename: bool = False, extra: dict[str, str] | None = None) -> Recorded:
+                  rename: bool = False, extra: dict[str, str] | None = None,
+                  training_success: Sequence[float] = ()) -> Recorded:
+    """``training_success``: each training seed's success over the training episodes of its
+    last tenth of training (the harness's own runs; never a submitter's number)."""
+    from harness.eval.stats import mean_sd
+
     metrics, scores = policy_metrics(evals)
+    if training_success:
+        spread = mean_sd(list(training_success))
+        metrics.update({names.training_success(stat): value for stat, value in
+                        zip(names.MEAN_SD, (spread.mean, spread.sd))})
     seeds = sorted({s for ev in evals.values() for s in ev.seeds})
     record = Record(entry=entry, board=board_name("policy", taskset.name),
                     taskset=taskset.name, taskset_version=taskset_version(taskset),
@@ -104,13 +113,14 @@ def record_correctness(store: Store, taskset, fm: str, family: str, size_b: floa
 
 def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
            larms: str = "reference", seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
-           progress: bool = True, embedder: str | None = None, epsilon: float = 0.0
+           progress: bool = True, embedder: str | None = None, epsilon: float | None = None
            ) -> tuple[str, bool, dict[str, Any]]:
     """Evaluate a submitted policy folder with the harness and record it on
     ``policy/<taskset>``. The submitter's numbers are never read: only the spec and weights,
     loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
     the packaged one is loaded only when the board's keeper names it (``embedder``); a DQN or
-    Rainbow policy acts epsilon-greedily with ``epsilon`` (0: greedy). Returns (run id,
+    Rainbow policy acts epsilon-greedily with ``epsilon`` (0: greedy; None: the epsilon its
+    training ended at). Returns (run id,
     created, {split: EvalResult})."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import read_policy

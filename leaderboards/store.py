@@ -347,6 +347,15 @@ def _mean_sd_cell(metrics: dict, split: str) -> str:
             f"({int(metrics.get(names.train_seeds(split), 1))})")
 
 
+def _training_cell(metrics: dict) -> str:
+    """``0.612 ± 0.040``: the training episodes' success, labelled apart from the evaluation;
+    ``-`` for a submission (the harness did not watch it train) or an older entry."""
+    mean = metrics.get(names.training_success("mean"))
+    if mean is None:
+        return "-"
+    return f"{mean:.3f} ± {metrics.get(names.training_success('sd'), 0.0):.3f}"
+
+
 def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
     """(columns, rows) of ``board``, best first. Policy boards rank by the IQM of success on
     the held-out split (train when there is none), with its interval and the probability that
@@ -367,7 +376,8 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                  ((r.info.run_id, r.data.metrics) for r in runs)}
         runs.sort(key=lambda r: order[r.info.run_id], reverse=True)
         cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
-                "95% CI", "mean ± sd (seeds)", "return IQM", "episodes", "P(> next)"]
+                "95% CI", "mean ± sd (seeds)", "return IQM", "episodes", "P(> next)",
+                "eval epsilon", "training episodes' success (last tenth)"]
         rows = []
         for i, r in enumerate(runs):
             m, t = r.data.metrics, r.data.tags
@@ -389,7 +399,18 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                          f"{m.get(names.policy(split, 'success', 'high'), nan):.3f}]",
                          _mean_sd_cell(m, split),
                          f"{m.get(names.policy(split, 'return_env'), nan):.3f}",
-                         int(m.get(names.episodes(split), 0)), poi])
+                         int(m.get(names.episodes(split), 0)), poi,
+                         t.get("extra.eval_epsilon", "0"), _training_cell(m)])
+        # How entries were evaluated and how their training ended: shown where any entry
+        # says more than the default (greedy, no training episodes seen), so a board of
+        # greedy submissions keeps its width
+        for col, default in (("training episodes' success (last tenth)", "-"),
+                             ("eval epsilon", "0")):
+            i = cols.index(col)
+            if all(r[i] == default for r in rows):
+                cols.pop(i)
+                for r in rows:
+                    r.pop(i)
         return cols, rows
     runs.sort(key=lambda r: (-r.data.metrics.get(names.check("fully_correct"), -1),
                              -r.data.metrics.get(names.check("structure"), -1)))

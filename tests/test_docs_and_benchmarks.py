@@ -188,6 +188,19 @@ def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
     assert result["lean"]["episode bookkeeping"] == 0 < result["rllib"]["episode bookkeeping"]
 
 
+@pytest.mark.slow  # builds Rainbow on xland-10 twice and compiles its env (about 1 min)
+def test_rainbow_profile_times_the_bare_update_and_the_bound_it_sets():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/rainbow_profile.py"),
+                           "--updates", "20"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert 0 < result["forward_train_ms"] < result["forward_loss_backward_step_ms"], result
+    assert 0 < result["lean_loss_ms"] and 0 < result["rllib_loss_ms"], result
+    bound = 1 / (result["forward_loss_backward_step_ms"] / 4000 + result["env_step_us"] / 1e6)
+    assert result["bound_steps_per_s"] == pytest.approx(bound), result
+    assert result["harness_git_sha"] is not None or "harness_version" in result
+
+
 def test_gpu_check_script_parses_and_names_every_gpu_path():
     """The GPU check cannot run here (no CUDA); it must at least parse, and cover the learner
     on CUDA, the JAX env and anchor on the device, and vLLM in a Ray actor."""

@@ -1,7 +1,8 @@
 """The evaluation epsilon of Q-learners: an untrained RLlib DQN policy acts greedily at 0,
-uniformly at 1, and in between replaces the share of greedy actions the probability says; a
-PPO policy, a ReAct agent or a value outside [0, 1] is refused by name; a submission records
-the epsilon it was evaluated with."""
+uniformly at 1, and in between replaces the share of greedy actions the probability says; by
+default it is the epsilon the policy's training ended at (the field's protocol), --greedy
+one flag away; a PPO policy, a ReAct agent or a value outside [0, 1] is refused by name; a
+submission records the epsilon it was evaluated with."""
 
 import json
 import os
@@ -16,7 +17,7 @@ from harness.eval.rollout import EvalError, EvalResult, evaluate
 from harness.rl.policy import (SPEC_FILE, Policy, PolicyError, PolicySpec, export_policy,
                                load_policy)
 from leaderboards.records import _epsilon, submit
-from leaderboards.store import BoardError, Store
+from leaderboards.store import BoardError, Store, ranked
 
 from test_leaderboards import TASKSET
 
@@ -87,7 +88,8 @@ def test_a_ppo_policy_or_a_react_agent_takes_no_epsilon(dqn, tmp_path):
         evaluate(str(folder), epsilon=0.05, progress=False)
     result = CliRunner().invoke(app, ["evaluate", "--agent", "react", "--fm", "x",
                                       "--taskset", dqn["taskset"], "--epsilon", "0.1"])
-    assert result.exit_code != 0 and "--epsilon is a DQN / Rainbow policy's" in result.output
+    assert result.exit_code != 0 and "--epsilon and --greedy are a DQN / Rainbow policy's" \
+        in result.output
 
 
 def test_a_submission_records_the_epsilon_it_was_evaluated_with(dqn, tmp_path):
@@ -96,7 +98,33 @@ def test_a_submission_records_the_epsilon_it_was_evaluated_with(dqn, tmp_path):
                                  seeds=(0,), episodes=1, progress=False, epsilon=0.05)
     assert created and {ev.epsilon for ev in evals.values()} == {0.05}
     assert Store(uri).client.get_run(rid).data.tags["extra.eval_epsilon"] == "0.05"
+    cols, rows = ranked(Store(uri), "policy/doorkey-tiny")
+    assert rows[0][cols.index("eval epsilon")] == "0.05"  # the board says how it was evaluated
     mixed = {"train": EvalResult("p", "t", "train", [], 0.0),
              "held-out": EvalResult("p", "t", "held-out", [], 0.05)}
     with pytest.raises(BoardError, match="several epsilons"):
         _epsilon(mixed)
+
+
+def test_a_q_learner_is_evaluated_at_the_epsilon_its_training_ended_at(dqn, tmp_path):
+    """No --epsilon: the preset's epsilon_end with the run's overrides (DQN's table ends at
+    0.01, Rainbow's at 0.05); --greedy is 0; --greedy with another --epsilon is refused."""
+    assert PolicySpec(algo="rainbow").final_epsilon == 0.05
+    assert PolicySpec(algo="ppo").final_epsilon == 0.0
+    ev = evaluate(dqn["policy"], split="train", seeds=(0,), episodes=1, progress=False)
+    assert ev.epsilon == 0.01
+    folder = tmp_path / "explores"
+    shutil.copytree(dqn["policy"], folder)
+    spec = json.loads((folder / SPEC_FILE).read_text())
+    spec["overrides"] = {**spec.get("overrides", {}), "epsilon_end": 0.2}
+    (folder / SPEC_FILE).write_text(json.dumps(spec))
+    assert evaluate(str(folder), split="train", seeds=(0,), episodes=1,
+                    progress=False).epsilon == 0.2
+    run = CliRunner()
+    base = ["evaluate", str(folder), "--split", "train", "--seeds", "0", "--episodes", "1"]
+    shown = run.invoke(app, base)
+    assert shown.exit_code == 0 and "(epsilon 0.2)" in shown.output, shown.output
+    greedy = run.invoke(app, base + ["--greedy"])
+    assert greedy.exit_code == 0 and "(epsilon" not in greedy.output, greedy.output
+    both = run.invoke(app, base + ["--greedy", "--epsilon", "0.1"])
+    assert both.exit_code == 2 and "--greedy and --epsilon 0.1: give one of them" in both.output

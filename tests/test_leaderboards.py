@@ -385,3 +385,34 @@ def test_an_entry_over_three_training_seeds_carries_mean_and_sd_as_the_paper_pri
     cell = {r[cols.index("entry")]: r[cols.index("mean ± sd (seeds)")] for r in rows}
     assert cell == {"three-seeds": f"{expected.mean():.3f} ± {expected.std(ddof=1):.3f} (3)",
                     "one-seed": "0.750 ± 0.000 (1)"}
+
+
+def test_the_training_episodes_success_stands_labelled_beside_the_evaluation(tmp_path, tiny):
+    """A harness run's entry also carries the paper's statistic, the success of its training
+    episodes in the last tenth of training (mean ± sd over training seeds), in a column of
+    its own; a submission, which the harness did not watch train, shows none."""
+    from harness.eval.rollout import EvalResult, TaskResult
+    from leaderboards.records import record_policy
+    from tasksets.registry import load_taskset
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+    spec = read_spec(tiny["policy"])
+    ts = load_taskset("xland-1")
+    (task,) = ts.split("train")
+    ev = EvalResult("p", ts.name, "train", [TaskResult(
+        task.id, "train", 0, success=[0, 1], return_env=[0.0, 1.0], return_rm=[0.0, 1.0],
+        length=[5, 5], reached=[["u0"], ["u0"]], states=["u0"])])
+    trained = record_policy(store, ts, "trained", {"train": ev}, spec, "d-t", fm="reference",
+                            training_success=[0.5, 0.7])
+    assert trained.metrics["training_episodes.success.mean"] == pytest.approx(0.6)
+    assert trained.metrics["training_episodes.success.sd"] == pytest.approx(np.std([0.5, 0.7],
+                                                                                   ddof=1))
+    record_policy(store, ts, "submitted", {"train": ev}, spec, "d-s", source="submission")
+    cols, rows = ranked(store, "policy/xland-1")
+    column = "training episodes' success (last tenth)"
+    cell = {r[cols.index("entry")]: r[cols.index(column)] for r in rows}
+    assert cell == {"trained": "0.600 ± 0.141", "submitted": "-"}
+    # the evaluation's own columns are unchanged by it: both evaluated alike, greedily (a
+    # board where every entry is greedy shows no epsilon column)
+    assert len({r[cols.index("train success IQM")] for r in rows}) == 1
+    assert "eval epsilon" not in cols

@@ -130,6 +130,49 @@ def test_lean_dqn_learns_with_the_learners_own_module(local_ray, tmp_path):
         algo.stop()
 
 
+@pytest.mark.parametrize("algo,overrides", [("rainbow", {}), ("dqn", {"double_q": False}),
+                                           ("dqn", {"double_q": True})])
+def test_the_lean_loss_is_rllibs_loss(local_ray, tmp_path, algo, overrides):
+    """The lean learner's loss (scatter-add projection, fewer statistics) gives RLlib's
+    number, TD errors and gradients on real replayed batches, for the distributional head
+    (51 atoms, rewards and terminations that put targets on and off the support's edges)
+    and the expected-value one; and logs what the step and the curve read."""
+    from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
+
+    from harness.rl.lean_dqn import TD_ERROR_KEY
+
+    algo_ = _dqn(tmp_path, algo=algo, **overrides)  # Rainbow's table: double Q
+    try:
+        algo_.train()
+        learner = algo_.learner_group._learner
+        module = learner.module[DEFAULT_MODULE_ID]
+        config = learner.config.get_config_for_module(DEFAULT_MODULE_ID)
+        _, batch = algo_.replay.sample(64, 0.4)
+        batch[Columns.REWARDS][:8] = [-30.0, 30.0, 0.0, 1.0, -1.0, 9.99, -10.0, 10.0]
+        batch[Columns.TERMINATEDS][8:16] = 1.0
+        batch = to_torch(batch, "cpu")
+        losses, grads, tds = [], [], []
+        for loss_of in (DQNTorchLearner.compute_loss_for_module,
+                        LeanDQNTorchLearner.compute_loss_for_module):
+            module.zero_grad(set_to_none=True)
+            fwd = module.forward_train(batch)
+            loss = loss_of(learner, module_id=DEFAULT_MODULE_ID, config=config, batch=batch,
+                           fwd_out=fwd)
+            loss.backward()
+            losses.append(float(loss.detach()))
+            grads.append(torch.cat([p.grad.flatten() for p in module.parameters()
+                                    if p.grad is not None]))
+            tds.append(learner.metrics.peek((DEFAULT_MODULE_ID, TD_ERROR_KEY),
+                                            compile=False)[-1])
+            assert math.isfinite(float(learner.metrics.peek((DEFAULT_MODULE_ID, "qf_mean"))))
+            learner.metrics.reduce()
+        assert losses[1] == pytest.approx(losses[0], rel=1e-5)
+        assert torch.allclose(torch.as_tensor(tds[1]), torch.as_tensor(tds[0]), atol=1e-5)
+        assert torch.allclose(grads[1], grads[0], atol=1e-6, rtol=1e-4)
+    finally:
+        algo_.stop()
+
+
 def test_an_update_with_non_finite_gradients_is_skipped(local_ray, tmp_path):
     algo = _dqn(tmp_path)
     try:

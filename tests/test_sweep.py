@@ -70,6 +70,11 @@ def test_a_sweep_trains_its_trials_and_the_same_command_again_trains_nothing(tmp
         assert t["env_steps"] >= 2048 and t["iterations"] >= 1 and t["ran_on"]
         assert os.path.isdir(os.path.join(t["run_dir"], "policy"))
     assert results["provenance"]["harness_git_sha"] and "training seeds" in results["protocol"]
+    # the training episodes' success, labelled apart from the evaluation (None where no
+    # training episode ended)
+    lived = [a["training_episodes_success_last_tenth"] for a in results["arms"]]
+    assert len(lived) == 2 and all(x is None or 0 <= x <= 1 for x in lived), lived
+    assert "training episodes' success (last tenth)" in (out / "results.md").read_text()
     assert results["command"].startswith("harness sweep ")
     assert (out / "results.md").read_text().count("| xland-1 ") == 4  # 2 arms, 2 trials
     assert (out / "xland-1-success.png").read_bytes()[:4] == b"\x89PNG"

@@ -128,6 +128,21 @@ def seeds(text: str, flag: str = "--seeds") -> list[int]:
     return out_
 
 
+#: --epsilon's help, for every command that evaluates a policy.
+EPSILON_HELP = ("A DQN / Rainbow policy acts uniformly at random with this probability. "
+                "Default: the epsilon its training ended at (its preset's epsilon_end: 0.01 "
+                "for DQN, 0.05 for Rainbow), as the field evaluates Q-learners; --greedy "
+                "for 0.")
+GREEDY_HELP = "A DQN / Rainbow policy acts greedily (evaluation epsilon 0)."
+
+
+def eval_epsilon(epsilon: float | None, greedy: bool) -> float | None:
+    """--epsilon and --greedy as one evaluation epsilon (None: the policy's final one)."""
+    if greedy and epsilon not in (None, 0.0):
+        raise UsageError(f"--greedy and --epsilon {epsilon:g}: give one of them")
+    return 0.0 if greedy else epsilon
+
+
 def indent(text: str, n: int = 2) -> str:
     return "\n".join(" " * n + line if line else line for line in text.splitlines())
 

@@ -11,7 +11,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import UsageError, app, eval_table, out, seeds
+from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, eval_epsilon, eval_table, out,
+                     seeds)
 
 
 @app.command("evaluate")
@@ -35,9 +36,9 @@ def evaluate_cmd(
     fm: Optional[str] = typer.Option(None, "--fm", help="The model of --agent react."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
                                             help="Cut every episode at this many steps."),
-    epsilon: float = typer.Option(0.0, "--epsilon", min=0.0, max=1.0,
-                                  help="A DQN / Rainbow policy acts uniformly at random with "
-                                  "this probability (0: greedy)."),
+    epsilon: Optional[float] = typer.Option(None, "--epsilon", min=0.0, max=1.0,
+                                            help=EPSILON_HELP),
+    greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
     models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="Where --agent "
                                                "react is recorded (policy/<taskset>)."),
@@ -53,9 +54,9 @@ def evaluate_cmd(
     if agent == "react":
         if policy is not None or fm is None or taskset is None:
             raise UsageError("--agent react takes --fm and --taskset, and no policy folder")
-        if epsilon:
-            raise UsageError("--epsilon is a DQN / Rainbow policy's; --agent react acts as "
-                             "its FM answers")
+        if epsilon is not None or greedy:
+            raise UsageError("--epsilon and --greedy are a DQN / Rainbow policy's; --agent "
+                             "react acts as its FM answers")
         ev = _react(fm, taskset, split, larms or "reference", seeds(seeds_), episodes, task,
                     max_steps, models, tracking_uri, record)
     elif agent != "policy":
@@ -66,7 +67,7 @@ def evaluate_cmd(
         folder = policy / "policy" if (policy / "policy").is_dir() else policy
         ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
                       max_steps=max_steps, address=address, embedder_model=embedder,
-                      epsilon=epsilon)
+                      epsilon=eval_epsilon(epsilon, greedy))
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
     out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
@@ -179,9 +180,9 @@ def submit_cmd(
     embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's embedder, "
                                            "when not the packaged MiniLM (loaded only when "
                                            "named here)."),
-    epsilon: float = typer.Option(0.0, "--epsilon", min=0.0, max=1.0,
-                                  help="A DQN / Rainbow policy's evaluation epsilon (0: "
-                                  "greedy); the entry records it."),
+    epsilon: Optional[float] = typer.Option(None, "--epsilon", min=0.0, max=1.0,
+                                            help=EPSILON_HELP),
+    greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
 ) -> None:
     """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
@@ -189,7 +190,8 @@ def submit_cmd(
     from leaderboards.records import submit
 
     rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
-                                 seeds(seeds_), episodes, embedder=embedder, epsilon=epsilon)
+                                 seeds(seeds_), episodes, embedder=embedder,
+                                 epsilon=eval_epsilon(epsilon, greedy))
     if not created:
         out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
                   highlight=False)

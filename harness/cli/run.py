@@ -71,17 +71,20 @@ def run_cmd(
 
 
 def print_summary(s) -> None:
-    """The run's table: per variant and split, success IQM with its interval, returns, the
-    LARM states reached and the training RM return's rise."""
+    """The run's table: per variant and split, the evaluated success IQM with its interval,
+    returns, the LARM states reached, the training RM return's rise and the training
+    episodes' success at the end (the paper's statistic, labelled apart)."""
     out.rule("[bold]summary")
     table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}")
-    for c in ("variant", "split", "success IQM [95% CI]", "mean ± sd (train seeds)",
+    for c in ("variant", "split", "evaluated success IQM [95% CI]", "mean ± sd (train seeds)",
               "env return", "RM return", "LARM states reached",
-              "train RM return (first -> last tenth)"):
+              "train RM return (first -> last tenth)",
+              "training episodes' success (last tenth)"):
         table.add_column(c)
     for variant, row in s.variants.items():
         first, last = row.train_return_rm
         rise = "-" if first is None else f"{first:.3f} -> {last:.3f}"
+        lived = "-" if row.train_success[1] is None else f"{row.train_success[1]:.3f}"
         for split in ("train", "held-out"):
             if split in row.splits:
                 r = row.splits[split]
@@ -91,7 +94,8 @@ def print_summary(s) -> None:
                               f"{e['high']:.3f}]",
                               f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-",
                               f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
-                              f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise)
+                              f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise,
+                              lived)
     out.print(table)
     c = s.correctness
     out.print(f"LARMs: {s.verified} verified; fully correct {c['fully_correct']:.2f} "

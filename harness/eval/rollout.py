@@ -296,14 +296,15 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
              progress: bool = True, embedder=None, embedder_model: str | None = None,
-             epsilon: float = 0.0) -> EvalResult:
+             epsilon: float | None = None) -> EvalResult:
     """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
     :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
     ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
     ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
     (task, seed). ``embedder_model``: the user's ``--embedder``, which must name the policy's
     own when that is not the packaged default (a policy file alone never loads a model).
-    ``epsilon``: a Q-learner acts uniformly at random with this probability (0: greedy)."""
+    ``epsilon``: a Q-learner acts uniformly at random with this probability (0: greedy;
+    None: the epsilon its training ended at, the field's protocol)."""
     import ray
 
     from harness.cluster import init_ray
@@ -311,7 +312,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
     from harness.rl.policy import (Q_LEARNERS, PolicyError, PolicyFiles, epsilon_applies,
-                                   read_policy)
+                                   eval_epsilon, read_policy)
 
     if split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
@@ -319,6 +320,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
     files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
     spec = files.spec
+    epsilon = eval_epsilon(spec, epsilon)
     if not epsilon_applies(epsilon, spec.algo):  # here, before any Ray task loads it
         raise EvalError(f"--epsilon {epsilon}: a probability in [0, 1], for "
                         f"{' and '.join(Q_LEARNERS)} policies only; {files.folder} holds a "

@@ -72,6 +72,18 @@ class PolicySpec:
         decay = f":decay={p['intrinsic_decay']:g}" if p["intrinsic_decay"] else ""
         return f"{name}:{p['intrinsic_coef']:g}{decay}"
 
+    @property
+    def final_epsilon(self) -> float:
+        """The exploration epsilon its training ended at (a Q-learner's ``epsilon_end``, with
+        the run's overrides), the field's evaluation epsilon for it: Mnih et al. 2015
+        evaluate DQN at 0.05, and the paper's Rainbow table ends at 0.05. 0 for the others,
+        which sample their own distribution."""
+        from .presets import preset
+
+        if self.algo not in Q_LEARNERS:
+            return 0.0
+        return float(preset(self.preset_name, self.overrides)["epsilon_end"])
+
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,
                 "variant": self.variant,
@@ -281,6 +293,12 @@ def digest(folder: str) -> str:
 Q_LEARNERS = ("dqn", "rainbow")
 
 
+def eval_epsilon(spec: PolicySpec, epsilon: float | None) -> float:
+    """The evaluation epsilon of a policy of ``spec``: ``epsilon`` when given (0: greedy),
+    else the one its training ended at (:attr:`PolicySpec.final_epsilon`)."""
+    return spec.final_epsilon if epsilon is None else float(epsilon)
+
+
 def epsilon_applies(epsilon: float, algo: str) -> bool:
     """Whether ``algo``'s policy can be evaluated with ``epsilon``: a probability, above 0
     only for a Q-learner (the others sample their own distribution)."""
@@ -380,4 +398,5 @@ def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
 
 
 __all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "Q_LEARNERS", "epsilon_applies",
-           "export_policy", "load_policy", "read_policy", "read_spec", "read_weights", "digest"]
+           "eval_epsilon", "export_policy", "load_policy", "read_policy", "read_spec",
+           "read_weights", "digest"]
