@@ -74,15 +74,21 @@ def batch_of(module, n: int, seed: int = 0) -> dict:
     return out
 
 
-def bare_update(args) -> dict:
+def build(num_envs: int = 256):
+    """Rainbow on xland-10 in this process (no remote runner): its learner and its env."""
     import torch
-    from ray.rllib.core import DEFAULT_MODULE_ID
 
     from harness.rl.train import TrainConfig, build_algorithm
 
     torch.set_num_threads(1)
     algo, _ = build_algorithm(TrainConfig(taskset="xland-10", algo="rainbow", steps=10**6,
-                                          num_env_runners=0))
+                                          num_env_runners=0, num_envs_per_env_runner=num_envs))
+    return algo
+
+
+def bare_update(algo, args) -> dict:
+    from ray.rllib.core import DEFAULT_MODULE_ID
+
     learner = algo.learner_group._learner
     module = learner.module[DEFAULT_MODULE_ID]
     batch = batch_of(module, args.batch)
@@ -116,18 +122,14 @@ def bare_update(args) -> dict:
 
     out["forward_loss_backward_step_ms"] = timed(backward, args.updates)
     learner.metrics.reduce()  # drop what the timed calls logged
-    algo.stop()
     return out
 
 
-def env_step_us(num_envs: int = 256, steps: int = 200) -> float:
-    """Microseconds per env step of the compiled xland-10 vector env with every LARM."""
+def env_step_us(algo, steps: int = 200) -> float:
+    """Microseconds per env step of the algorithm's compiled xland-10 vector env with every
+    LARM."""
     import numpy as np
 
-    from harness.rl.train import TrainConfig, build_algorithm
-
-    algo, _ = build_algorithm(TrainConfig(taskset="xland-10", algo="rainbow", steps=10**6,
-                                          num_env_runners=0, num_envs_per_env_runner=num_envs))
     env = algo.env_runner.env
     env.reset(seed=0)
     space = env.action_space
@@ -140,7 +142,6 @@ def env_step_us(num_envs: int = 256, steps: int = 200) -> float:
     for i in range(steps):
         env.step(actions[i % 32])
     took = time.perf_counter() - t
-    algo.stop()
     return 1e6 * took / (steps * n)
 
 
@@ -171,9 +172,10 @@ def main() -> None:
     args = p.parse_args()
     from harness.provenance import provenance
 
+    algo = build()
     out = {"benchmark": "rainbow_profile", "batch": args.batch, **provenance(),
-           **bare_update(args)}
-    out["env_step_us"] = env_step_us()
+           **bare_update(algo, args), "env_step_us": env_step_us(algo)}
+    algo.stop()
     # the bound: the bare update (forward, loss, backward, Adam) at the table's ratio, plus the
     # env's own step; what Learner._update adds around it is glue the bound does not allow
     per_step_s = (out["forward_loss_backward_step_ms"] / 1000 / args.train_freq

@@ -188,7 +188,7 @@ def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
     assert result["lean"]["episode bookkeeping"] == 0 < result["rllib"]["episode bookkeeping"]
 
 
-@pytest.mark.slow  # builds Rainbow on xland-10 twice and compiles its env (about 1 min)
+@pytest.mark.slow  # builds Rainbow on xland-10 and compiles its env (about 1 min)
 def test_rainbow_profile_times_the_bare_update_and_the_bound_it_sets():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/rainbow_profile.py"),
                            "--updates", "20"], capture_output=True, text=True, timeout=600)

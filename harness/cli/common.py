@@ -136,7 +136,7 @@ EPSILON_HELP = ("A DQN / Rainbow policy acts uniformly at random with this proba
 GREEDY_HELP = "A DQN / Rainbow policy acts greedily (evaluation epsilon 0)."
 
 
-def eval_epsilon(epsilon: float | None, greedy: bool) -> float | None:
+def epsilon_option(epsilon: float | None, greedy: bool) -> float | None:
     """--epsilon and --greedy as one evaluation epsilon (None: the policy's final one)."""
     if greedy and epsilon not in (None, 0.0):
         raise UsageError(f"--greedy and --epsilon {epsilon:g}: give one of them")

@@ -11,8 +11,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, eval_epsilon, eval_table, out,
-                     seeds)
+from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, epsilon_option, eval_table,
+                     out, seeds)
 
 
 @app.command("evaluate")
@@ -67,7 +67,7 @@ def evaluate_cmd(
         folder = policy / "policy" if (policy / "policy").is_dir() else policy
         ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
                       max_steps=max_steps, address=address, embedder_model=embedder,
-                      epsilon=eval_epsilon(epsilon, greedy))
+                      epsilon=epsilon_option(epsilon, greedy))
     est = iqm(ev.matrix("success"))
     out.print(eval_table(ev))
     out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
@@ -191,7 +191,7 @@ def submit_cmd(
 
     rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
                                  seeds(seeds_), episodes, embedder=embedder,
-                                 epsilon=eval_epsilon(epsilon, greedy))
+                                 epsilon=epsilon_option(epsilon, greedy))
     if not created:
         out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
                   highlight=False)
