@@ -146,8 +146,8 @@ def env_step_us(algo, steps: int = 200) -> float:
 
 
 def train_rate(env_steps: int, starts: int = 2_000) -> float:
-    """``harness train --algo rainbow`` on xland-10 (its defaults: 256 envs, one remote runner
-    sampling while the driver learns): env steps/s from learning start on."""
+    """``harness train --algo rainbow`` on xland-10 (its defaults: one process, 80 sub-envs
+    stepped 4 times per training step): env steps/s from learning start on."""
     from harness.rl.train import TrainConfig, build_algorithm
 
     algo, _ = build_algorithm(TrainConfig(taskset="xland-10", algo="rainbow",

@@ -1,6 +1,7 @@
 """`harness larm check|show` through the real console script: exit codes, JSON, no tracebacks."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -121,3 +122,23 @@ def test_check_probes_metaworld_labels():
     errors = [d["code"] for d in diags if d["severity"] == "error"]
     assert errors == ["positive-reward-cycle"]  # the paper's machine; the labels are fine
     assert proc.returncode == 1
+
+
+def test_the_command_line_keeps_jax_programs_on_disk(tmp_path):
+    """Importing the CLI points JAX's compilation cache at the user's cache folder (before
+    Ray starts, so its workers inherit it); a program compiled then lands there, and an
+    exported JAX_COMPILATION_CACHE_DIR wins."""
+    code = ("import harness.cli, os, jax, jax.numpy as jnp;"
+            "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0);"
+            "jax.jit(lambda x: x * 2 + 1)(jnp.ones(3)).block_until_ready();"
+            "print(os.environ['JAX_COMPILATION_CACHE_DIR'])")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == str(tmp_path / "cache" / "armfm-harness" / "jax")
+    assert os.listdir(out)  # the compiled program
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "mine")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == str(tmp_path / "mine") and os.listdir(out)

@@ -26,6 +26,11 @@ def test_trials_ask_for_what_they_need_or_an_even_share():
     # DQN's remote env runner is a bundle of its own, beside the driver's
     (dqn,) = plan_trials([_cfg("dqn", num_env_runners=1)], 2, 2)
     assert dqn.bundles == [{"CPU": 1.0}, {"CPU": 1.0}]
+    # by default DQN samples beside its learner on MiniGrid (Python envs), in one process on
+    # XLand's compiled vector env (a sampling process there slowed the learner beside it)
+    (minigrid,) = plan_trials([_cfg("dqn", seed=0)], 2, 2)
+    xland = TrainConfig(taskset="xland-3", algo="rainbow", steps=512)
+    assert (len(minigrid.bundles), len(plan_trials([xland], 2, 2)[0].bundles)) == (2, 1)
     (gpu,) = plan_trials([_cfg("ppo", num_gpus=1)], 16, 16)
     assert gpu.bundles == [{"CPU": 16.0, "GPU": 1.0}]
     with pytest.raises(TrainError, match="needs 3 CPUs .* no node has more than 2"):

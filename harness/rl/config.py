@@ -31,7 +31,7 @@ class TrainConfig:
     variant: str = "full"
     steps: int = 100_000
     seed: int = 0
-    num_env_runners: int | None = None  # None: 1 for DQN/Rainbow on 2+ cores, else 0
+    num_env_runners: int | None = None  # None: default_env_runners (train.py)
     num_envs_per_env_runner: int | None = None
     num_gpus: float = 0
     address: str | None = None

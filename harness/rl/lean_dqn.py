@@ -15,7 +15,7 @@ checkpoints and metrics) and replaces only the glue:
   one transition per machine state (:mod:`harness.rl.crm`);
 - the batch goes straight to ``Learner._update`` as tensors (no connector pipeline), and the
   learner's metrics are reduced once per training step, not per update;
-- with a local env runner (``num_env_runners=0``, the default here) the runner acts with the
+- with a local env runner (``num_env_runners=0``, the default on XLand) the runner acts with the
   learner's own module, so there is no weight copy at all;
 - with remote runners, sampling overlaps learning: while this process learns on one sample the
   runners already collect the next, acting with the weights of one training step before (the
@@ -66,7 +66,8 @@ class SumTree:
     """Proportional sampling over ``capacity`` priorities, vectorised over a batch."""
 
     def __init__(self, capacity: int):
-        self.size = 1 << max(1, int(capacity - 1).bit_length())
+        self.depth = max(1, int(capacity - 1).bit_length())
+        self.size = 1 << self.depth
         self.tree = np.zeros(2 * self.size, np.float64)
 
     @property
@@ -76,12 +77,11 @@ class SumTree:
     def update(self, index: np.ndarray, priority: np.ndarray) -> None:
         node = np.asarray(index, np.int64) + self.size
         self.tree[node] = priority
-        node = np.unique(node // 2)
-        while node[0] >= 1:
+        # Every leaf is at the same depth, so each pass is one level. A repeated node is
+        # written twice with the same sum, which is cheaper than deduplicating each level.
+        for _ in range(self.depth):
+            node >>= 1
             self.tree[node] = self.tree[2 * node] + self.tree[2 * node + 1]
-            node = np.unique(node // 2)
-            if node[0] == 0:
-                break
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` leaf indices, stratified: one from each of n equal slices of the mass."""
@@ -160,6 +160,8 @@ class TransitionReplay:
         self.rng = np.random.default_rng(seed)
         self.cursor = self.count = 0
         self._pending: dict[str, deque] = defaultdict(deque)
+        # the new records' leaves and priorities, written to the tree once per add_episodes
+        self._fresh: list[tuple[np.ndarray, np.ndarray]] = []
 
     def __len__(self) -> int:
         return self.count
@@ -202,6 +204,10 @@ class TransitionReplay:
                 while pending:
                     self._emit(pending, obs[-1], larm and larm[-1], episode.is_terminated)
                 del self._pending[episode.id_]
+        if self._fresh:
+            leaves, priorities = zip(*self._fresh)
+            self.tree.update(np.concatenate(leaves), np.concatenate(priorities))
+            self._fresh.clear()
         return steps
 
     def _labels(self, episode) -> list[tuple]:
@@ -243,7 +249,7 @@ class TransitionReplay:
         self.terminated[i], self.steps[i] = float(terminated), len(pending)
         if self.crm is None:
             if self.tree is not None:
-                self.tree.update(np.array([i]), np.array([self.max_priority ** self.alpha]))
+                self._fresh.append((np.array([i]), np.array([self.max_priority ** self.alpha])))
         else:
             self._emit_record(i, extra[2], extra[3], extra[4], [item[5] for item in pending],
                               terminated)
@@ -273,8 +279,8 @@ class TransitionReplay:
         self._pairs += int(starts.sum())
         if self.tree is not None:
             u_max = len(starts)
-            self.tree.update(np.arange(i * u_max, (i + 1) * u_max),
-                             np.where(starts, self.max_priority ** self.alpha, 0.0))
+            self._fresh.append((np.arange(i * u_max, (i + 1) * u_max),
+                                np.where(starts, self.max_priority ** self.alpha, 0.0)))
 
     def sample(self, batch_size: int, beta: float = 0.4) -> tuple[np.ndarray, dict[str, Any]]:
         """(indices, a batch of numpy arrays in RLlib's column names)."""

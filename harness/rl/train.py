@@ -101,11 +101,23 @@ def larm_warnings(triples: Sequence[TaskLARM], gamma: float, larms: str) -> list
                   for d in discounted_cycle_diagnostics(larm, gamma)]
 
 
-def default_env_runners(algo: str) -> int:
-    """One remote runner for DQN/Rainbow where a second core exists: the lean step then
-    samples while it learns (benchmarks/train_throughput.py). PPO samples synchronously, so a
-    remote runner only adds a round trip."""
-    return 1 if algo in ("dqn", "rainbow") and (os.cpu_count() or 1) >= 2 else 0
+#: DQN/Rainbow on a compiled vector env (XLand): sub-envs (rounded up to a multiple of the
+#: tasks) and steps of each per training step. 80 x 4 gives 320 env steps, then 80 updates,
+#: per training step, and keeps the sampling's fixed cost per vector step (RLlib's runner, the
+#: module's forward) near 0.2 ms per env step (benchmarks/rainbow_profile.py).
+VECTOR_REPLAY_ENVS, VECTOR_REPLAY_STEPS = 80, 4
+
+
+def default_env_runners(algo: str, vectorized: bool) -> int:
+    """One remote runner for DQN/Rainbow on envs stepped one by one in Python (MiniGrid),
+    where a second core exists: the lean step then samples while it learns
+    (benchmarks/train_throughput.py). On a compiled vector env (XLand) a sample costs little
+    beside the updates, and a sampling process on the second core slowed the learner beside
+    it (Rainbow on xland-10: 300 env steps/s with a remote runner, 332 in one process), so
+    the run keeps to one process and one core, as PPO does (it samples synchronously, so a
+    remote runner only adds a round trip)."""
+    return 1 if (algo in ("dqn", "rainbow") and not vectorized
+                 and (os.cpu_count() or 1) >= 2) else 0
 
 
 def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=None):
@@ -143,9 +155,12 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
         config = rllib_config(family.preset(cfg.algo), cfg.steps, cfg.overrides)
     except PresetError as e:
         raise TrainError(str(e)) from None
-    runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo)
+    runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo, vectorized)
                      if cfg.num_env_runners is None else cfg.num_env_runners}
     num_envs = cfg.num_envs_per_env_runner or config.num_envs_per_env_runner
+    if vectorized and cfg.algo in ("dqn", "rainbow"):
+        num_envs = cfg.num_envs_per_env_runner or VECTOR_REPLAY_ENVS
+        runner_kwargs["rollout_fragment_length"] = max(VECTOR_REPLAY_STEPS, config.n_step)
     if vectorized:  # every task gets the same number of sub-envs
         num_envs = -(-num_envs // len(triples)) * len(triples)
         runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"

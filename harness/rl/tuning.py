@@ -57,10 +57,14 @@ def usable_cores() -> list[int]:
 
 def cpus_needed(cfg: TrainConfig) -> int:
     """The cores one run keeps busy: its own process and each remote env runner."""
+    from tasksets.registry import load_taskset
+
     from .train import default_env_runners
 
-    return 1 + (default_env_runners(cfg.algo) if cfg.num_env_runners is None
-                else cfg.num_env_runners)
+    if cfg.num_env_runners is not None:
+        return 1 + cfg.num_env_runners
+    vectorized = load_taskset(cfg.taskset).tasks[0].kind.vectorized
+    return 1 + default_env_runners(cfg.algo, vectorized)
 
 
 def is_uri(storage: str) -> bool:
