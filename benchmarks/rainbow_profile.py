@@ -163,6 +163,33 @@ def train_rate(env_steps: int, starts: int = 2_000) -> float:
     return rate
 
 
+def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
+            env_steps: int = 0) -> dict:
+    """Every figure of the module docstring, as one dict (``benchmarks/train_throughput.py
+    --part rainbow`` takes it too)."""
+    import types
+
+    from harness.provenance import provenance
+
+    args = types.SimpleNamespace(updates=updates, batch=batch)
+    algo = build()
+    out = {"benchmark": "rainbow_profile", "batch": batch, **provenance(),
+           **bare_update(algo, args), "env_step_us": env_step_us(algo)}
+    algo.stop()
+    # the bound: the bare update (forward, loss, backward, Adam) at the table's ratio, plus the
+    # env's own step; what Learner._update adds around it is glue the bound does not allow
+    per_step_s = (out["forward_loss_backward_step_ms"] / 1000 / train_freq
+                  + out["env_step_us"] / 1e6)
+    out["bound_steps_per_s"] = 1 / per_step_s
+    for k, v in out.items():
+        if isinstance(v, float):
+            print(f"{k}: {v:.3f}", flush=True)
+    if env_steps:
+        out["rainbow_xland_steps_per_s"] = train_rate(env_steps)
+        out["rainbow_xland_vs_bound"] = out["rainbow_xland_steps_per_s"] / out["bound_steps_per_s"]
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--updates", type=int, default=300)
@@ -170,24 +197,7 @@ def main() -> None:
     p.add_argument("--train-freq", type=int, default=4)
     p.add_argument("--env-steps", type=int, default=0)
     args = p.parse_args()
-    from harness.provenance import provenance
-
-    algo = build()
-    out = {"benchmark": "rainbow_profile", "batch": args.batch, **provenance(),
-           **bare_update(algo, args), "env_step_us": env_step_us(algo)}
-    algo.stop()
-    # the bound: the bare update (forward, loss, backward, Adam) at the table's ratio, plus the
-    # env's own step; what Learner._update adds around it is glue the bound does not allow
-    per_step_s = (out["forward_loss_backward_step_ms"] / 1000 / args.train_freq
-                  + out["env_step_us"] / 1e6)
-    out["bound_steps_per_s"] = 1 / per_step_s
-    for k, v in out.items():
-        if isinstance(v, float):
-            print(f"{k}: {v:.3f}", flush=True)
-    if args.env_steps:
-        out["rainbow_xland_steps_per_s"] = train_rate(args.env_steps)
-        out["rainbow_xland_vs_bound"] = out["rainbow_xland_steps_per_s"] / out["bound_steps_per_s"]
-    print(json.dumps(out))
+    print(json.dumps(profile(args.updates, args.batch, args.train_freq, args.env_steps)))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Training throughput: env steps/s including learning, as ratios measured in one command.
 
     python benchmarks/train_throughput.py [--steps 6000] [--repeats 5]
-        [--part dqn|crm|intrinsic|sac|ppo|all]
+        [--part dqn,crm,intrinsic,sac,ppo,memory,rainbow|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
 per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
@@ -30,7 +30,13 @@ paired per repeat. Key: ``ppo_memory_ratio`` (recurrent over feed-forward), with
 
 SAC part: ``harness train --algo sac`` on one Meta-World task with the lean step against RLlib's
 own SAC step (``--sac-steps``, 1,000 of them before learning), interleaved; key
-``sac_lean_ratio``.
+``sac_lean_ratio``; then the bound the table's update allows (``benchmarks/sac_profile.py``,
+timed in the same command): ``sac_metaworld_steps_per_s`` (the lean step's) and
+``sac_metaworld_vs_bound``.
+
+Rainbow part: ``benchmarks/rainbow_profile.py`` in this command (the bare update of xland-10's
+Rainbow, the bound it sets, and ``--rainbow-steps`` of a real run): ``rainbow_xland_steps_per_s``
+and ``rainbow_xland_vs_bound``.
 
 Intrinsic part: ``harness train --algo dqn --intrinsic icm|rnd|disagreement`` against plain DQN,
 interleaved; keys ``intrinsic_<name>_dqn_ratio`` (with the bonus over plain).
@@ -223,15 +229,30 @@ def spread(values) -> dict:
             "pairs": len(values)}
 
 
+PARTS = ("dqn", "crm", "intrinsic", "sac", "ppo", "memory", "rainbow")
+
+
+def parts_of(text: str) -> set[str]:
+    """``--part dqn,sac`` as a set; ``all`` is every part."""
+    parts = {p.strip() for p in text.split(",") if p.strip()}
+    unknown = parts - set(PARTS) - {"all"}
+    if unknown or not parts:
+        raise argparse.ArgumentTypeError(f"{text!r}: give some of {', '.join(PARTS)} "
+                                         "or all")
+    return set(PARTS) if "all" in parts else parts
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--repeats", type=int, default=5, help="interleaved pairs per figure")
     p.add_argument("--ppo-steps", type=int, default=163840)
     p.add_argument("--memory", type=int, default=128, help="GRU units of the memory part")
-    p.add_argument("--part", choices=["dqn", "crm", "intrinsic", "sac", "ppo", "memory", "all"],
-                   default="all")
+    p.add_argument("--part", type=parts_of, default="all",
+                   help=f"comma-separated, of {', '.join(PARTS)} (or all)")
     p.add_argument("--sac-steps", type=int, default=1500)
+    p.add_argument("--rainbow-steps", type=int, default=20000,
+                   help="Rainbow's env steps on xland-10 past learning start")
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
     args = p.parse_args()
@@ -239,7 +260,7 @@ def main() -> None:
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     out: dict = {"benchmark": "train_throughput", "steps": args.steps}
-    if args.part in ("dqn", "all"):
+    if "dqn" in args.part:
         runs = {"cleanrl": [], **{name: [] for name in args.against}}
         for r in range(args.repeats):
             for name in args.against:
@@ -255,7 +276,7 @@ def main() -> None:
             out[f"{name}_steps_per_s"] = statistics.median(h for h, _ in pairs)
             out[f"{name}_ratio"] = statistics.median(h / b for h, b in pairs)
             out[f"{name}_ratio_spread"] = spread(h / b for h, b in pairs)
-    if args.part in ("crm", "all"):  # DQN with counterfactual experience over plain DQN
+    if "crm" in args.part:  # DQN with counterfactual experience over plain DQN
         pairs = []
         for r in range(args.repeats):
             plain = harness_dqn(args.steps, "dqn")["steps_per_s"]
@@ -266,7 +287,7 @@ def main() -> None:
         out["plain_dqn_steps_per_s"] = statistics.median(p for _, p in pairs)
         out["crm_dqn_ratio"] = statistics.median(c / p for c, p in pairs)
         out["crm_dqn_ratio_spread"] = spread(c / p for c, p in pairs)
-    if args.part in ("intrinsic", "all"):  # DQN with each exploration bonus over plain DQN
+    if "intrinsic" in args.part:  # DQN with each exploration bonus over plain DQN
         pairs = {name: [] for name in ("icm", "rnd", "disagreement")}
         for r in range(args.repeats):
             plain = harness_dqn(args.steps, "dqn")["steps_per_s"]
@@ -278,7 +299,7 @@ def main() -> None:
         for name, runs in pairs.items():
             out[f"intrinsic_{name}_dqn_ratio"] = statistics.median(b / p for b, p in runs)
             out[f"intrinsic_{name}_dqn_ratio_spread"] = spread(b / p for b, p in runs)
-    if args.part in ("sac", "all"):  # the lean step against RLlib's own SAC step
+    if "sac" in args.part:  # the lean step against RLlib's own SAC step
         pairs = []
         for r in range(args.repeats):
             lean = harness_sac(args.sac_steps, lean=True)
@@ -290,7 +311,21 @@ def main() -> None:
         out["sac_rllib_steps_per_s"] = statistics.median(b for _, b in pairs)
         out["sac_lean_ratio"] = statistics.median(a / b for a, b in pairs)
         out["sac_lean_ratio_spread"] = spread(a / b for a, b in pairs)
-    if args.part in ("memory", "all"):
+        # the bound the table's update allows, timed in this command (benchmarks/sac_profile.py)
+        from sac_profile import profile as sac_profile
+
+        bound = sac_profile(updates=10)["bound_steps_per_s"]
+        out["sac_bound_steps_per_s"] = bound
+        out["sac_metaworld_steps_per_s"] = out["sac_lean_steps_per_s"]
+        out["sac_metaworld_vs_bound"] = out["sac_lean_steps_per_s"] / bound
+    if "rainbow" in args.part:  # Rainbow on xland-10 against its bound (rainbow_profile.py)
+        from rainbow_profile import profile as rainbow_profile
+
+        res = rainbow_profile(updates=300, env_steps=args.rainbow_steps)
+        out["rainbow_bound_steps_per_s"] = res["bound_steps_per_s"]
+        out["rainbow_xland_steps_per_s"] = res["rainbow_xland_steps_per_s"]
+        out["rainbow_xland_vs_bound"] = res["rainbow_xland_vs_bound"]
+    if "memory" in args.part:
         pairs = []
         for r in range(args.repeats):
             plain = ppo_xland(True, args.ppo_steps, update_epochs=2)
@@ -302,7 +337,7 @@ def main() -> None:
         out["ppo_feedforward_steps_per_s"] = statistics.median(b for _, b in pairs)
         out["ppo_memory_ratio"] = statistics.median(a / b for a, b in pairs)
         out["ppo_memory_ratio_spread"] = spread(a / b for a, b in pairs)
-    if args.part in ("ppo", "all"):
+    if "ppo" in args.part:
         larm_ratios, anchor_ratios, shared_ratios = [], [], []
         for r in range(args.repeats):  # bare, full and the anchor back to back per repeat
             bare = ppo_xland(False, args.ppo_steps)

@@ -159,6 +159,13 @@ def test_train_throughput_benchmark_prints_ratios_last():
     assert result["params"]["cleanrl"] == result["params"]["dqn_one_process"]
 
 
+def test_train_throughput_takes_a_list_of_parts_and_refuses_an_unknown_one():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
+                           "--part", "rainbow,sak"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "'rainbow,sak': give some of dqn" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 @pytest.mark.slow  # compiles the anchor's whole training step (about a minute)
 def test_ppo_anchor_trains_on_the_harness_xland_step_and_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_anchor.py"), "--taskset",
@@ -199,6 +206,20 @@ def test_rainbow_profile_times_the_bare_update_and_the_bound_it_sets():
     bound = 1 / (result["forward_loss_backward_step_ms"] / 4000 + result["env_step_us"] / 1e6)
     assert result["bound_steps_per_s"] == pytest.approx(bound), result
     assert result["harness_git_sha"] is not None or "harness_version" in result
+
+
+@pytest.mark.slow  # builds SAC on Meta-World and times 3 pairs of its 512-batch update (1 min)
+def test_sac_profile_times_the_update_pairs_and_the_bound_they_set():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/sac_profile.py"),
+                           "--updates", "3"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    # the table's delay: a critics-only update costs less than one that steps the policy too
+    assert 0 < result["critic_update_ms"] < result["full_update_ms"], result
+    assert (result["batch"], result["policy_frequency"], result["updates_per_env_step"]) == (
+        512, 2, 1.0)
+    bound = 1 / (result["update_ms"] / 1000 + result["env_step_us"] / 1e6)
+    assert result["bound_steps_per_s"] == pytest.approx(bound), result
 
 
 def test_gpu_check_script_parses_and_names_every_gpu_path():
