@@ -48,9 +48,10 @@ def timed(fn, n: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def batch_of(module, n: int, seed: int = 0) -> dict:
-    """A replayed batch as the lean DQN step hands it to the learner: observations of the
-    module's space, random actions, rewards, terminations, n-step lengths and weights."""
+def batch_of(module, n: int, n_step: int = 3, seed: int = 0) -> dict:
+    """A replayed batch as the lean off-policy step hands it to the learner (DQN's and SAC's):
+    observations of the module's space, actions of its action space, rewards, terminations,
+    n-step lengths and weights."""
     import numpy as np
     import torch
     from ray.rllib.core.columns import Columns
@@ -59,16 +60,17 @@ def batch_of(module, n: int, seed: int = 0) -> dict:
 
     space, actions = module.observation_space, module.action_space
     space.seed(seed)
+    actions.seed(seed)
     rng = np.random.default_rng(seed)
 
     def obs():
         return {k: np.stack([space[k].sample() for _ in range(n)]) for k in space}
 
     batch = {Columns.OBS: obs(), Columns.NEXT_OBS: obs(),
-             Columns.ACTIONS: rng.integers(0, actions.n, n),
+             Columns.ACTIONS: np.stack([actions.sample() for _ in range(n)]),
              Columns.REWARDS: rng.random(n).astype(np.float32),
              Columns.TERMINATEDS: rng.random(n) < 0.1,
-             "n_step": np.full(n, 3, np.int64), "weights": np.ones(n, np.float32)}
+             "n_step": np.full(n, n_step, np.float32), "weights": np.ones(n, np.float32)}
     out = to_torch(batch, torch.device("cpu"))
     out[Columns.TERMINATEDS] = out[Columns.TERMINATEDS].bool()
     return out
@@ -86,31 +88,31 @@ def build(num_envs: int = 256):
     return algo
 
 
-def bare_update(algo, args) -> dict:
+def bare_update(algo, updates: int, batch_size: int) -> dict:
     from ray.rllib.core import DEFAULT_MODULE_ID
 
     learner = algo.learner_group._learner
     module = learner.module[DEFAULT_MODULE_ID]
-    batch = batch_of(module, args.batch)
+    batch = batch_of(module, batch_size)
     mid, config = DEFAULT_MODULE_ID, learner.config.get_config_for_module(DEFAULT_MODULE_ID)
     import types
 
     from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
 
-    out = {"update_ms": timed(lambda: learner._update({mid: batch}), args.updates)}
+    out = {"update_ms": timed(lambda: learner._update({mid: batch}), updates)}
     # the same update with RLlib's own loss (the harness's learner before its lean loss)
     learner.compute_loss_for_module = types.MethodType(DQNTorchLearner.compute_loss_for_module,
                                                        learner)
-    out["rllib_loss_update_ms"] = timed(lambda: learner._update({mid: batch}), args.updates)
+    out["rllib_loss_update_ms"] = timed(lambda: learner._update({mid: batch}), updates)
     del learner.compute_loss_for_module
     learner.metrics.reduce()
-    out["forward_train_ms"] = timed(lambda: module.forward_train(batch), args.updates)
+    out["forward_train_ms"] = timed(lambda: module.forward_train(batch), updates)
     fwd = module.forward_train(batch)
     rllib_loss = types.MethodType(DQNTorchLearner.compute_loss_for_module, learner)
     out["rllib_loss_ms"] = timed(lambda: rllib_loss(module_id=mid, config=config, batch=batch,
-                                                    fwd_out=fwd), args.updates)
+                                                    fwd_out=fwd), updates)
     out["lean_loss_ms"] = timed(lambda: learner.compute_loss_for_module(
-        module_id=mid, config=config, batch=batch, fwd_out=fwd), args.updates)
+        module_id=mid, config=config, batch=batch, fwd_out=fwd), updates)
     optim = learner.get_optimizer(mid)
 
     def backward():
@@ -120,7 +122,7 @@ def bare_update(algo, args) -> dict:
         loss.backward()
         optim.step()
 
-    out["forward_loss_backward_step_ms"] = timed(backward, args.updates)
+    out["forward_loss_backward_step_ms"] = timed(backward, updates)
     learner.metrics.reduce()  # drop what the timed calls logged
     return out
 
@@ -167,14 +169,11 @@ def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
             env_steps: int = 0) -> dict:
     """Every figure of the module docstring, as one dict (``benchmarks/train_throughput.py
     --part rainbow`` takes it too)."""
-    import types
-
     from harness.provenance import provenance
 
-    args = types.SimpleNamespace(updates=updates, batch=batch)
     algo = build()
     out = {"benchmark": "rainbow_profile", "batch": batch, **provenance(),
-           **bare_update(algo, args), "env_step_us": env_step_us(algo)}
+           **bare_update(algo, updates, batch), "env_step_us": env_step_us(algo)}
     algo.stop()
     # the bound: the bare update (forward, loss, backward, Adam) at the table's ratio, plus the
     # env's own step; what Learner._update adds around it is glue the bound does not allow

@@ -35,7 +35,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from rainbow_profile import timed  # noqa: E402
+from rainbow_profile import batch_of, timed  # noqa: E402
 
 
 def build():
@@ -52,40 +52,13 @@ def build():
     return algo, task
 
 
-def batch_of(module, n: int, seed: int = 0) -> dict:
-    """A replayed batch as the lean step hands it to SAC's learner (product observations of
-    the module's space, actions in its box)."""
-    import numpy as np
-    import torch
-    from ray.rllib.core.columns import Columns
-
-    from harness.rl.tensors import to_torch
-
-    space, actions = module.observation_space, module.action_space
-    space.seed(seed)
-    actions.seed(seed)
-    rng = np.random.default_rng(seed)
-
-    def obs():
-        return {k: np.stack([space[k].sample() for _ in range(n)]) for k in space}
-
-    out = to_torch({Columns.OBS: obs(), Columns.NEXT_OBS: obs(),
-                    Columns.ACTIONS: np.stack([actions.sample() for _ in range(n)]),
-                    Columns.REWARDS: rng.random(n).astype(np.float32),
-                    Columns.TERMINATEDS: np.zeros(n, np.float32),
-                    "n_step": np.ones(n, np.float32), "weights": np.ones(n, np.float32)},
-                   torch.device("cpu"))
-    out[Columns.TERMINATEDS] = out[Columns.TERMINATEDS].bool()
-    return out
-
-
 def bare_update(algo, updates: int) -> dict:
     from ray.rllib.core import DEFAULT_MODULE_ID
 
     learner = algo.learner_group._learner
     module = learner.module[DEFAULT_MODULE_ID]
     config = algo.config
-    batch = batch_of(module, config.train_batch_size_per_learner)
+    batch = batch_of(module, config.train_batch_size_per_learner, n_step=1)
 
     def update():
         learner._update({DEFAULT_MODULE_ID: batch})

@@ -63,7 +63,8 @@ def train_cmd(
     task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
     num_env_runners: Optional[int] = typer.Option(
         _default("num_env_runners"), "--num-env-runners", min=0,
-        help="Remote env runners (default: 1 for dqn/rainbow on MiniGrid/BabyAI on 2+ cores, else 0)."),
+        help="Remote env runners (default: 1 for dqn/rainbow on MiniGrid/BabyAI on 2+ "
+             "cores, else 0)."),
     num_envs: Optional[int] = typer.Option(_default("num_envs_per_env_runner"), "--num-envs",
                                            min=1, help="Envs per runner."),
     num_gpus: float = typer.Option(_default("num_gpus"), "--num-gpus", min=0,

@@ -157,10 +157,11 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
         raise TrainError(str(e)) from None
     runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo, vectorized)
                      if cfg.num_env_runners is None else cfg.num_env_runners}
-    num_envs = cfg.num_envs_per_env_runner or config.num_envs_per_env_runner
+    default_envs = config.num_envs_per_env_runner
     if vectorized and cfg.algo in ("dqn", "rainbow"):
-        num_envs = cfg.num_envs_per_env_runner or VECTOR_REPLAY_ENVS
+        default_envs = VECTOR_REPLAY_ENVS
         runner_kwargs["rollout_fragment_length"] = max(VECTOR_REPLAY_STEPS, config.n_step)
+    num_envs = cfg.num_envs_per_env_runner or default_envs
     if vectorized:  # every task gets the same number of sub-envs
         num_envs = -(-num_envs // len(triples)) * len(triples)
         runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"
