@@ -11,6 +11,12 @@ writing the artifacts. Both are timed in the same process on the same tasks, so 
 ratio of two measurements of one run. Target: the harness's share below 5% of the total.
 Also LARMs per minute (wall clock, artifacts written). The last line is one JSON object.
 
+Decoding speed, free and under the LARM grammar: the first tasks' reward-machine prompts
+answered by the same backend without a constraint and then with the RM grammar. Each
+answer's prompt-processing time (a one-token answer to the same prompt) is taken off its
+latency, so ``embedded_tokens_per_s_*`` are decoding rates; ``grammar_over_free`` is their
+ratio (target at least 0.7: a grammar should cost little per token).
+
 The first XLand task also pays for compiling the env's step (once per process); the share is
 reported with and without that first task. A tiny model's labeling answers rarely get as far
 as the probe, so the probe's own cost is measured too: the reference labeling functions of the
@@ -41,6 +47,8 @@ def main() -> None:
     p.add_argument("--repairs", type=int, default=1)
     p.add_argument("--max-tokens", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed-prompts", type=int, default=3,
+                   help="prompts answered free and under the grammar for the decoding rates")
     args = p.parse_args()
 
     from rich.progress import track
@@ -60,6 +68,7 @@ def main() -> None:
     spec = get_model(args.fm)
     backend = make_backend(spec, args.seed)
     out = tempfile.mkdtemp(prefix="bench-generation-")
+    speed = _decoding_speed(backend, tasks[:args.speed_prompts], args.max_tokens, cfg)
     rows = []
     start = time.perf_counter()
     try:
@@ -99,10 +108,33 @@ def main() -> None:
         "fm_s": round(sum(r["fm_s"] for r in rows), 2),
         "harness_s": round(sum(r["harness_s"] for r in rows), 2),
         "probe_cold_s": probe_cold, "probe_warm_s": probe_warm,
+        **speed, "target_grammar_over_free": 0.7,
         "statuses": {s: sum(r["status"] == s for r in rows) for s in {r["status"] for r in rows}},
         "rows": rows,
     }
     print(json.dumps(summary))
+
+
+def _decoding_speed(backend, tasks, max_tokens: int, cfg) -> dict:
+    """Decoding rates of the same prompts, free and under the RM grammar, prompt time apart."""
+    from harness.generation import prompts
+    from harness.generation.loop import chat_messages
+    from llm_serving import Constraint, Request
+
+    grammar = Constraint("grammar", prompts.rm_grammar(*cfg.rm_grammar_limits))
+    rates: dict[str, list[float]] = {"free": [], "grammar": []}
+    for task in tasks:
+        messages = tuple(chat_messages(prompts.rm_prompt(task), [], None))
+        [prefill] = backend.generate([Request(messages, max_tokens=1, temperature=0.0)])
+        for name, constraint in (("free", None), ("grammar", grammar)):
+            [c] = backend.generate([Request(messages, max_tokens=max_tokens, temperature=0.0,
+                                            constraint=constraint)])
+            if c.completion_tokens > 1 and c.latency_s > prefill.latency_s:
+                rates[name].append((c.completion_tokens - 1) / (c.latency_s - prefill.latency_s))
+    free, constrained = (sum(v) / len(v) if v else None for v in rates.values())
+    return {"embedded_tokens_per_s_free": free and round(free, 2),
+            "embedded_tokens_per_s_grammar": constrained and round(constrained, 2),
+            "grammar_over_free": round(constrained / free, 3) if free and constrained else None}
 
 
 def _probe_costs(task) -> tuple[float, float]:

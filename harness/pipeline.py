@@ -24,6 +24,7 @@ from rich.markup import escape
 
 from harness.envs.product import VARIANTS
 from harness.errors import HarnessError
+from harness.generation.loop import GenerationConfig
 from harness.larm.embeddings import DEFAULT_MODEL, resolve_model_path
 
 
@@ -183,13 +184,13 @@ class RunResult:
         return out
 
 
-def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=None
-                   ) -> Generated:
+def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=None,
+                   cfg: GenerationConfig = GenerationConfig()) -> Generated:
     from harness.eval.correctness import fm_info
     from harness.generation.artifacts import ArtifactError, read_artifact
     from harness.generation.runner import generate
 
-    generate(ts, [fm], out, models=list(models), progress=True)
+    generate(ts, [fm], out, cfg, models=list(models), progress=True)
     statuses = {}
     for t in ts.tasks:
         try:
@@ -323,7 +324,8 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
         steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
         console=None, crm: bool | None = None, address: str | None = None,
         embedder: str = DEFAULT_MODEL, per_task: bool = False,
-        train_seeds: Sequence[int] | None = None) -> RunResult:
+        train_seeds: Sequence[int] | None = None,
+        generation_config: GenerationConfig | None = None) -> RunResult:
     """Run every stage; returns the result (also written to ``<out>/summary.json``).
     Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
     ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
@@ -332,13 +334,15 @@ def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | N
     evaluated on its own task (the paper's MiniGrid protocol), one board entry per arm.
     ``variants`` are arms: a variant, or a variant with an exploration bonus
     (``baseline+icm``); the ``paper`` budget adds the family's baselines. ``train_seeds``:
-    the training seeds (default the budget's)."""
+    the training seeds (default the budget's). ``generation_config``: how an FM writes the
+    LARMs (rounds, repairs, token caps; default :class:`GenerationConfig`'s)."""
     from rich.console import Console
 
     from harness.quiet import quiet
 
     plan = RunPlan.make(taskset, fm, budget, out, tracking_uri, variants, steps, algo,
-                        models, crm, embedder, per_task, train_seeds)
+                        models, crm, embedder, per_task, train_seeds,
+                        generation_config=generation_config)
     if address is not None and not isinstance(address, str):  # from a --config file
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
     os.makedirs(plan.out, exist_ok=True)
@@ -387,6 +391,7 @@ class RunPlan:
     splits: tuple[str, ...] = ("train", "held-out")  # evaluated where the set has the tasks
     num_gpus: float = 0  # each run's learner
     checkpoint_every: int = 50  # iterations: what a lost node or a stop costs at most
+    generation_config: GenerationConfig = GenerationConfig()  # how an FM writes the LARMs
 
     @classmethod
     def make(cls, taskset: str, fm: str = "reference", budget: str = "small",
@@ -397,7 +402,8 @@ class RunPlan:
              seeds: Sequence[int] | None = None, hp: dict[str, Any] | None = None,
              generation: str | None = None, eval_seeds: Sequence[int] | None = None,
              episodes: int | None = None, splits: Sequence[str] = ("train", "held-out"),
-             num_gpus: float = 0, checkpoint_every: int | None = None) -> "RunPlan":
+             num_gpus: float = 0, checkpoint_every: int | None = None,
+             generation_config: GenerationConfig | None = None) -> "RunPlan":
         from harness.rl.config import TrainError
         from tasksets.registry import load_taskset
 
@@ -436,7 +442,8 @@ class RunPlan:
                    steps or family.budget_steps[budget], algo, tuple(models),
                    b.crm if crm is None else crm, str(embedder), bool(per_task), seeds,
                    dict(hp or {}), generation or os.path.join(out, "generation"), b,
-                   tuple(splits), float(num_gpus), checkpoint_every or CHECKPOINT_EVERY)
+                   tuple(splits), float(num_gpus), checkpoint_every or CHECKPOINT_EVERY,
+                   generation_config or GenerationConfig())
         for arm in variants:
             variant, bonus = parse_arm(arm)
             try:
@@ -492,7 +499,8 @@ def prepare(plan: RunPlan, console) -> Prepared:
     timer = _Timer(console)
 
     with timer("generate + verify"):
-        gen = generate_stage(ts, fm, plan.generation, plan.models, console)
+        gen = generate_stage(ts, fm, plan.generation, plan.models, console,
+                             plan.generation_config)
         console.print(f"{len(gen.verified)}/{len(ts.tasks)} LARMs verified", highlight=False)
     with timer("correctness"):
         corr = correctness_stage(ts, [fm], gen.folder, samples=b.samples[0],

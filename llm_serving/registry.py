@@ -3,8 +3,6 @@ name means, and how to build its backend."""
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import os
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Iterable
@@ -12,9 +10,11 @@ from typing import Any, Iterable
 import yaml
 
 from .base import FMError
+from .files import cache_dir, resolve_model_file
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-BACKENDS = ("llama.cpp", "vllm", "openai", "replay", "reference")
+BACKENDS = ("embedded", "llama.cpp", "vllm", "openai", "replay", "reference")
+LOCAL_FILE = ("embedded", "llama.cpp", "replay")  # backends whose model is a file here
 ENV_VAR = "ARMFM_MODELS"
 
 
@@ -57,10 +57,10 @@ def _spec(name: str, entry: Any, where: str) -> ModelSpec:
                       f"{', '.join(BACKENDS)}")
     if entry["backend"] == "openai" and not entry.get("base_url"):
         raise FMError(f"{where}: model {name}: an openai backend needs base_url")
-    if entry["backend"] in ("llama.cpp", "vllm", "openai", "replay") and not entry.get("model"):
+    if entry["backend"] in (*LOCAL_FILE, "vllm", "openai") and not entry.get("model"):
         raise FMError(f"{where}: model {name}: missing 'model'")
     model = str(entry.get("model", ""))
-    if (entry["backend"] in ("llama.cpp", "replay") and ":" not in model
+    if (entry["backend"] in LOCAL_FILE and ":" not in model
             and not os.path.isabs(os.path.expanduser(model))):
         entry = {**entry, "model": os.path.join(os.path.dirname(os.path.abspath(where)), model)}
     try:
@@ -98,42 +98,16 @@ def get_model(name: str, extra: Iterable[str] = ()) -> ModelSpec:
     return registry[name]
 
 
-def cache_dir() -> str:
-    return os.environ.get("ARMFM_CACHE", os.path.expanduser("~/.cache/armfm-harness"))
-
-
-def resolve_model_file(model: str) -> str:
-    """A local file for ``model``: a path, ``pypi:PACKAGE/FILE`` or ``assemble:PACKAGE``.
-    Packages are located without importing them."""
-    if model.startswith("pypi:"):
-        package, _, rel = model[5:].partition("/")
-        return os.path.join(_package_dir(package, model), rel)
-    if model.startswith("assemble:"):
-        package = model[9:]
-        _package_dir(package, model)
-        target = os.path.join(cache_dir(), f"{package}.gguf")
-        if not os.path.isfile(target):
-            os.makedirs(cache_dir(), exist_ok=True)
-            tmp = f"{target}.{os.getpid()}.part"
-            importlib.import_module(package).assemble(tmp)
-            os.replace(tmp, target)  # atomic: concurrent workers never see half a file
-        return target
-    return os.path.expanduser(model)
-
-
-def _package_dir(package: str, model: str) -> str:
-    spec = importlib.util.find_spec(package)
-    if spec is None or not spec.submodule_search_locations:
-        raise FMError(f"model {model}: package {package} is not installed")
-    return list(spec.submodule_search_locations)[0]
-
-
 def make_backend(spec: ModelSpec, seed: int = 0, threads: int | None = None):
     """The backend for ``spec`` in this process (the generation pool calls this inside its
     Ray actors); ``threads`` caps an embedded model's CPU threads."""
-    if spec.backend == "llama.cpp":
+    template = None if spec.chat_template in (None, "model") else spec.chat_template
+    if spec.backend == "embedded":
+        from .embedded import EmbeddedBackend
+        return EmbeddedBackend(resolve_model_file(spec.model), n_ctx=spec.n_ctx,
+                               chat_template=template, seed=seed, n_threads=threads)
+    if spec.backend == "llama.cpp":  # the [llamacpp] extra
         from .llamacpp import LlamaCppBackend
-        template = None if spec.chat_template in (None, "model") else spec.chat_template
         return LlamaCppBackend(resolve_model_file(spec.model), n_ctx=spec.n_ctx,
                                chat_format=template, seed=seed, n_threads=threads)
     if spec.backend == "openai":
@@ -143,7 +117,6 @@ def make_backend(spec: ModelSpec, seed: int = 0, threads: int | None = None):
                              flavour=spec.flavour)
     if spec.backend == "vllm":
         from .vllm_engine import VLLMBackend
-        template = None if spec.chat_template in (None, "model") else spec.chat_template
         kwargs = dict(spec.engine_kwargs)
         kwargs.setdefault("max_model_len", spec.n_ctx)
         return VLLMBackend(spec.model, tensor_parallel_size=spec.tensor_parallel_size,

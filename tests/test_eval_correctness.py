@@ -1,5 +1,5 @@
 """Execution-based LARM verdicts: machines built to pass and to fail each one; the judge's
-answer parsing and its agreement statistics; a real judge model through llama.cpp."""
+answer parsing and its agreement statistics; a real judge model (the embedded SmolLM2)."""
 
 import numpy as np
 import pytest

@@ -63,7 +63,7 @@ def test_a_killed_actor_loses_no_task_and_duplicates_none(local_ray, tmp_path):
 
 def test_workers_whose_backend_cannot_start_fail_clearly(local_ray, tmp_path):
     registry = tmp_path / "models.yaml"
-    registry.write_text("ghost:\n  backend: llama.cpp\n  family: none\n  params_b: 1\n"
+    registry.write_text("ghost:\n  backend: embedded\n  family: none\n  params_b: 1\n"
                         "  model: no-such-model.gguf\n")
     ts = load_taskset("minigrid-doorkey")
     with pytest.raises(FMError, match=r"ghost: the generation workers did not start.*no GGUF"):

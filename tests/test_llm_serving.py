@@ -1,15 +1,14 @@
-"""The FM backends with real models: the embedded llama.cpp model (SmolLM2-135M-Instruct from
-PyPI), an OpenAI-compatible server that the test starts on 127.0.0.1 and stops, and the loop
-end to end on a MiniGrid and an XLand task."""
+"""The FM backends with real models: the embedded model (SmolLM2-135M-Instruct from PyPI, run by
+transformers under llguidance's constraints), the OpenAI client's dialects and its errors, and
+the loop end to end on a MiniGrid and an XLand task. The OpenAI client against a real server is
+in tests/test_vllm.py (vLLM's own server) and tests/test_llamacpp.py (llama.cpp's)."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import socket
-import subprocess
-import sys
-import time
 
 import pytest
 
@@ -68,10 +67,10 @@ def test_embedded_model_json_schema_and_plain_chat(embedded):
     assert cont.text in (" u0", " u1", " u2", " u3", " u4", " u5", " u6", " u7", " u8", " u9")
     with pytest.raises(ValueError, match="either a chat"):
         complete("x", messages=({"role": "user", "content": "y"},))
-    # A regex cannot be enforced by llama.cpp: dropped, and the completion says so.
-    [dropped] = embedded.generate([chat(("user", "x"), max_tokens=4,
-                                        constraint=Constraint("regex", "[a-z]+"))])
-    assert dropped.constrained is None
+    # A regular expression is enforced too, to the end of the answer.
+    [code] = embedded.generate([chat(("user", "Give a room code."), max_tokens=12, seed=0,
+                                     constraint=Constraint("regex", "[A-D][0-9]{3}"))])
+    assert code.constrained == "regex" and re.fullmatch("[A-D][0-9]{3}", code.text), code.text
 
 
 def test_an_answer_cut_at_the_token_limit_is_fed_back_as_truncated(embedded):
@@ -88,60 +87,26 @@ def test_an_answer_cut_at_the_token_limit_is_fed_back_as_truncated(embedded):
 
 
 def test_embedded_backend_errors_name_the_problem(embedded, tmp_path):
-    with pytest.raises(FMError, match="not a valid GBNF grammar"):
+    with pytest.raises(FMError, match="grammar constraint does not compile.*Expected '\\)'"):
         embedded.generate([chat(("user", "x"), max_tokens=4,
                                 constraint=Constraint("grammar", "root ::= ("))])
+    with pytest.raises(FMError, match="grammar constraint is not valid.*class range"):
+        embedded.generate([chat(("user", "x"), max_tokens=4,
+                                constraint=Constraint("grammar", "root ::= [z-a]"))])
+    with pytest.raises(FMError, match="json_schema constraint is not valid.*strin"):
+        embedded.generate([chat(("user", "x"), max_tokens=4,
+                                constraint=Constraint("json_schema", '{"type": "strin"}'))])
     with pytest.raises(FMError, match="no GGUF file"):
-        from llm_serving.llamacpp import LlamaCppBackend
-        LlamaCppBackend(str(tmp_path / "missing.gguf"))
+        from llm_serving.embedded import EmbeddedBackend
+        EmbeddedBackend(str(tmp_path / "missing.gguf"))
+    with pytest.raises(FMError, match="no chat template named 'chatml'.*gemma"):
+        EmbeddedBackend(resolve_model_file(get_model(SMOLLM).model), chat_template="chatml")
 
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-@pytest.fixture(scope="module")
-def server():
-    """``python -m llama_cpp.server`` with SmolLM2 on 127.0.0.1, stopped after the module."""
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "llama_cpp.server", "--model",
-         resolve_model_file(get_model(SMOLLM).model), "--host", "127.0.0.1", "--port",
-         str(port), "--n_ctx", "4096", "--use_mmap", "False", "--verbose", "False",
-         "--model_alias", "smollm2"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    url = f"http://127.0.0.1:{port}/v1"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1):
-                break
-        except OSError:
-            if proc.poll() is not None:
-                pytest.fail(f"llama_cpp.server exited: {proc.stderr.read().decode()[-2000:]}")
-            time.sleep(0.3)
-    else:
-        proc.kill()
-        pytest.fail("llama_cpp.server did not listen within 60 s")
-    yield url
-    proc.terminate()
-    proc.wait(timeout=30)
-
-
-def test_openai_backend_against_a_real_server(server):
-    backend = OpenAIBackend(server, "smollm2", flavour="llama.cpp", concurrency=2)
-    grammar = chat(("user", "A reward machine for: pick up the ball."), max_tokens=400, seed=3,
-                   constraint=Constraint("grammar", prompts.rm_grammar(*SMALL)))
-    plain = chat(("user", "Name one colour."), max_tokens=12, seed=0, n=2)
-    rm, colours, cont = backend.generate([grammar, plain, complete("Roses are red, violets "
-                                                                   "are", max_tokens=6)])
-    assert cont.text.strip() and cont.completion_tokens > 0
-    assert rm.constrained == "grammar" and extract_rm(rm.text)[0] is not None, rm.text
-    assert len(colours.texts) == 2 and all(t.strip() for t in colours.texts)
-    assert rm.prompt_tokens > 0 and rm.completion_tokens > 0 and rm.latency_s > 0
-    backend.close()
 
 
 def test_openai_backend_reports_a_dead_server():

@@ -112,6 +112,38 @@ def test_harness_run_config_names_an_unknown_option(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+def test_harness_run_takes_the_fms_rounds_repairs_and_token_cap(tmp_path):
+    """`--rounds/--repairs/--max-tokens` (and the same keys in --config) reach the generation
+    stage: a replayed FM that never writes a machine is asked exactly rounds x (repairs + 1)
+    times, each request capped."""
+    import json as json_
+
+    from harness.generation.loop import GenerationConfig
+    from harness.pipeline import generate_stage
+    from tasksets.registry import load_taskset
+
+    answers = tmp_path / "answers.json"
+    answers.write_text(json_.dumps(["no machine here"] * 20))
+    models = tmp_path / "models.yaml"
+    models.write_text(f"mute:\n  backend: replay\n  family: none\n  params_b: 0\n"
+                      f"  model: {answers}\n")
+    ts = load_taskset("xland-1")
+    cfg = GenerationConfig(rounds=2, repairs=1).capped(64)
+    gen = generate_stage(ts, "mute", str(tmp_path / "gen"), [str(models)], None, cfg)
+    assert set(gen.statuses.values()) == {"no-larm"}
+    [task_dir] = (tmp_path / "gen" / "mute").iterdir()
+    records = [json_.loads(line) for line in open(task_dir / "transcript.jsonl")]
+    assert sum(r["kind"] == "answer" for r in records) == 2 * (1 + 1)
+    assert json_.loads((task_dir / "manifest.json").read_text())["config"]["max_tokens_rm"] == 64
+    # The command line checks the values; a --config file's keys are the options' names.
+    result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--rounds", "0"])
+    assert result.exit_code == 2 and "--rounds" in result.output
+    config = tmp_path / "run.yaml"
+    config.write_text("taskset: xland-1\nrounds: 1\nrepairs: 0\nmax_tokens: 8\n")
+    result = CliRunner().invoke(app, ["run", "--config", str(config)])
+    assert result.exit_code == 2 and "max_tokens" in result.output, result.output
+
+
 def test_harness_run_names_a_bad_budget(tmp_path):
     result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--budget", "huge",
                                       "--out", str(tmp_path)])
@@ -166,6 +198,7 @@ def test_harness_run_with_a_real_fm_reports_its_larms(tmp_path):
     trained on; a run with no verified LARM stops after the correctness board, saying so."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     result = CliRunner().invoke(app, ["run", "--taskset", "xland-1", "--fm", "smollm2-135m",
+                                      "--max-tokens", "256", "--rounds", "1", "--repairs", "0",
                                       "--budget", "smoke", "--out", str(tmp_path / "out"),
                                       "--tracking-uri", uri])
     assert result.exit_code == 0, result.output

@@ -1,5 +1,5 @@
 """The ReAct agent: MiniGrid's view as text, the action grammar, and real episodes played by
-the embedded model (SmolLM2-135M through llama.cpp), recorded on the policy board."""
+the embedded model (SmolLM2-135M, in-process), recorded on the policy board."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def test_react_plays_real_episodes_with_legal_actions_on_the_embedded_model(tmp_
     (result,) = ev.results
     assert result.length == [3, 3] and len(result.success) == 2
     agent = agents[0]
-    assert agent.constraint.kind == "grammar"  # llama.cpp decodes under the action grammar
+    assert agent.constraint.kind == "grammar"  # decoded under the action grammar
     assert stats.invalid == 0 and len(agent.transcript) == 6
     for prompt, answer in agent.transcript:
         assert prompt.startswith("Mission: use the key to open the door")

@@ -114,10 +114,9 @@ def generate_cmd(
         raise UsageError("--taskset and --fm: give a task set and at least one FM (here or "
                          "in --config)")
     out_dir = Path(o["out_dir"])
-    caps = {} if o["max_tokens"] is None else {k: o["max_tokens"] for k in (
-        "max_tokens_rm", "max_tokens_critic", "max_tokens_labeling", "max_tokens_instructions")}
     cfg = GenerationConfig(rounds=o["rounds"], repairs=o["repairs"], seed=o["seed"],
-                           temperature=o["temperature"], constrain=not o["no_grammar"], **caps)
+                           temperature=o["temperature"], constrain=not o["no_grammar"]
+                           ).capped(o["max_tokens"])
     ts = load_taskset(o["taskset"])
     tasks = list(ts.split(o["split"]) if o["split"] else ts.tasks)
     if o["task"]:

@@ -9,7 +9,11 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from harness.generation.loop import GenerationConfig
+
 from .common import app, out, seeds, with_config
+
+_GENERATION = GenerationConfig()
 
 
 @app.command("run")
@@ -41,12 +45,17 @@ def run_cmd(
     embedder: Optional[str] = typer.Option(None, "--embedder", help="phi of the instructions "
                                            "(harness train --embedder); default the packaged "
                                            "MiniLM."),
+    rounds: int = typer.Option(_GENERATION.rounds, "--rounds", min=1, help="Generator-critic "
+                               "rounds per phase, when an FM writes the LARMs."),
+    repairs: int = typer.Option(_GENERATION.repairs, "--repairs", min=0, help="Automatic-"
+                                "feedback retries per round, when an FM writes the LARMs."),
+    max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every FM "
+                                             "answer at this many tokens."),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
                                           "steps, algo, tracking_uri, models, crm, address, "
-                                          "embedder, per_task, train_seeds); the "
-                                          "command line's own "
-                                          "options win."),
+                                          "embedder, per_task, train_seeds, rounds, repairs, "
+                                          "max_tokens); the command line's own options win."),
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
     from harness.larm.embeddings import DEFAULT_MODEL
@@ -56,7 +65,8 @@ def run_cmd(
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
         "steps": steps, "algo": algo, "tracking_uri": tracking_uri, "models": models,
         "crm": crm, "address": address, "embedder": embedder, "per_task": per_task,
-        "train_seeds": train_seeds},
+        "train_seeds": train_seeds, "rounds": rounds, "repairs": repairs,
+        "max_tokens": max_tokens},
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
@@ -66,7 +76,10 @@ def run_cmd(
                  tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"],
                  embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"],
                  train_seeds=None if opts["train_seeds"] is None else
-                 seeds(str(opts["train_seeds"]), "--train-seeds"))
+                 seeds(str(opts["train_seeds"]), "--train-seeds"),
+                 generation_config=GenerationConfig(rounds=opts["rounds"],
+                                                    repairs=opts["repairs"]
+                                                    ).capped(opts["max_tokens"]))
     print_summary(result)
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Generator, Iterable, Mapping
 
 from harness.larm.diagnostics import Diagnostic, diagnostic, has_errors
@@ -61,6 +61,13 @@ class GenerationConfig:
 
     def record(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+    def capped(self, max_tokens: int | None) -> "GenerationConfig":
+        """This config with every answer capped at ``max_tokens`` (None: as it is)."""
+        if max_tokens is None:
+            return self
+        return replace(self, max_tokens_rm=max_tokens, max_tokens_critic=max_tokens,
+                       max_tokens_labeling=max_tokens, max_tokens_instructions=max_tokens)
 
 
 @dataclass(frozen=True)
@@ -137,7 +144,10 @@ def round6(x: float) -> float:
     return round(float(x), 6)
 
 
-def _messages(first: str, exchanges: list[tuple[str, str]], keep: int | None) -> list[dict]:
+def chat_messages(first: str, exchanges: list[tuple[str, str]], keep: int | None
+                  ) -> list[dict]:
+    """The chat for one phase: its first prompt, then the last ``keep`` exchanges (answer,
+    feedback), answers clipped to ``HISTORY_CLIP`` characters."""
     kept = exchanges if keep is None else exchanges[len(exchanges) - keep:] if keep else []
     out = [{"role": "system", "content": prompts.SYSTEM}, {"role": "user", "content": first}]
     for answer, feedback in kept:
@@ -169,9 +179,8 @@ def _refine(ctx: _Context, phase: str, first_prompt: str, check: Callable[[str],
     for rnd in range(1, cfg.rounds + 1):
         value = None
         for _attempt in range(cfg.repairs + 1):
-            completion = yield from ctx.request(phase, rnd, _messages(first_prompt, exchanges,
-                                                                      keep),
-                                                max_tokens, constraint)
+            completion = yield from ctx.request(
+                phase, rnd, chat_messages(first_prompt, exchanges, keep), max_tokens, constraint)
             answer = completion.text
             value, candidate, diags = check(answer)
             if "length" in completion.finish_reasons and value is None:
@@ -247,10 +256,7 @@ def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, Generatio
         return ((larm, text) if larm is not None else None), text, diags
 
     rm, rm_diags, rm_ok = yield from _refine(
-        ctx, "rm", prompts.RM_GENERATOR.format(
-            environment=fam.environment, mission=task.mission,
-            actions=fam.actions, rm_format=prompts.RM_FORMAT),
-        check_rm,
+        ctx, "rm", prompts.rm_prompt(task), check_rm,
         lambda cand, diags: _with_findings(prompts.RM_CRITIC.format(
             family=fam.title, mission=task.mission, candidate=cand.strip(),
             rm_format=prompts.RM_FORMAT), diags),
@@ -288,7 +294,7 @@ def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, Generatio
     found: dict[str, str] = {}
     for _attempt in range(cfg.repairs + 1):
         answer = (yield from ctx.request(
-            "instructions", 1, _messages(first, exchanges, cfg.history),
+            "instructions", 1, chat_messages(first, exchanges, cfg.history),
             cfg.max_tokens_instructions,
             Constraint("grammar", prompts.instruction_grammar(states)))).text
         got, diags = extract_instructions(answer, states)

@@ -177,6 +177,13 @@ _TEMPLATES = (SYSTEM, RM_GENERATOR, RM_CRITIC, LF_GENERATOR, LF_CRITIC, INSTRUCT
 PROMPTS_VERSION = hashlib.sha256("\x00".join(_TEMPLATES).encode()).hexdigest()[:12]
 
 
+def rm_prompt(task) -> str:
+    """The first prompt for ``task``'s reward machine."""
+    fam = task.kind
+    return RM_GENERATOR.format(environment=fam.environment, mission=task.mission,
+                               actions=fam.actions, rm_format=RM_FORMAT)
+
+
 def rm_grammar(states: int = 12, transitions: int = 32, rewards: int = 24,
                name_length: int = 40) -> str:
     """GBNF for one reward machine in the plaintext format, fenced as the prompt asks (for
