@@ -14,6 +14,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
+# pytest-xdist's workers start with COLUMNS=80, which rich reads once, when the CLI's console
+# is made: tests that give the CLI a wider COLUMNS would see tables wrapped at 80 there only.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.pop("COLUMNS", None)
+    os.environ.pop("LINES", None)
+
 PAPER = Path(__file__).parents[1] / "tasksets" / "paper"  # the paper's printed machines
 PAPER_MACHINES = sorted(p.stem for p in PAPER.glob("*.rm"))
 

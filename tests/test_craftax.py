@@ -144,6 +144,9 @@ def test_samples_reach_late_links_of_the_chain():
     assert late  # not only random-walk states: the labeling checks see iron and beyond
 
 
+# Slow (about 4 minutes on 2 cores): CI keeps `harness run` end to end on XLand
+# (tests/test_pipeline.py) and Craftax's env, LARM, solver and generation loop here.
+@pytest.mark.slow
 def test_harness_run_smoke_on_the_diamond_task_reports_achievements(local_ray, tmp_path):
     import json
 

@@ -42,12 +42,17 @@ def test_env_step_benchmark_prints_json_last():
 
 def test_generation_benchmark_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/generation.py"), "--tasks",
-                           "1", "--rounds", "1", "--repairs", "0", "--max-tokens", "48"],
+                           "1", "--rounds", "1", "--repairs", "0", "--max-tokens", "48",
+                           "--speed-prompts", "1"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["tasks"] == 1 and result["fm_s"] > 0 and 0 <= result["harness_share"] < 1
     assert result["larms_per_minute"] > 0
+    # the same prompt decoded free and under the RM grammar, prompt time taken off both
+    free, constrained = (result[f"embedded_tokens_per_s_{k}"] for k in ("free", "grammar"))
+    assert free > 0 and constrained > 0
+    assert result["grammar_over_free"] == pytest.approx(constrained / free, rel=0.01)
 
 
 def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):

@@ -92,6 +92,9 @@ def test_generation_on_two_nodes_loses_no_task_when_one_node_dies(two_nodes, tmp
     assert row.split("│")[8].strip() not in ("", "0"), out[-2000:]
 
 
+# Slow: RLlib's own restart of a lost env runner. CI keeps the harness's recovery from a lost
+# node (the sweep tests below: a trial resumes on the other node from its checkpoint).
+@pytest.mark.slow
 def test_training_on_two_nodes_goes_on_when_one_node_dies(two_nodes, tmp_path):
     """DQN with two remote env runners (the lean step samples on them while it learns). Node
     b is lost mid-training and a new node c joins, as an autoscaler would add one: RLlib

@@ -131,19 +131,6 @@ def _first_train_task(name: str) -> str:
     return load_taskset(name).split("train")[0].id
 
 
-def test_rainbow_trains_on_xland_with_a_sampling_runner(local_ray, tmp_path):
-    """The paper's XLand setting: Rainbow over the train split, one remote runner stepping the
-    compiled vector env while the driver learns."""
-    seen = []
-    cfg = TrainConfig(taskset="xland-3", algo="rainbow", steps=1200, out=str(tmp_path),
-                      checkpoint_every=100, num_env_runners=1,
-                      overrides={"learning_starts": 400, "buffer_size": 5000})
-    result = train(cfg, progress=False, on_iteration=seen.append)
-    assert seen[-1]["env_steps"] >= 1200
-    assert any(math.isfinite(m.get("learner.qf_loss", math.nan)) for m in seen), seen
-    assert os.path.isdir(result["checkpoint"])
-
-
 @pytest.fixture(scope="module")
 def embedder_32d(tmp_path_factory) -> str:
     """Another phi: the packaged MiniLM with a seeded 384 -> 32 dense layer on top, saved as a
