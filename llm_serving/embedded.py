@@ -38,7 +38,7 @@ class EmbeddedBackend:
         transformers.logging.set_verbosity_error()
         transformers.utils.logging.disable_progress_bar()
         # bfloat16: decoding reads every weight once a token, so it is bound by memory, and
-        # half the bytes of float32 decoded SmolLM2 at 33 ms a token against 59 (2 threads).
+        # half the bytes of float32 decode 1.7x faster (benchmarks/embedded_dtypes.py).
         folder = cached_hf(model_path, "bfloat16")
         self.tokenizer = transformers.AutoTokenizer.from_pretrained(folder)
         self.model = transformers.AutoModelForCausalLM.from_pretrained(
