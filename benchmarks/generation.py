@@ -11,9 +11,10 @@ writing the artifacts. Both are timed in the same process on the same tasks, so 
 ratio of two measurements of one run. Target: the harness's share below 5% of the total.
 Also LARMs per minute (wall clock, artifacts written). The last line is one JSON object.
 
-Decoding speed, free and under the LARM grammar: the first tasks' reward-machine prompts
-answered by the same backend without a constraint and then with the RM grammar. Each
-answer's prompt-processing time (a one-token answer to the same prompt) is taken off its
+Decoding speed, free and under the LARM grammar: a short request for each of the first
+tasks' reward machines (the mission alone, so prompt processing stays small beside decoding)
+answered by the same backend without a constraint and then with the RM grammar. The prompt's
+processing time (the faster of two one-token answers to it) is taken off each answer's
 latency, so ``embedded_tokens_per_s_*`` are decoding rates; ``grammar_over_free`` is their
 ratio (target at least 0.7: a grammar should cost little per token).
 
@@ -118,19 +119,19 @@ def main() -> None:
 def _decoding_speed(backend, tasks, max_tokens: int, cfg) -> dict:
     """Decoding rates of the same prompts, free and under the RM grammar, prompt time apart."""
     from harness.generation import prompts
-    from harness.generation.loop import chat_messages
-    from llm_serving import Constraint, Request
+    from llm_serving import Constraint, chat
 
     grammar = Constraint("grammar", prompts.rm_grammar(*cfg.rm_grammar_limits))
     rates: dict[str, list[float]] = {"free": [], "grammar": []}
     for task in tasks:
-        messages = tuple(chat_messages(prompts.rm_prompt(task), [], None))
-        [prefill] = backend.generate([Request(messages, max_tokens=1, temperature=0.0)])
+        ask = ("user", f"Write a reward machine for this mission: {task.mission}")
+        prefill = min(c.latency_s for c in backend.generate(
+            [chat(ask, max_tokens=1, temperature=0.0)] * 2))
         for name, constraint in (("free", None), ("grammar", grammar)):
-            [c] = backend.generate([Request(messages, max_tokens=max_tokens, temperature=0.0,
-                                            constraint=constraint)])
-            if c.completion_tokens > 1 and c.latency_s > prefill.latency_s:
-                rates[name].append((c.completion_tokens - 1) / (c.latency_s - prefill.latency_s))
+            [c] = backend.generate([chat(ask, max_tokens=max_tokens, temperature=0.0,
+                                         constraint=constraint)])
+            if c.completion_tokens > 1 and c.latency_s > prefill:
+                rates[name].append((c.completion_tokens - 1) / (c.latency_s - prefill))
     free, constrained = (sum(v) / len(v) if v else None for v in rates.values())
     return {"embedded_tokens_per_s_free": free and round(free, 2),
             "embedded_tokens_per_s_grammar": constrained and round(constrained, 2),

@@ -17,6 +17,9 @@ from functools import cached_property
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+import torch
+
 from .base import Completion, FMError, Request, Timer
 from .files import cached_hf
 
@@ -28,10 +31,8 @@ class EmbeddedBackend:
 
     def __init__(self, model_path: str, n_ctx: int = 8192, n_threads: int | None = None,
                  chat_template: str | None = None, seed: int = 0):
-        import torch
         import transformers
 
-        self._torch = torch
         self.n_ctx, self.seed = n_ctx, seed
         if n_threads:
             torch.set_num_threads(n_threads)
@@ -125,8 +126,8 @@ class EmbeddedBackend:
                 seed: int) -> tuple[list[int], str]:
         """One answer, token by token with the model's KV cache; each step's logits are
         masked to the tokens the grammar still allows."""
-        torch = self._torch
         from transformers import DynamicCache
+
         matcher = mask = None
         if grammar is not None:
             import llguidance
@@ -145,7 +146,7 @@ class EmbeddedBackend:
                 if matcher is not None:
                     lltorch.fill_next_token_bitmask(matcher, mask)
                     logits = logits.masked_fill(~_allowed(mask[0], self.vocab_size), -math.inf)
-                token = _sample(logits, r.temperature, generator, torch)
+                token = _sample(logits, r.temperature, generator)
                 if token in self.ends:
                     return tokens, "stop"
                 if matcher is not None and not matcher.consume_token(token):
@@ -195,13 +196,11 @@ def _strict_schema(text: str) -> str:
 
 def _allowed(bits, vocab_size: int):
     """The boolean mask of a packed int32 bitmask (bit j of word i allows token 32 i + j)."""
-    import numpy as np
-    import torch
     packed = bits.numpy().view(np.uint8)
     return torch.from_numpy(np.unpackbits(packed, bitorder="little")[:vocab_size].view(bool))
 
 
-def _sample(logits, temperature: float, generator, torch) -> int:
+def _sample(logits, temperature: float, generator) -> int:
     if temperature <= 0:
         return int(logits.argmax())
     probs = torch.softmax(logits / temperature, dim=-1)

@@ -1,8 +1,8 @@
 """Where a model's files are: a path, a GGUF inside an installed package, one assembled from a
 chunked package, and the Hugging Face folder a GGUF converts to (once, into the cache) for
 engines that read GGUF slowly or not at all: the embedded backend (transformers dequantizes
-GGUF in Python, tens of seconds for a 135M model, but loads the folder in under a second) and
-vLLM on CPU (docs/facts.md)."""
+GGUF in Python, tens of seconds for a 135M model, but loads the folder in seconds) and vLLM
+on CPU (docs/facts.md)."""
 
 from __future__ import annotations
 
@@ -49,6 +49,8 @@ def _package_dir(package: str, model: str) -> str:
 
 def gguf_to_hf(gguf_path: str, out_dir: str, dtype: str = "bfloat16") -> str:
     """Write ``out_dir`` (config, weights, tokenizer with its chat template) once; returns it."""
+    # Local files only: the folder's loaders (here and in its users) never reach for a hub.
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
     if os.path.isfile(os.path.join(out_dir, "config.json")):
         return out_dir
     try:
@@ -56,7 +58,6 @@ def gguf_to_hf(gguf_path: str, out_dir: str, dtype: str = "bfloat16") -> str:
         from transformers import AutoModelForCausalLM, AutoTokenizer
     except ImportError as e:
         raise FMError(f"converting {gguf_path} needs transformers and torch") from e
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local GGUF: nothing to fetch
     folder, name = os.path.split(os.path.abspath(gguf_path))
     tmp = f"{out_dir}.tmp-{os.getpid()}"
     try:

@@ -14,7 +14,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,8 @@ from dataclasses import dataclass, field
 
 import psutil
 import secrets
+
+from ports import free_port
 
 RAY = os.path.join(os.path.dirname(sys.executable), "ray")
 #: Start and teardown bounds; a node that is not up by then fails the fixture.
@@ -42,12 +43,6 @@ for info in GcsClient(address=sys.argv[1]).get_all_node_info(timeout=10).values(
         alive.update({r: info.node_id.hex() for r in info.resources_total if r.startswith("node_")})
 print(json.dumps(alive))
 """
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -182,7 +177,7 @@ def _kill_trees(roots: list[psutil.Process], timeout_s: float) -> None:
 
 def start_cluster(names=("a", "b")) -> LocalCluster:
     # A short path: Ray's unix sockets live under it and their names are limited to 107 bytes.
-    cluster = LocalCluster(tempfile.mkdtemp(prefix="rc", dir="/tmp"), _free_port())
+    cluster = LocalCluster(tempfile.mkdtemp(prefix="rc", dir="/tmp"), free_port())
     try:
         for name in names:
             cluster.add_node(name)

@@ -6,7 +6,6 @@ import io
 import json
 import os
 import pickle
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from harness.rl.policy import (SAFETENSORS, SPEC_FILE, PolicyError, PolicySpec, 
                                export_policy, load_policy, read_spec, read_weights)
 from leaderboards.records import record_correctness, submit
 from leaderboards.store import BoardError, Store, ranked, render
+from ports import free_port
 
 TASKSET = """name: doorkey-tiny
 description: DoorKey 5x5 to train on, 6x6 held out (a test set)
@@ -222,16 +222,10 @@ def _verdicts(n_correct: int, n: int):
                     labeling=i < n_correct) for i in range(n)]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_correctness_boards_on_a_real_mlflow_server(tmp_path):
     from tasksets.registry import load_taskset
 
-    port = _free_port()
+    port = free_port()
     server = subprocess.Popen(
         [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
          "--backend-store-uri", f"sqlite:///{tmp_path}/server.db",

@@ -21,6 +21,7 @@ from harness.generation.checks import extract_rm
 from llm_serving import Constraint, FMError, chat, complete, get_model
 from llm_serving.openai_compat import OpenAIBackend
 from llm_serving.registry import ModelSpec, make_backend, resolve_model_file
+from ports import free_port
 
 pytestmark = pytest.mark.llamacpp
 SMALL = (6, 8, 4, 12)
@@ -49,16 +50,10 @@ def test_llamacpp_backend_writes_a_machine_under_the_grammar(tmp_path):
         LlamaCppBackend(str(tmp_path / "missing.gguf"))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server():
     """``python -m llama_cpp.server`` with SmolLM2 on 127.0.0.1, stopped after the module."""
-    path, port = _model_file(), _free_port()
+    path, port = _model_file(), free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "llama_cpp.server", "--model", path, "--host", "127.0.0.1",
          "--port", str(port), "--n_ctx", "4096", "--use_mmap", "False", "--verbose", "False",

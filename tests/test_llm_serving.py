@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import socket
 
 import pytest
 
@@ -22,6 +21,7 @@ from llm_serving import Constraint, FMError, chat, complete, get_model, make_bac
 from llm_serving.openai_compat import OpenAIBackend
 from llm_serving.registry import resolve_model_file
 from tasksets.registry import load_taskset
+from ports import free_port
 
 SMOLLM = "smollm2-135m"
 #: Small budgets: the point is the real path, not the tiny model's (poor) machines.
@@ -103,14 +103,8 @@ def test_embedded_backend_errors_name_the_problem(embedded, tmp_path):
         EmbeddedBackend(resolve_model_file(get_model(SMOLLM).model), chat_template="chatml")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_openai_backend_reports_a_dead_server():
-    port = _free_port()  # nothing listens there
+    port = free_port()  # nothing listens there
     backend = OpenAIBackend(f"http://127.0.0.1:{port}/v1", "m", max_retries=0, timeout_s=5)
     with pytest.raises(FMError, match=rf"127.0.0.1:{port}.*Connection"):
         backend.generate([chat(("user", "hi"), max_tokens=4)])

@@ -3,7 +3,6 @@ on, metrics queue and reach the run once the server is back, and no run is lost 
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,14 +13,9 @@ import pytest
 
 from harness.rl.tracking import MetricLog
 from harness.rl.train import TrainConfig, train
+from ports import free_port
 
 MLFLOW = str(Path(sys.executable).parent / "mlflow")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:
@@ -29,7 +23,7 @@ class Server:
     stopping it takes its workers too."""
 
     def __init__(self, root: Path) -> None:
-        self.root, self.port, self.proc = root, _free_port(), None
+        self.root, self.port, self.proc = root, free_port(), None
         self.uri = f"http://127.0.0.1:{self.port}"
 
     def start(self, timeout_s: float = 120.0) -> None:
@@ -105,7 +99,7 @@ def test_a_server_that_never_comes_back_keeps_the_metrics_queued(monkeypatch):
     dropped, and draining gives up after its bound."""
     from mlflow import MlflowClient
 
-    log = MetricLog(MlflowClient(f"http://127.0.0.1:{_free_port()}"), "0" * 32)
+    log = MetricLog(MlflowClient(f"http://127.0.0.1:{free_port()}"), "0" * 32)
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
     assert not log.log({"a": 1.0, "b": 2.0}, step=10)
     assert not log.log({"a": 3.0}, step=20)

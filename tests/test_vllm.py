@@ -23,6 +23,7 @@ from harness.generation.artifacts import read_artifact
 from harness.generation.checks import extract_rm
 from llm_serving import Constraint, chat, complete
 from llm_serving.convert import converted
+from ports import free_port
 
 pytestmark = pytest.mark.vllm
 SMALL = (6, 8, 4, 12)
@@ -101,13 +102,6 @@ def test_vllm_backend_batches_and_enforces_constraints(registry):
     assert [c.constrained for c in out] == ["grammar", "regex", None, None, "json_schema"]
 
 
-def _free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_openai_backend_against_vllms_own_server(registry, tmp_path):
     """The `openai` backend (flavour vllm) against `vllm serve`'s OpenAI-compatible server, the
     way a cluster's shared server is reached: concurrent requests, the grammar, a regex and a
@@ -119,7 +113,7 @@ def test_openai_backend_against_vllms_own_server(registry, tmp_path):
     from llm_serving.openai_compat import OpenAIBackend
 
     spec = get_model("smollm2-vllm", [registry])
-    port = _free_port()
+    port = free_port()
     memory = [] if _gpu() else ["--gpu-memory-utilization", "0.15"]
     log = open(tmp_path / "server.log", "w")
     proc = subprocess.Popen(

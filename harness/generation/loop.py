@@ -144,8 +144,7 @@ def round6(x: float) -> float:
     return round(float(x), 6)
 
 
-def chat_messages(first: str, exchanges: list[tuple[str, str]], keep: int | None
-                  ) -> list[dict]:
+def _messages(first: str, exchanges: list[tuple[str, str]], keep: int | None) -> list[dict]:
     """The chat for one phase: its first prompt, then the last ``keep`` exchanges (answer,
     feedback), answers clipped to ``HISTORY_CLIP`` characters."""
     kept = exchanges if keep is None else exchanges[len(exchanges) - keep:] if keep else []
@@ -180,7 +179,7 @@ def _refine(ctx: _Context, phase: str, first_prompt: str, check: Callable[[str],
         value = None
         for _attempt in range(cfg.repairs + 1):
             completion = yield from ctx.request(
-                phase, rnd, chat_messages(first_prompt, exchanges, keep), max_tokens, constraint)
+                phase, rnd, _messages(first_prompt, exchanges, keep), max_tokens, constraint)
             answer = completion.text
             value, candidate, diags = check(answer)
             if "length" in completion.finish_reasons and value is None:
@@ -294,7 +293,7 @@ def _task_loop(ctx: _Context) -> Generator[Request | HumanReview, Any, Generatio
     found: dict[str, str] = {}
     for _attempt in range(cfg.repairs + 1):
         answer = (yield from ctx.request(
-            "instructions", 1, chat_messages(first, exchanges, cfg.history),
+            "instructions", 1, _messages(first, exchanges, cfg.history),
             cfg.max_tokens_instructions,
             Constraint("grammar", prompts.instruction_grammar(states)))).text
         got, diags = extract_instructions(answer, states)
