@@ -86,6 +86,7 @@ def test_the_vector_env_driven_by_the_scripted_player_pays_the_chain_and_ends_fi
         assert rm[b] == pytest.approx(3 * 0.16 + 1.0)  # wood, table, pickaxe, then the goal
 
 
+@pytest.mark.slow  # 1 min compiling a Craftax step of its own; XLand's ablation modes are CI's
 def test_baseline_variant_pays_no_rm_reward_and_hides_the_embedding():
     env = CraftaxVectorEnv([_task("collect_wood")] * 2, variant="baseline")
     obs, _ = env.reset(seed=0)
@@ -214,6 +215,7 @@ def test_the_generation_loop_reports_an_untraceable_function_and_takes_the_repai
     assert any("state.achievements" in p and "Craftax-Classic" in p for p in prompts)
 
 
+@pytest.mark.slow  # CI keeps the embedded model's whole loop on XLand (test_llm_serving)
 def test_the_embedded_model_runs_the_whole_loop_on_the_diamond_task(local_ray, tmp_path):
     from harness.generation.loop import GenerationConfig
     from harness.generation.runner import generate

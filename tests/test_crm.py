@@ -426,6 +426,8 @@ def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
         algo.stop()
 
 
+# a second CRM training; CI keeps the one above and the consistent pairs' unit tests
+@pytest.mark.slow
 def test_a_short_consistent_crm_training_keeps_the_pairs_the_real_infos_allow(local_ray,
                                                                               tmp_path):
     """DQN on TileSequence with crm_consistent, the episodes RLlib's runner gave: each record

@@ -27,6 +27,7 @@ def test_larm_core_benchmark_prints_json_last():
     assert result["batch_numpy_machine_steps_per_s"] > 0 and result["verify_machines_per_s"] > 0
 
 
+@pytest.mark.slow  # 1.5 min compiling XLand and Craftax steps
 def test_env_step_benchmark_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/env_step.py"),
                            "--minigrid-steps", "100", "--xland-envs", "8", "--xland-steps", "3",
@@ -40,6 +41,7 @@ def test_env_step_benchmark_prints_json_last():
     assert result["craftax_envs"] == 4 and result["craftax_throughput_ratio_wrapped_over_bare"] > 0
 
 
+@pytest.mark.slow  # 1.3 min; CI keeps the embedded model's LARM loop (test_llm_serving)
 def test_generation_benchmark_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/generation.py"), "--tasks",
                            "1", "--rounds", "1", "--repairs", "0", "--max-tokens", "48",
@@ -55,6 +57,7 @@ def test_generation_benchmark_prints_json_last():
     assert result["grammar_over_free"] == pytest.approx(constrained / free, rel=0.01)
 
 
+@pytest.mark.slow  # 1 min of PPO training; CI keeps the benchmark's argument checks
 def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
                            "--task", "doorkey-5x5", "--steps", "512", "--seeds", "0",
@@ -73,6 +76,7 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     assert Path(result["plot"]).stat().st_size > 1000
 
 
+@pytest.mark.slow  # DQN training; CI keeps test_eval_epsilon's frozen-policy rollouts
 def test_dqn_policy_churn_compares_learning_and_frozen_episodes_of_one_run():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/dqn_policy_churn.py"),
                            "--task", "tiles-red-blue-yellow", "--steps", "1200", "--window",

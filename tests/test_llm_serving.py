@@ -38,6 +38,9 @@ def embedded():
     backend.close()
 
 
+# two 400-token machines (1 min under CI's load); CI keeps the loop below, whose machine parses
+# under the same grammar, and n=2 in the next test
+@pytest.mark.slow
 def test_embedded_model_under_the_rm_grammar_writes_a_parsable_machine(embedded):
     request = chat(("system", prompts.SYSTEM), ("user", "Write a reward machine: pick up the "
                                                 "key, open the door, reach the goal."),
@@ -55,10 +58,12 @@ def test_embedded_model_json_schema_and_plain_chat(embedded):
     schema = json.dumps({"type": "object", "properties": {"verdict": {"enum": ["ok", "fix"]}},
                          "required": ["verdict"]})
     plain, constrained = embedded.generate([
-        chat(("user", "Say hello."), max_tokens=16, seed=0),
+        chat(("user", "Say hello."), max_tokens=16, seed=0, n=2),
         chat(("user", "Is this fine? Answer in JSON."), max_tokens=32, seed=0,
              constraint=Constraint("json_schema", schema))])
-    assert plain.text.strip() and plain.constrained is None
+    assert plain.text.strip() and plain.constrained is None and len(plain.texts) == 2
+    assert plain.prompt_tokens > 3 and 0 < plain.completion_tokens <= 2 * 16
+    assert plain.latency_s > 0
     assert json.loads(constrained.text)["verdict"] in ("ok", "fix")
     # A plain completion (base models have no chat template), here under a grammar too.
     [cont] = embedded.generate([complete("STATES: u0, u1\nINITIAL_STATE:", max_tokens=8,
@@ -110,7 +115,8 @@ def test_openai_backend_reports_a_dead_server():
         backend.generate([chat(("user", "hi"), max_tokens=4)])
 
 
-@pytest.mark.parametrize("taskset", ["minigrid-doorkey", "xland-1"])
+@pytest.mark.parametrize("taskset", [  # CI keeps XLand's; the same loop on DoorKey is slow
+    pytest.param("minigrid-doorkey", marks=pytest.mark.slow), "xland-1"])
 def test_embedded_model_generates_a_larm_end_to_end(taskset, tmp_path):
     ts = load_taskset(taskset)
     task = ts.tasks[0]

@@ -66,6 +66,8 @@ def finish(proc) -> tuple[int, str]:
     return proc.returncode, out
 
 
+# CI's 2-node test is the sweep's below; a lost generation worker is test_generation_pool's
+@pytest.mark.slow
 def test_generation_on_two_nodes_loses_no_task_when_one_node_dies(two_nodes, tmp_path):
     nodes = two_nodes.alive()
     proc = harness(two_nodes, "generate", "--taskset", "minigrid-doorkey", "--fm",
@@ -151,6 +153,7 @@ def _episodes(path: Path) -> dict:
             for r in results}
 
 
+@pytest.mark.slow  # 2.5 min; CI's 2-node test is the sweep's
 def test_evaluation_on_two_nodes_equals_one_node_and_reruns_a_lost_nodes_rollouts(
         two_nodes, ppo_policy, tmp_path):
     nodes = two_nodes.alive()
@@ -228,8 +231,9 @@ def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_o
         two_nodes, tmp_path):
     nodes = two_nodes.alive()
     storage = tmp_path / "storage"  # one folder both nodes reach, as NFS would be
-    proc = harness(two_nodes, "sweep", _grid(tmp_path), "--storage", str(storage),
-                   "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db", wait=False)
+    args = ["sweep", _grid(tmp_path), "--storage", str(storage),
+            "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]
+    proc = harness(two_nodes, *args, wait=False)
 
     def on_b():  # a trial of node b with two checkpoints on record
         return [s for s in _states(storage / "six" / "dk5")
@@ -255,8 +259,21 @@ def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_o
                                                                 ("baseline", "train")}
     print(f"node b lost {time.monotonic() - killed:.0f} s before the sweep ended; "
           f"resumed from {lost['resumed_from'][0]:.0f} steps")
+    # CI's real sweep is this one (test_sweep's on one machine is slow): its report, plot and
+    # provenance, a thread per trial, and the same command again training nothing
+    six = storage / "six"
+    assert "training episodes' success (last tenth)" in (six / "results.md").read_text()
+    assert (six / "dk5-success.png").read_bytes()[:4] == b"\x89PNG"
+    assert results["command"].startswith("harness sweep ") and results["provenance"]
+    assert "training seeds" in results["protocol"]
+    assert {s["config"]["overrides"]["torch_threads"] for s in _states(six / "dk5")} == {1}
+    rc, out = harness(two_nodes, *args)
+    assert rc == 0 and "every trial is done (6): nothing to train" in out, out[-3000:]
+    assert json.loads((six / "results.json").read_text())["trained_now"] == 0
 
 
+# 2.5 min; CI keeps the 2-node sweep above: a lost node, and a rerun that trains nothing
+@pytest.mark.slow
 def test_a_sweep_whose_driver_is_killed_resumes_and_retrains_nothing_that_finished(
         two_nodes, tmp_path):
     storage = tmp_path / "storage"

@@ -217,6 +217,8 @@ def test_harness_correctness_names_an_unknown_task(smoke):
     assert result.exit_code == 2 and "--task nope: not in xland-1" in result.output
 
 
+# 2 min: four Tune trials; CI keeps harness run's smoke and the 2-node sweep's trials
+@pytest.mark.slow
 def test_per_task_runs_one_policy_per_env_with_a_baseline_arm(tmp_path):
     """``--per-task``: a policy per train task, each evaluated on its own task, one entry per
     arm; an arm with an exploration bonus (``baseline+icm``) is trained with it."""

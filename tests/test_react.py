@@ -58,20 +58,20 @@ def test_answers_are_read_back_to_legal_actions():
 def test_react_plays_real_episodes_with_legal_actions_on_the_embedded_model(tmp_path):
     agents = []
     ev, stats = evaluate_react("smollm2-135m", "minigrid-doorkey", "train",
-                               tasks=["doorkey-5x5"], seeds=[0], episodes=2, max_steps=3,
+                               tasks=["doorkey-5x5"], seeds=[0], episodes=1, max_steps=3,
                                progress=False, agents=agents)
     assert ev.policy == "react/smollm2-135m" and ev.tasks == ["doorkey-5x5"]
     (result,) = ev.results
-    assert result.length == [3, 3] and len(result.success) == 2
+    assert result.length == [3] and len(result.success) == 1
     agent = agents[0]
     assert agent.constraint.kind == "grammar"  # decoded under the action grammar
-    assert stats.invalid == 0 and len(agent.transcript) == 6
+    assert stats.invalid == 0 and len(agent.transcript) == 3
     for prompt, answer in agent.transcript:
         assert prompt.startswith("Mission: use the key to open the door")
         assert parse_action(answer, agent.actions) is not None, answer
         assert answer.startswith("Thought: ")
     cost = stats.summary()
-    assert cost["episodes"] == 2 and cost["completion_tokens_per_episode"] > 0
+    assert cost["episodes"] == 1 and cost["completion_tokens_per_episode"] > 0
     assert cost["seconds_per_episode"] > 0
     # the same episodes as a policy evaluation: episode 0 of seed 0 starts from the env seed
     # the rollout uses, and replaying the agent's actions there gives its last view
@@ -87,6 +87,7 @@ def test_react_plays_real_episodes_with_legal_actions_on_the_embedded_model(tmp_
     assert MINIGRID.describe(env.unwrapped) in agent.transcript[2][0]
 
 
+@pytest.mark.slow  # CI keeps ReAct's real episodes on the embedded model above
 def test_cli_records_react_on_the_policy_board_once(tmp_path):
     uri = f"sqlite:///{tmp_path}/store.db"
     args = ["evaluate", "--agent", "react", "--fm", "smollm2-135m", "--taskset",

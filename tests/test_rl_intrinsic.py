@@ -189,6 +189,7 @@ def test_ppo_with_disagreement_adds_the_bonus_before_gae(local_ray, tmp_path):
     assert read_spec(cfg.run_dir + "/policy").intrinsic == "disagreement:0.01:decay=0.5"
 
 
+@pytest.mark.slow  # 1 min; CI keeps SAC training (test_rl_train) and its CRM (test_crm)
 def test_sac_runs_the_papers_rnd_and_policy_delay(local_ray, tmp_path):
     from harness.rl.train import build_algorithm
     from tasksets.registry import load_taskset

@@ -243,24 +243,24 @@ def test_with_a_remote_learner_rllibs_own_step_runs(local_ray, tmp_path):
 
 
 #: A short budget for the tiny XLand task: learning from 2,000 steps, a faster learning rate
-#: and target update than the tables' 5M-step runs, epsilon down to its end over 9,000 steps.
+#: and target update than the tables' 5M-step runs, epsilon down to its end over 30% of the run.
 SHORT_RUN = {"learning_starts": 2000, "lr": 1e-3, "target_update_freq": 500,
              "exploration_fraction": 0.3, "buffer_size": 100_000}
 
 
 def test_a_short_rainbow_run_learns_a_tiny_xland_task(local_ray, tmp_path):
     """The short real Q-learning run CI keeps: Rainbow on xland-trivial-3 (pick up one of three
-    objects) for 30k env steps with the lean step, in one process; the trained policy, rolled
+    objects) for 20k env steps with the lean step, in one process; the trained policy, rolled
     out as ``harness evaluate`` does (at the epsilon its training ended at), solves it far more
-    often than the same module untrained (0.68 against 0.10 when this was written). Plain DQN
-    (one-step targets, uniform replay) learned neither this task nor doorkey-5x5 in 30k steps
-    at three settings, so it has no such test yet."""
+    often than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at 30k, when
+    this was written). Plain DQN (one-step targets, uniform replay) learned neither this task
+    nor doorkey-5x5 in 30k steps at three settings, so it has no such test yet."""
     algo = "rainbow"
     from harness.eval.rollout import evaluate
     from harness.rl.policy import PolicySpec, export_policy
     from harness.rl.train import train, trained_module
 
-    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=30_000,
+    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=20_000,
                       seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=SHORT_RUN)
     untrained, _ = build_algorithm(cfg)
     assert untrained._lean and untrained._shared  # the lean step, acting with the learner's

@@ -63,6 +63,8 @@ def test_a_truncated_episode_bootstraps_from_its_last_observation_and_a_terminat
     assert terminated[0, 0] == pytest.approx(1.0)
 
 
+# 2.5 min under CI's load; CI keeps PPO learning DoorKey (test_rl_train) and Rainbow on XLand
+@pytest.mark.slow
 def test_lean_ppo_learns_an_xland_task_within_a_fixed_budget(local_ray, tmp_path):
     """The short real XLand learning run CI keeps: xland-trivial-3 (pick up one of three
     objects) with the ppo-xland preset (1,024 envs, 2 epochs as the ``small`` budget) for a

@@ -59,7 +59,8 @@ def _algo(tmp_path, **overrides):
     return cfg, build_algorithm(cfg)[0]
 
 
-@pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize("shared", [  # CI keeps the shared-encoder case
+    pytest.param(False, marks=pytest.mark.slow), True])
 def test_the_learner_replays_the_states_sampling_saw(local_ray, tmp_path, shared):
     """Two real rollouts on XLand; the second starts from carried states and has episode
     starts inside. Its rows, fed to the module as one of the learner's minibatches (whole
@@ -140,6 +141,8 @@ def test_a_trained_recurrent_policy_acts_after_loading_as_in_training(local_ray,
         algo.stop()
 
 
+# CI keeps memory's training and evaluation in-process (the tests above and below)
+@pytest.mark.slow
 def test_harness_train_with_memory_records_it_and_evaluate_runs_it(local_ray, tmp_path):
     from harness.eval.rollout import evaluate
     from harness.rl.policy import read_spec

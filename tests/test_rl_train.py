@@ -151,6 +151,7 @@ def embedder_32d(tmp_path_factory) -> str:
     return str(folder)
 
 
+@pytest.mark.slow  # 1 min: a second embedder loaded and trained
 def test_another_embedder_trains_is_recorded_and_is_loaded_only_when_named(local_ray, tmp_path,
                                                                         embedder_32d):
     from harness.eval.rollout import EvalError, evaluate

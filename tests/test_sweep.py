@@ -55,6 +55,9 @@ def test_the_plan_lists_every_trial_with_its_resources_and_runs_nothing(tmp_path
     assert not any((tmp_path / "runs").rglob("state.json"))
 
 
+# 3.5 min under CI's load; CI's real sweep is the 2-node one (test_multinode.py), which
+# checks the same report and rerun
+@pytest.mark.slow
 def test_a_sweep_trains_its_trials_and_the_same_command_again_trains_nothing(tmp_path):
     text = ("tasksets: [xland-1]\nvariants: [full, baseline]\ntrain_seeds: [0]\n"
             "budget: smoke\nsteps: 2048\neval_seeds: [0]\nepisodes: 2\nsplits: [train]\n")
@@ -114,6 +117,8 @@ def test_harness_run_refuses_bad_training_seeds_before_any_stage(tmp_path):
         assert not (tmp_path / "out").exists()
 
 
+# a real sweep; CI's is the 2-node one (test_multinode.py), into a shared storage folder
+@pytest.mark.slow
 def test_a_sweep_into_a_uri_storage_brings_its_policies_back_here(tmp_path, monkeypatch):
     """Storage as a pyarrow URI (``file://`` here; ``s3://`` and ``gs://`` take the same
     path): the trials keep their folders in Tune's, and the results come back from their last

@@ -53,6 +53,8 @@ def test_a_bad_hyperparameter_stops_every_run_before_any_starts(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+# 2.5 min under CI's load (35 s alone); CI keeps the 2-node sweep's Tune trials
+@pytest.mark.slow
 def test_a_run_that_fails_leaves_the_other_to_finish(local_ray, tmp_path):
     """Seed 0's folder holds a state file that is not one; seed 1 trains meanwhile, in a
     process of its own, pinned to a core of its own, with torch's threads set to match.

@@ -312,7 +312,8 @@ def test_every_task_of_every_xland_set_steps_in_one_vector_env_and_random_play_s
     assert len(venv.labels.groups) <= 24  # 1,036 tasks share a handful of traced functions
 
 
-@pytest.mark.parametrize("variant", ["no-rm-reward", "no-embedding", "baseline"])
+@pytest.mark.parametrize("variant", [  # each compiles a step of its own
+    "no-rm-reward", pytest.param("no-embedding", marks=pytest.mark.slow), "baseline"])
 def test_vector_env_ablation_modes_keep_shapes_and_drop_their_part(variant):
     task = _task("t", load_taskset("xland-1").tasks[0].ruleset)
     venv = XLandVectorEnv([task], variant=variant)
