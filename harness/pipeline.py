@@ -44,7 +44,7 @@ class Budget:
     # ended at, as the field evaluates Q-learners)
     eval_epsilon: float | None = None
     # Counterfactual experience where it applies (DQN / Rainbow, variants with z_u); off in
-    # every budget until measured to pay (README).
+    # every budget until measured to pay (docs/training.md).
     crm: bool = False
     # Also run the family's exploration baselines (Family.paper_baselines: DQN + ICM, RND
     # and Disagreement on MiniGrid, as the paper compares)
@@ -55,7 +55,7 @@ class Budget:
 # ppo-xland preset with 2 epochs, which solved more of xland-10 per env step than 1 epoch
 # (evaluated IQM 0.20 at 3M steps against 0.09 at 4M) and than 256 envs (0.16 at 3M), and a
 # GRU of 128 over fused features of 128: xland-10's success IQM 0.42 at 2.3M steps against
-# the feed-forward module's 0.27, at about 0.78 of its speed (README).
+# the feed-forward module's 0.27, at about 0.78 of its speed (docs/run.md).
 _XLAND_MEMORY = {"memory": 128, "latent": 128}
 _FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
             "ppo-xland": {"update_epochs": 2, **_XLAND_MEMORY}}
@@ -66,7 +66,7 @@ BUDGETS = {
                      "ppo-xland": {"num_envs": 64, **_XLAND_MEMORY}}, (8, 1),
                     # a Craftax episode may last 10,000 steps; a smoke run needs fewer
                     eval_max_steps=1000),
-    # The default: shows learning on xland-10 in 12-17 minutes on a 2-core CPU (README).
+    # The default: shows learning on xland-10 in 12-17 minutes on a 2-core CPU (docs/run.md).
     "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
     "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4), baselines=True),

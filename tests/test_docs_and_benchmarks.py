@@ -1,6 +1,9 @@
-"""The README documents every diagnostic code; the benchmark runs and ends in one JSON line."""
+"""The docs list every diagnostic code and build as a strict MkDocs site; the benchmarks run
+and end in one JSON line."""
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,9 +15,32 @@ from harness.larm.diagnostics import CODES
 ROOT = Path(__file__).parent.parent
 
 
-def test_readme_lists_every_diagnostic_code():
+def test_the_larm_format_page_lists_every_diagnostic_code():
+    page = (ROOT / "docs" / "larm-format.md").read_text()
+    assert [c for c in CODES if f"| `{c}` |" not in page] == []
+
+
+def test_the_docs_build_as_a_strict_site_and_every_readme_link_resolves(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                           str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "site" / "cli" / "index.html").exists()
     readme = (ROOT / "README.md").read_text()
-    assert [c for c in CODES if f"| `{c}` |" not in readme] == []
+    targets = re.findall(r"\]\(([^)#\s]+)", readme)
+    assert targets and [t for t in targets if not (ROOT / t).exists()] == []
+
+
+def test_the_cli_reference_is_what_the_cli_says(tmp_path):
+    """docs/cli.md is typer's own rendering of the app: regenerate it with
+    ``typer harness.cli utils docs --name harness --output docs/cli.md``."""
+    out = tmp_path / "cli.md"
+    proc = subprocess.run([sys.executable, "-m", "typer", "harness.cli", "utils", "docs",
+                           "--name", "harness", "--output", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert out.read_text() == (ROOT / "docs" / "cli.md").read_text(), \
+        "docs/cli.md is stale: regenerate it (see this test's docstring)"
 
 
 def test_larm_core_benchmark_prints_json_last():

@@ -8,7 +8,7 @@ from typing import Any, Iterable
 
 ERROR, WARNING, INFO = "error", "warning", "info"
 
-#: code -> (severity, what it means); the README lists them all (a test keeps it so).
+#: code -> (severity, what it means); docs/larm-format.md lists them all (a test keeps it so).
 CODES: dict[str, tuple[str, str]] = {
     "parse-error": (ERROR, "the text is not a LARM in the plaintext or JSON format"),
     "undeclared-state": (ERROR, "a state is used but not listed in STATES"),

@@ -1,5 +1,5 @@
 """The labeling sandbox's capability layer: what model-written code can *reach*, whatever it
-spells (the README's "Untrusted input" and "Labeling functions").
+spells (docs/untrusted-input.md and docs/labeling.md).
 
 The static gate (:mod:`harness.larm.labeling`) refuses syntax; this module makes the checked
 code harmless by construction:

@@ -1,6 +1,6 @@
 """A lean training step for RLlib's PPO on vector envs (``harness train --algo ppo`` on XLand).
 
-Profiled on xland-10 (README, "Training"): RLlib 2.61's env runner keeps one episode object
+Profiled on xland-10 (docs/results/training.md): RLlib 2.61's env runner keeps one episode object
 per sub-env and appends every observation, action, reward and extra model output to it in
 Python, then its learner connector rebuilds the batch from those episodes and computes GAE
 episode by episode. With 256 sub-envs that glue took most of an iteration; with 1,024 it got
