@@ -14,7 +14,8 @@ the episodes that ended in each training iteration against env steps, mean and s
 With ``--eval-episodes N`` (default 16) every trained policy is also evaluated as
 ``harness evaluate`` does (N episodes per train task and eval seed 0, 1, 2, actions sampled
 for PPO, a Q-learner at the epsilon its training ended at, greedy with ``--eval-epsilon 0``):
-the success IQM over (run, task) with its 95% stratified-bootstrap interval (rliable), and mean ± sd over training seeds of each run's mean success, as the paper reports.
+the success IQM over (run, task) with its 95% stratified-bootstrap interval (rliable), and
+mean ± sd over training seeds of each run's mean success, as the paper reports.
 A variant named ``VARIANT+crm`` trains with counterfactual experience (``harness train --crm``),
 ``VARIANT+crm-real`` with it and ``--crm-real`` of each batch at the lived machine state
 (``--hp crm_real``), ``VARIANT+crm-consistent`` with counterfactuals only from the machine

@@ -1,5 +1,6 @@
 """Foundation-model backends behind one interface: vLLM engines in Ray actors, any
-OpenAI-compatible server, an embedded CPU model (transformers with llguidance; llama.cpp as an extra), and a replay of recorded answers.
+OpenAI-compatible server, an embedded CPU model (transformers with llguidance; llama.cpp as an
+extra), and a replay of recorded answers.
 
 Example:
     >>> from llm_serving import ReplayBackend, chat

@@ -23,7 +23,8 @@ class LlamaCppBackend:
         try:
             import llama_cpp
         except ImportError as e:
-            raise FMError("the embedded backend needs llama-cpp-python (docs/serving.md: the [llamacpp] extra)") from e
+            raise FMError("the llama.cpp backend needs llama-cpp-python (the [llamacpp] extra, "
+                          "docs/serving.md)") from e
         if not os.path.isfile(model_path):
             raise FMError(f"embedded model: no GGUF file at {model_path}")
         self._llama_cpp = llama_cpp

@@ -10,7 +10,7 @@ from typing import Any, Iterable
 import yaml
 
 from .base import FMError
-from .files import cache_dir, resolve_model_file
+from .files import resolve_model_file
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 BACKENDS = ("embedded", "llama.cpp", "vllm", "openai", "replay", "reference")

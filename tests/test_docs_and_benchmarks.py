@@ -31,6 +31,13 @@ def test_the_docs_build_as_a_strict_site_and_every_readme_link_resolves(tmp_path
     assert targets and [t for t in targets if not (ROOT / t).exists()] == []
 
 
+def test_ruff_finds_nothing():
+    """The lint the project holds itself to ([tool.ruff] in pyproject.toml)."""
+    proc = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", str(ROOT)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-1000:]
+
+
 def test_the_cli_reference_is_what_the_cli_says(tmp_path):
     """docs/cli.md is typer's own rendering of the app: regenerate it with
     ``typer harness.cli utils docs --name harness --output docs/cli.md``."""

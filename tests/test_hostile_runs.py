@@ -186,7 +186,7 @@ def test_a_billion_laughs_under_any_alias_count_is_refused_by_its_expanded_size(
                                                                              res.output)
 
 
-# ---- ruleset files that claim more than they hold -------------------------------------------------
+# ---- ruleset files that claim more than they hold ----------------------------------------------
 
 def _npz_claiming(tmp_path, shape) -> str:
     """An .npz whose goals member's header declares ``shape`` over a few bytes of data."""
@@ -248,7 +248,7 @@ def test_a_bad_config_value_is_refused_before_anything_runs(tmp_path, command, t
     assert not (tmp_path / "out").exists()
 
 
-# ---- embedders and transcripts: one message, not a traceback --------------------------------------
+# ---- embedders and transcripts: one message, not a traceback -----------------------------------
 
 def _broken_embedders(tmp_path):
     import shutil

@@ -2,13 +2,13 @@
 
 A macro is a short primitive-action sequence: navigate to face a cell then ``pickup`` or
 ``toggle`` it, navigate onto a goal cell or a floor tile, or turn in place to face a free cell
-and ``drop`` what the agent carries. Navigation is itself a breadth-first search over (position, direction) with
-left / right / forward. Each macro runs on a ``copy.deepcopy`` of the unwrapped env, so the
-result is exactly what the env does; search states are deduplicated by (grid encoding, agent
-position, agent direction, carried object, and the ``progress`` of an env that keeps task
-state out of its grid, as TileSequence does). The search finds a plan with the fewest macros
-(not the fewest primitive actions) that ends with the env's own success: terminated with a
-positive reward.
+and ``drop`` what the agent carries. Navigation is itself a breadth-first search over (position,
+direction) with left / right / forward. Each macro runs on a ``copy.deepcopy`` of the unwrapped
+env, so the result is exactly what the env does; search states are deduplicated by (grid
+encoding, agent position, agent direction, carried object, and the ``progress`` of an env that
+keeps task state out of its grid, as TileSequence does). The search finds a plan with the fewest
+macros (not the fewest primitive actions) that ends with the env's own success: terminated with
+a positive reward.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """TileSequence: a MiniGrid room whose task state the observation does not show.
 
-Three floor tiles of different colors lie in a walled room. The mission names an order;
-stepping on the tile that comes next in it advances the episode's hidden progress, stepping on
-any other tile does nothing, and the episode succeeds (MiniGrid's reward, 1 - 0.9 * steps / max_steps) on
-the last one. The tiles look the same before and after they are stepped on, so how far the
-agent has come is in no observation: only a reward machine's state (z_u) carries it. That is
-the kind of task counterfactual experience (CRM) was made for, unlike DoorKey, whose machine
-state the image shows (a carried key, an open door).
+Three floor tiles of different colors lie in a walled room. The mission names an order; stepping
+on the tile that comes next in it advances the episode's hidden progress, stepping on any other
+tile does nothing, and the episode succeeds (MiniGrid's reward, 1 - 0.9 * steps / max_steps) on
+the last one. The tiles look the same before and after they are stepped on, so how far the agent
+has come is in no observation: only a reward machine's state (z_u) carries it. That is the kind
+of task counterfactual experience (CRM) was made for, unlike DoorKey, whose machine state the
+image shows (a carried key, an open door).
 
 Registered with gymnasium as ``MiniGrid-TileSequence-7x7-v0`` and ``-11x11-v0`` (built on
 MiniGrid's own ``MiniGridEnv``, not one of MiniGrid's ids); ``order`` is a constructor

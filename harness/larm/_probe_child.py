@@ -158,7 +158,7 @@ def _trace(names, job) -> None:
             fn = ns["_lifted"]
             out = jax.eval_shape(fn, shape, jax.ShapeDtypeStruct((spec["consts"],), np.int32))
             dims, dtype = getattr(out, "shape", ()), getattr(out, "dtype", None)
-            if dims != () or (dtype is not None and dtype != bool):
+            if dims != () or (dtype is not None and dtype != bool):  # noqa: E721 (a numpy dtype)
                 _emit(fail=name, kind="shape", detail=f"returns {dtype or type(out).__name__}"
                       f"{list(dims)}, not one boolean")
                 continue

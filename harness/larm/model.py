@@ -222,7 +222,8 @@ def _listed_from(larm: LARM) -> dict[str, list[Transition]]:
 def infer_final_states(larm: LARM) -> tuple[str, ...]:
     """The final states of a machine whose text has no ``FINAL_STATES:`` line.
 
-    The rule (documented in docs/larm-format.md): a state ``f`` other than the initial state is final when
+    The rule (documented in docs/larm-format.md): a state ``f`` other than the initial state
+    is final when
     (1) it is absorbing: every transition it lists is a self-loop (``(f, else) -> f``) or it lists
     none, and (2) it is entered by a transition ``(u, e, f)``, ``u != f``, whose reward ``r`` is
     positive and is the largest on some path to it: ``u`` is reachable from the initial state

@@ -319,8 +319,6 @@ def train_trials(cfgs: Sequence[TrainConfig], storage: str, progress: bool = Tru
     downloaded into the runs' own folders. A run that failed does
     not stop the others; once every run that can finish has, the first failure is raised,
     naming its run folder."""
-    import ray
-
     from harness.cluster import init_ray
     from harness.progress import progress_bars
     from tasksets.registry import load_taskset
