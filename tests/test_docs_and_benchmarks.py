@@ -190,6 +190,8 @@ def test_paper_machine_farming_refuses_a_task_it_cannot_run():
         assert "Traceback" not in proc.stderr
 
 
+# trains DQN twice (0.5 min); CI keeps the script's argument checks below
+@pytest.mark.slow
 def test_train_throughput_benchmark_prints_ratios_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
                            "--part", "dqn", "--against", "dqn_one_process", "--steps", "1400",

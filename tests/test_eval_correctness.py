@@ -196,6 +196,9 @@ def test_answers_are_parsed_case_and_space_tolerant():
     assert parse_answer("") == (None, None)
 
 
+# 0.5-1.5 min of decoding; CI keeps the judge's parsing and kappa tests above and the embedded
+# model's grammar decoding in test_llm_serving
+@pytest.mark.slow
 def test_a_real_judge_model_answers_in_the_grammar():
     from harness.eval.judge import run_judge
     from harness.larm.text import write_larm

@@ -312,8 +312,9 @@ def test_every_task_of_every_xland_set_steps_in_one_vector_env_and_random_play_s
     assert len(venv.labels.groups) <= 24  # 1,036 tasks share a handful of traced functions
 
 
-@pytest.mark.parametrize("variant", [  # each compiles a step of its own
-    "no-rm-reward", pytest.param("no-embedding", marks=pytest.mark.slow), "baseline"])
+@pytest.mark.parametrize("variant", [  # each compiles a step of its own; CI keeps baseline,
+    pytest.param("no-rm-reward", marks=pytest.mark.slow),  # which drops both parts
+    pytest.param("no-embedding", marks=pytest.mark.slow), "baseline"])
 def test_vector_env_ablation_modes_keep_shapes_and_drop_their_part(variant):
     task = _task("t", load_taskset("xland-1").tasks[0].ruleset)
     venv = XLandVectorEnv([task], variant=variant)
