@@ -220,7 +220,7 @@ def main() -> None:
                           seeds=(0, 1, 2), episodes=args.eval_episodes,
                           tasks=[args.task] if args.task else (), progress=False,
                           epsilon=args.eval_epsilon)
-            evals.setdefault(variant, []).append(ev.matrix("success"))
+            evals.setdefault(variant, []).append(ev)
             eval_epsilons.add(ev.epsilon)
         took = result["seconds"]
         seconds.setdefault(variant, []).append(None if took is None else round(took, 1))
@@ -254,17 +254,19 @@ def main() -> None:
                for metric in metrics for stat, fn in (("mean", np.mean), ("std", np.std))}
     evaluated = {}
     if evals:
-        from harness.eval.stats import iqm, mean_sd
+        from harness.eval.rollout import EvalResult
+        from harness.eval.stats import estimate, mean_sd
 
-        for variant, mats in evals.items():
-            # rows: (training seed, eval seed), columns: tasks
-            est = iqm(np.concatenate(mats, 0))
-            per_seed = [float(m.mean()) for m in mats]
+        for variant, evs in evals.items():
+            merged = EvalResult.merge(evs)  # rows: training seeds (one policy: its eval seeds)
+            est = estimate(merged)
+            per_seed = merged.per_train_seed("success")
             spread = mean_sd(per_seed)  # the sample sd (ddof 1), as the boards keep it
             evaluated[variant] = {"success_iqm": est.point, "ci95": [est.low, est.high],
+                                  "over": est.over, "runs": est.runs,
                                   "mean": spread.mean, "sd": spread.sd, "per_seed": per_seed}
-            print(f"{variant}: evaluated success IQM {est}, mean ± sd over training seeds "
-                  f"{spread}", flush=True)
+            print(f"{variant}: evaluated success IQM {est} ({est.label}), mean ± sd over "
+                  f"training seeds {spread}", flush=True)
     print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
                       "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
                       "overrides": overrides, "final": finals, **summary,

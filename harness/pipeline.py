@@ -125,7 +125,9 @@ class Correctness:
 class SplitResult:
     """One split's evaluation of a variant, as the summary shows it."""
 
-    success: dict[str, float]  # the board entry's IQM and 95% interval: point, low, high
+    # the board entry's IQM and 95% interval: point, low, high, and what it is over ("over":
+    # training-seeds or evaluation, "runs": how many; harness.eval.stats)
+    success: dict[str, Any]
     return_env: float
     return_rm: float
     progress: dict[str, float]  # task -> mean share of its LARM's states reached
@@ -171,13 +173,15 @@ class RunResult:
     plots: list[str] = field(default_factory=list)
     stopped: str | None = None
     seconds: dict[str, float] = field(default_factory=dict)
+    # {"full > baseline": {split: P(X > Y) over training seeds, or a note why there is none}}
+    comparisons: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         out = {k: getattr(self, k) for k in ("taskset", "fm", "budget", "algo", "out",
                                                "tracking_uri", "verified", "correctness",
                                                "boards")}
         out.update(variants={v: r.to_json() for v, r in self.variants.items()},
-                   plots=self.plots)
+                   comparisons=self.comparisons, plots=self.plots)
         if self.stopped:
             out["stopped"] = self.stopped
         out["seconds"] = self.seconds
@@ -302,7 +306,7 @@ def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any],
 def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> VariantResult:
     import numpy as np
 
-    from harness.eval.stats import mean_sd
+    from harness.eval.stats import Estimate, mean_sd
     from leaderboards import metrics as names
 
     curves = [r["curve"] for r in runs]
@@ -310,13 +314,43 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
     for split, ev in evals.items():
         # The entry's own interval: the bootstrap ran once, when it was recorded.
         point, low, high = names.success_interval(recorded.metrics, split)
-        splits[split] = SplitResult({"point": point, "low": low, "high": high},
+        over, n = names.interval_over(recorded.metrics, split)
+        splits[split] = SplitResult(Estimate(point, low, high, over, n).to_json(),
                                     float(np.mean(ev.matrix("return_env"))),
                                     float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev),
                                     _achievements(ev),
                                     mean_sd(ev.per_train_seed("success")).to_json())
     return VariantResult(recorded.entry, recorded.run_id, sum(r["seconds"] for r in runs),
                          splits, _ends(curves, "return_rm"), _ends(curves, "success"))
+
+
+def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """{"full > baseline": {split: P(X > Y) with its interval over training seeds}} for the
+    full variant against each other one; with fewer than two training seeds on either side,
+    a ``note`` in its place: a comparison of methods needs independent training runs, and one
+    policy each is not that (harness.eval.stats.method_comparison)."""
+    from harness.eval.stats import (TRAINING_SEEDS, StatsError, method_comparison,
+                                    probability_of_improvement)
+
+    out: dict[str, dict[str, Any]] = {}
+    full = evals_by_arm.get("full")
+    for arm, evals in evals_by_arm.items():
+        if full is None or arm == "full":
+            continue
+        for split in full.keys() & evals.keys():
+            x, y = full[split], evals[split]
+            why = method_comparison(x.train_seeds, y.train_seeds)
+            if why is None:
+                try:
+                    p = probability_of_improvement(x.matrix(), y.matrix())
+                    entry = {**p.to_json(), "over": TRAINING_SEEDS,
+                             "runs": [x.train_seeds, y.train_seeds]}
+                except StatsError as e:  # the two were evaluated on different tasks
+                    entry = {"note": str(e)}
+            else:
+                entry = {"note": why, "train_seeds": [x.train_seeds, y.train_seeds]}
+            out.setdefault(f"full > {arm}", {})[split] = entry
+    return out
 
 
 def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
@@ -571,13 +605,15 @@ def conclude(prepared: Prepared, trained: list[dict], console) -> RunResult:
         _, runs, parts = by_arm.setdefault(arm, (entry, [], []))
         runs += group_runs
         parts.append(part)
+    evals_by_arm = {}
     for arm, (entry, runs, parts) in by_arm.items():
         curves[arm] = [r["curve"] for r in runs]
-        evals = _joined(parts)
+        evals = evals_by_arm[arm] = _joined(parts)
         recorded = record_stage(store, ts, entry, runs, evals, gen.info, budget)
         if recorded.created:
             new_entries.append(recorded.run_id)
         result.variants[arm] = variant_result(recorded, runs, evals)
+    result.comparisons = compare_variants(evals_by_arm)
     if b.baselines and family.react_actions and _served(fm, models):
         with timer(f"react/{fm}"):  # the FM itself as the agent, on the same episodes
             result.variants["react"] = react_stage(ts, fm, models, b, train_ids, held_ids,

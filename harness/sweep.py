@@ -266,8 +266,12 @@ def run_sweep(sweep: Sweep, console, progress: bool = True, command: str = "") -
 
 
 def _table(sweep: Sweep, prepared, results, trained) -> dict[str, Any]:
-    arms, trials = [], []
+    arms, trials, comparisons = [], [], []
     for p, r in zip(prepared, results):
+        comparisons += [{"taskset": p.plan.ts.name, "algo": p.plan.algo, "hp": p.plan.hp,
+                         "pair": pair, "split": split, **c}
+                        for pair, by_split in r.comparisons.items()
+                        for split, c in by_split.items()]
         for arm, v in r.variants.items():
             for split, s in v.splits.items():
                 arms.append({"taskset": p.plan.ts.name, "algo": p.plan.algo,
@@ -295,9 +299,13 @@ def _table(sweep: Sweep, prepared, results, trained) -> dict[str, Any]:
     return {"sweep": sweep.name, "grid": sweep.path, "out": sweep.out,
             "storage": sweep.storage,
             "protocol": "evaluated success IQM with a 95% stratified-bootstrap interval "
-                        "over training seeds x evaluation seeds (harness.eval.stats); mean ± "
-                        "sd over training seeds; beside it, the success of the training "
-                        "episodes in the last tenth of training (mean over training seeds)",
+                        "over training seeds (each seed's policy averaged over its evaluation "
+                        "seeds and episodes; an arm of one training seed gets its one "
+                        "policy's evaluation interval, labelled so), and P(full > arm) over "
+                        "training seeds (harness.eval.stats); mean ± sd over training seeds; "
+                        "beside it, the success of the training episodes in the last tenth "
+                        "of training (mean over training seeds)",
+            "comparisons": comparisons,
             "arms": arms, "trials": trials}
 
 
@@ -314,20 +322,31 @@ def _plots(sweep: Sweep, table: dict) -> list[str]:
 
 
 def _markdown(table: dict) -> str:
+    from harness.eval.stats import over_label
+
     lines = [f"# Sweep {table['sweep']}", "", f"`{table['command']}`", "",
              f"Grid: `{table['grid']}`; git "
              f"{table['provenance'].get('harness_git_sha')}; {table['protocol']}.", "",
              "| task set | algo | setting | arm | split | evaluated success IQM [95% CI] | "
-             "mean ± sd (train seeds) | training episodes' success (last tenth) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "interval over | mean ± sd (train seeds) | "
+             "training episodes' success (last tenth) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for a in table["arms"]:
         e, m = a["success_iqm"], a["success_mean_sd"]
         lived = a.get("training_episodes_success_last_tenth")
         lines.append(f"| {a['taskset']} | {a['algo']} | {hp_tag(a['hp']) or '-'} | "
                      f"{a['arm']} | {a['split']} | {e['point']:.3f} [{e['low']:.3f}, "
-                     f"{e['high']:.3f}] | " + (f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})"
-                                              if m else "-") + " | "
+                     f"{e['high']:.3f}] | {over_label(e.get('over', ''), e.get('runs', 0))} | "
+                     + (f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-") + " | "
                      + ("-" if lived is None else f"{lived:.3f}") + " |")
+    if table.get("comparisons"):
+        lines += ["", "| task set | algo | setting | P(X > Y) | split | over training seeds |",
+                  "|---|---|---|---|---|---|"]
+        for c in table["comparisons"]:
+            said = c["note"] if "note" in c else \
+                f"{c['point']:.2f} [{c['low']:.2f}, {c['high']:.2f}]"
+            lines.append(f"| {c['taskset']} | {c['algo']} | {hp_tag(c['hp']) or '-'} | "
+                         f"{c['pair']} | {c['split']} | {said} |")
     lines += ["", "| trial | ran on (Ray nodes) | env steps | iterations | resumed from | "
               "wall s |", "|---|---|---|---|---|---|"]
     for t in table["trials"]:

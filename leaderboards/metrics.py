@@ -2,7 +2,9 @@
 
 - policy entries: ``<split>.<metric>.<stat>`` (split ``train`` / ``held-out``; metric
   ``success`` / ``return_env``; stat ``iqm`` / ``low`` / ``high``, and ``mean`` / ``sd`` over
-  training seeds), ``<split>.length.mean``, ``<split>.episodes`` and ``<split>.train_seeds``;
+  training seeds; ``runs``: how many rows the interval is over, training seeds where there
+  are two or more, else the one policy's evaluation seeds), ``<split>.length.mean``,
+  ``<split>.episodes`` and ``<split>.train_seeds``;
   and, for policies the harness trained, ``training_episodes.success.mean|sd``: the success of
   the training episodes in the last tenth of training, over training seeds (the paper's own
   statistic, beside the frozen policy's evaluation; a submission has none);
@@ -59,3 +61,17 @@ def board_split(metric_sets: Iterable[Mapping[str, float]]) -> str:
 def success_interval(metrics: Mapping[str, float], split: str) -> tuple[float, float, float]:
     """(IQM, low, high) of success on ``split``."""
     return tuple(metrics[policy(split, "success", stat)] for stat in INTERVAL)
+
+
+def interval_over(metrics: Mapping[str, float], split: str, metric: str = "success"
+                  ) -> tuple[str, int]:
+    """(over, runs) of an entry's interval on ``split`` (harness.eval.stats): over its
+    training seeds where it had two or more, else its one policy's evaluation seeds. An entry
+    recorded before intervals kept ``<split>.<metric>.runs`` gives ("", 0): its interval was
+    over training x evaluation seeds."""
+    from harness.eval.stats import EVALUATION, TRAINING_SEEDS
+
+    runs = metrics.get(policy(split, metric, "runs"))
+    if runs is None:
+        return "", 0
+    return (TRAINING_SEEDS if metrics.get(train_seeds(split), 1) >= 2 else EVALUATION), int(runs)

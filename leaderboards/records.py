@@ -22,18 +22,21 @@ def policy_metrics(evals: dict[str, Any], reps: int | None = None) -> tuple[dict
     from {split: EvalResult}."""
     import numpy as np
 
-    from harness.eval.stats import REPS, iqm, mean_sd
+    from harness.eval.stats import REPS, estimate, mean_sd
 
     metrics, scores = {}, {}
     for split, ev in evals.items():
         per = {}
         for metric in ("success", "return_env", "return_rm", "length"):
-            m = ev.matrix(metric)
-            per[metric] = m.tolist()
+            # rows: (training seed, evaluation seed); "seeds" below says which is which
+            per[metric] = ev.evaluation_matrix(metric).tolist()
             if metric in ("success", "return_env"):
-                est = iqm(m, reps=reps or REPS)
+                # over training seeds where there are two or more, else the one policy's
+                # evaluation seeds; `runs` says how many (names.interval_over reads it back)
+                est = estimate(ev, metric, reps=reps or REPS)
                 metrics.update({names.policy(split, metric, stat): value for stat, value in
                                 zip(names.INTERVAL, (est.point, est.low, est.high))})
+                metrics[names.policy(split, metric, "runs")] = float(est.runs)
                 spread = mean_sd(ev.per_train_seed(metric))
                 metrics.update({names.policy(split, metric, stat): value for stat, value in
                                 zip(names.MEAN_SD, (spread.mean, spread.sd))})

@@ -356,11 +356,31 @@ def _training_cell(metrics: dict) -> str:
     return f"{mean:.3f} ± {metrics.get(names.training_success('sd'), 0.0):.3f}"
 
 
+def _improvement(here: dict, below: dict) -> str:
+    """P(an entry > the next one down) from their kept score matrices, over like rows: their
+    training seeds where both have two or more (methods), their evaluation seeds where both
+    are one policy (two fixed artifacts); ``""`` where one has no matrix or they differ."""
+    from harness.eval.rollout import EvalResult, by_training_seed
+    from harness.eval.stats import probability_of_improvement
+
+    if not (here.get("success") and below.get("success")):
+        return ""
+    stride = EvalResult.SEED_STRIDE
+    seeds = [len({s // stride for s in m.get("seeds", [])}) for m in (here, below)]
+    if min(seeds) >= 2:
+        x, y = (by_training_seed(m["success"], m["seeds"], stride) for m in (here, below))
+    elif max(seeds) <= 1:
+        x, y = here["success"], below["success"]
+    else:
+        return "n/a (seeds differ)"
+    return f"{probability_of_improvement(x, y).point:.2f}"
+
+
 def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
     """(columns, rows) of ``board``, best first. Policy boards rank by the IQM of success on
     the held-out split (train when there is none), with its interval and the probability that
     each entry beats the next one down; correctness boards by the fully-correct rate."""
-    from harness.eval.stats import StatsError, probability_of_improvement
+    from harness.eval.stats import StatsError, over_label
 
     nan = float("nan")
     runs = [r for r in store.entries(board) if r.info.status == "FINISHED"]
@@ -376,18 +396,16 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                  ((r.info.run_id, r.data.metrics) for r in runs)}
         runs.sort(key=lambda r: order[r.info.run_id], reverse=True)
         cols = ["rank", "entry", "algo", "variant", "fm", "source", f"{split} success IQM",
-                "95% CI", "mean ± sd (seeds)", "return IQM", "episodes", "P(> next)",
-                "eval epsilon", "training episodes' success (last tenth)"]
+                "95% CI", "interval over", "mean ± sd (seeds)", "return IQM", "episodes",
+                "P(> next)", "eval epsilon", "training episodes' success (last tenth)"]
         rows = []
         for i, r in enumerate(runs):
             m, t = r.data.metrics, r.data.tags
-            here = matrices[r.info.run_id].get("success")
-            below = matrices[runs[i + 1].info.run_id].get("success") if i + 1 < len(runs) \
-                else None
             poi = ""
-            if here and below:
+            if i + 1 < len(runs):
                 try:
-                    poi = f"{probability_of_improvement(here, below).point:.2f}"
+                    poi = _improvement(matrices[r.info.run_id],
+                                       matrices[runs[i + 1].info.run_id])
                 except StatsError:
                     poi = "n/a"
             # Entries whose whole key is equal share a rank (1, 1, 3: competition ranking).
@@ -397,6 +415,7 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
                          f"[{m.get(names.policy(split, 'success', 'low'), nan):.3f}, "
                          f"{m.get(names.policy(split, 'success', 'high'), nan):.3f}]",
+                         over_label(*names.interval_over(m, split)),
                          _mean_sd_cell(m, split),
                          f"{m.get(names.policy(split, 'return_env'), nan):.3f}",
                          int(m.get(names.episodes(split), 0)), poi,
@@ -459,8 +478,9 @@ def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: 
         from rich.table import Table
 
         table = Table(title=title or None)
-        for c in cols:
-            table.add_column(c)
+        for i, c in enumerate(cols):  # a column no narrower than its longest word (to 24)
+            words = [len(w) for row in cells for w in row[i].split()] or [0]
+            table.add_column(c, min_width=min(24, max(words)))
         for row in cells:
             table.add_row(*row)
         buf = io.StringIO()

@@ -164,7 +164,9 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
     rid, created, evals = submit(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
                                  seeds=(0, 1), episodes=2, progress=False)
     assert created and set(evals) == {"train", "held-out"}
-    assert evals["held-out"].matrix("success").shape == (2, 1)  # 2 seeds x the held-out task
+    # one policy: its 2 evaluation seeds x the held-out task, one training seed's row
+    assert evals["held-out"].evaluation_matrix("success").shape == (2, 1)
+    assert evals["held-out"].matrix("success").shape == (1, 1)
     store = Store(uri)
     run = store.client.get_run(rid)
     tags = run.data.tags
@@ -379,6 +381,39 @@ def test_an_entry_over_three_training_seeds_carries_mean_and_sd_as_the_paper_pri
     cell = {r[cols.index("entry")]: r[cols.index("mean ± sd (seeds)")] for r in rows}
     assert cell == {"three-seeds": f"{expected.mean():.3f} ± {expected.std(ddof=1):.3f} (3)",
                     "one-seed": "0.750 ± 0.000 (1)"}
+    # the interval of three seeds is over them (3 rows), one policy's over its 2 eval seeds
+    assert recorded.metrics["train.success.runs"] == 3
+    over = {r[cols.index("entry")]: r[cols.index("interval over")] for r in rows}
+    assert over == {"three-seeds": "3 train seeds", "one-seed": "1 policy, 2 eval seeds"}
+    assert rows[0][cols.index("P(> next)")] == "n/a (seeds differ)"  # a method, a policy
+
+
+def test_an_entry_recorded_before_intervals_said_their_runs_still_shows_marked(tmp_path,
+                                                                              tiny):
+    """An entry from before `<split>.success.runs` existed (its interval was over training x
+    evaluation seeds) keeps its place on the board, marked with the statistic it has."""
+    from harness.eval.rollout import EvalResult, TaskResult
+    from leaderboards.records import policy_metrics
+    from leaderboards.store import Record, board_name, taskset_version
+    from tasksets.registry import load_taskset
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+    spec = read_spec(tiny["policy"])
+    ts = load_taskset("xland-1")
+    (task,) = ts.split("train")
+    ev = EvalResult("p", ts.name, "train", [TaskResult(
+        task.id, "train", s, success=[1, s % 2], return_env=[0.0] * 2, return_rm=[0.0] * 2,
+        length=[5, 5], reached=[["u0"]] * 2, states=["u0"]) for s in (0, 1)])
+    metrics, scores = policy_metrics({"train": ev}, reps=100)
+    old = {k: v for k, v in metrics.items() if not k.endswith(".runs")}  # as recorded then
+    store.record(Record(entry="old", board=board_name("policy", ts.name), taskset=ts.name,
+                        taskset_version=taskset_version(ts), digest="d-old", algo=spec.algo,
+                        variant=spec.variant), old, {}, scores, {})
+    cols, rows = ranked(store, "policy/xland-1")
+    assert [r[cols.index("entry")] for r in rows] == ["old"]
+    assert rows[0][cols.index("interval over")] == \
+        "train x eval seeds (old)"
+    assert rows[0][cols.index("train success IQM")] == f"{metrics['train.success.iqm']:.3f}"
 
 
 def test_the_training_episodes_success_stands_labelled_beside_the_evaluation(tmp_path, tiny):

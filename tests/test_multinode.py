@@ -185,7 +185,7 @@ def test_evaluation_on_two_nodes_equals_one_node_and_reruns_a_lost_nodes_rollout
 # --- harness sweep: trials placed over both nodes, a lost node, a lost driver -------------
 
 def _grid(tmp_path) -> str:
-    """Six short PPO trials (two arms x three seeds, 2,048 env steps, a checkpoint every
+    """Four short PPO trials (two arms x two seeds, 2,048 env steps, a checkpoint every
     iteration of 256 steps) on a one-task DoorKey set."""
     from tasksets import registry
 
@@ -200,8 +200,8 @@ def _grid(tmp_path) -> str:
         "    mission: use the key to open the door and then get to the goal\n"
         "    spec: {family: doorkey, size: 5}\n    larm: reference/minigrid/doorkey.rm\n"
         "    labels: reference/minigrid/doorkey_labels.py\n    split: train\n")
-    grid = tmp_path / "six.yaml"
-    grid.write_text(f"tasksets: [{taskset}]\nvariants: [full, baseline]\ntrain_seeds: [0, 1, 2]\n"
+    grid = tmp_path / "four.yaml"
+    grid.write_text(f"tasksets: [{taskset}]\nvariants: [full, baseline]\ntrain_seeds: [0, 1]\n"
                     "budget: smoke\nsteps: 2048\ncheckpoint_every: 1\neval_seeds: [0]\n"
                     "episodes: 1\nsplits: [train]\n")
     return str(grid)
@@ -236,7 +236,7 @@ def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_o
     proc = harness(two_nodes, *args, wait=False)
 
     def on_b():  # a trial of node b with two checkpoints on record
-        return [s for s in _states(storage / "six" / "dk5")
+        return [s for s in _states(storage / "four" / "dk5")
                 if s["ran_on"]["drivers"][-1] == nodes["node_b"]
                 and len(s["curve"]) >= 2]
 
@@ -245,9 +245,9 @@ def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_o
     two_nodes.kill_node("b")
     rc, out = finish(proc)
     assert rc == 0, out[-3000:]
-    results = json.loads((storage / "six" / "results.json").read_text())
+    results = json.loads((storage / "four" / "results.json").read_text())
     trials = results["trials"]
-    assert len(trials) == 6 and all(t["env_steps"] >= 2048 for t in trials)
+    assert len(trials) == 4 and all(t["env_steps"] >= 2048 for t in trials)
     assert {n for t in trials for n in t["ran_on"]} == {nodes["node_a"], nodes["node_b"]}
     # the trial b was training went on on a, from its last checkpoint, not from the start
     [lost] = [t for t in trials if (t["seed"], t["arm"]) == (seen["config"]["seed"],
@@ -261,15 +261,21 @@ def test_a_sweep_spreads_over_both_nodes_and_a_lost_nodes_trial_resumes_on_the_o
           f"resumed from {lost['resumed_from'][0]:.0f} steps")
     # CI's real sweep is this one (test_sweep's on one machine is slow): its report, plot and
     # provenance, a thread per trial, and the same command again training nothing
-    six = storage / "six"
-    assert "training episodes' success (last tenth)" in (six / "results.md").read_text()
-    assert (six / "dk5-success.png").read_bytes()[:4] == b"\x89PNG"
+    four = storage / "four"
+    assert "training episodes' success (last tenth)" in (four / "results.md").read_text()
+    assert (four / "dk5-success.png").read_bytes()[:4] == b"\x89PNG"
     assert results["command"].startswith("harness sweep ") and results["provenance"]
     assert "training seeds" in results["protocol"]
-    assert {s["config"]["overrides"]["torch_threads"] for s in _states(six / "dk5")} == {1}
+    # two seeds an arm: intervals and P(full > baseline) over training seeds
+    assert {(a["success_iqm"]["over"], a["success_iqm"]["runs"]) for a in results["arms"]} \
+        == {("training-seeds", 2)}
+    [compared] = results["comparisons"]
+    assert compared["pair"] == "full > baseline" and compared["runs"] == [2, 2]
+    assert "P(X > Y)" in (four / "results.md").read_text()
+    assert {s["config"]["overrides"]["torch_threads"] for s in _states(four / "dk5")} == {1}
     rc, out = harness(two_nodes, *args)
-    assert rc == 0 and "every trial is done (6): nothing to train" in out, out[-3000:]
-    assert json.loads((six / "results.json").read_text())["trained_now"] == 0
+    assert rc == 0 and "every trial is done (4): nothing to train" in out, out[-3000:]
+    assert json.loads((four / "results.json").read_text())["trained_now"] == 0
 
 
 # 2.5 min; CI keeps the 2-node sweep above: a lost node, and a rerun that trains nothing
@@ -280,7 +286,7 @@ def test_a_sweep_whose_driver_is_killed_resumes_and_retrains_nothing_that_finish
     args = ["sweep", _grid(tmp_path), "--storage", str(storage),
             "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]
     proc = harness(two_nodes, *args, wait=False)
-    runs = storage / "six" / "dk5"  # the run folders (Tune's copies are under trials-*)
+    runs = storage / "four" / "dk5"  # the run folders (Tune's copies are under trials-*)
 
     def two_done_one_going():  # more states than results: a trial is training
         done = list(runs.rglob("trained.json"))
@@ -292,11 +298,11 @@ def test_a_sweep_whose_driver_is_killed_resumes_and_retrains_nothing_that_finish
     done = {str(p.parent): json.loads(p.read_text()) for p in runs.rglob("trained.json")}
     rc, out = harness(two_nodes, *args)
     assert rc == 0, out[-3000:]
-    assert f"{len(done)} of 6 trials are done" in out
-    results = json.loads((storage / "six" / "results.json").read_text())
-    assert len(results["trials"]) == 6 and all(t["env_steps"] >= 2048
+    assert f"{len(done)} of 4 trials are done" in out
+    results = json.loads((storage / "four" / "results.json").read_text())
+    assert len(results["trials"]) == 4 and all(t["env_steps"] >= 2048
                                                for t in results["trials"])
-    assert results["trained_now"] == 6 - len(done)
+    assert results["trained_now"] == 4 - len(done)
     by_dir = {t["run_dir"]: t for t in results["trials"]}
     for run_dir, before in done.items():  # read back, not trained again
         after = by_dir[run_dir]

@@ -30,6 +30,10 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
     row = summary["variants"]["full"]
     assert 0.0 <= row["train"]["success"]["point"] <= 1.0
     assert row["train"]["success"]["low"] <= row["train"]["success"]["point"]
+    # one training seed: the interval is the one policy's evaluation, and says so
+    assert (row["train"]["success"]["over"], row["train"]["success"]["runs"]) == \
+        ("evaluation", 1)
+    assert "one policy's evaluation" in result.output
     # One training seed: mean ± sd over it is its mean, sd 0, n 1.
     assert row["train"]["success_mean_sd"]["n"] == 1 and row["train"]["success_mean_sd"]["sd"] == 0
     assert 0.0 <= row["train"]["success_mean_sd"]["mean"] <= 1.0

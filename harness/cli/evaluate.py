@@ -49,7 +49,7 @@ def evaluate_cmd(
     success, return, length and LARM progress, with the IQM of success and its 95% CI.
     ``--agent react --fm F`` evaluates the FM itself as the agent, on the same episodes."""
     from harness.eval.rollout import evaluate
-    from harness.eval.stats import iqm
+    from harness.eval.stats import estimate
 
     if agent == "react":
         if policy is not None or fm is None or taskset is None:
@@ -68,9 +68,9 @@ def evaluate_cmd(
         ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
                       max_steps=max_steps, address=address, embedder_model=embedder,
                       epsilon=epsilon_option(epsilon, greedy))
-    est = iqm(ev.matrix("success"))
+    est = estimate(ev)
     out.print(eval_table(ev))
-    out.print(f"success IQM {est} over {len(ev.seeds)} seeds x {len(ev.tasks)} tasks; "
+    out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks); "
               f"mean {ev.matrix('success').mean():.3f}"
               + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""), highlight=False)
     if as_json:

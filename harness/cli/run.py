@@ -87,10 +87,12 @@ def print_summary(s) -> None:
     """The run's table: per variant and split, the evaluated success IQM with its interval,
     returns, the LARM states reached, the training RM return's rise and the training
     episodes' success at the end (the paper's statistic, labelled apart)."""
+    from harness.eval.stats import EVALUATION, ONE_POLICY, over_label
+
     out.rule("[bold]summary")
     table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}")
-    for c in ("variant", "split", "evaluated success IQM [95% CI]", "mean ± sd (train seeds)",
-              "env return", "RM return", "LARM states reached",
+    for c in ("variant", "split", "evaluated success IQM [95% CI]", "interval over",
+              "mean ± sd (train seeds)", "env return", "RM return", "LARM states reached",
               "train RM return (first -> last tenth)",
               "training episodes' success (last tenth)"):
         table.add_column(c)
@@ -104,12 +106,21 @@ def print_summary(s) -> None:
                 e = r.success
                 m = r.success_mean_sd
                 table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
-                              f"{e['high']:.3f}]",
+                              f"{e['high']:.3f}]", over_label(e.get("over", ""),
+                                                              e.get("runs", 0)),
                               f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-",
                               f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
                               f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise,
                               lived)
     out.print(table)
+    for pair, by_split in s.comparisons.items():  # methods compared over training seeds
+        for split, p in by_split.items():
+            if "point" in p:
+                out.print(f"P({pair}) on {split}: {p['point']:.2f} [{p['low']:.2f}, "
+                          f"{p['high']:.2f}] over training seeds", highlight=False)
+    if any(r.success.get("over") == EVALUATION for row in s.variants.values()
+           for r in row.splits.values()):
+        out.print(f"[yellow]{ONE_POLICY}[/]", highlight=False)
     c = s.correctness
     out.print(f"LARMs: {s.verified} verified; fully correct {c['fully_correct']:.2f} "
               f"(structure {c['structure']:.2f}, labeling {c['labeling']:.2f})",

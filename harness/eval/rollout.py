@@ -78,6 +78,14 @@ class TaskResult:
         return out
 
 
+def by_training_seed(rows, seeds: Sequence[int], stride: int) -> np.ndarray:
+    """The rows of an evaluation matrix (one per merged seed ``train_index * stride +
+    eval_seed``) averaged within each training seed: [training seeds, tasks]."""
+    rows, keys = np.asarray(rows, dtype=float), [s // stride for s in seeds]
+    return np.stack([rows[[i for i, k in enumerate(keys) if k == key]].mean(0)
+                     for key in sorted(set(keys))])
+
+
 @dataclass
 class EvalResult:
     """Every (task, seed) of an evaluation. Merged over several training seeds
@@ -105,11 +113,7 @@ class EvalResult:
     def per_train_seed(self, metric: str = "success") -> list[float]:
         """Each training seed's mean of ``metric`` over its tasks, evaluation seeds and
         episodes (one value for one policy)."""
-        groups: dict[int, list[float]] = {}
-        for r in self.results:
-            groups.setdefault(r.seed // self.SEED_STRIDE, []).append(
-                float(np.mean(getattr(r, metric))))
-        return [float(np.mean(v)) for _, v in sorted(groups.items())]
+        return self.matrix(metric).mean(axis=1).tolist()
 
     @property
     def tasks(self) -> list[str]:
@@ -119,14 +123,24 @@ class EvalResult:
     def seeds(self) -> list[int]:
         return sorted({r.seed for r in self.results})
 
-    def matrix(self, metric: str = "success") -> np.ndarray:
-        """[seeds, tasks] of the per-(task, seed) mean of ``metric``: rliable's score matrix
-        (runs x tasks)."""
+    @property
+    def train_seeds(self) -> int:
+        """How many training seeds' policies this evaluates (1 unless merged by merge())."""
+        return len({s // self.SEED_STRIDE for s in self.seeds})
+
+    def evaluation_matrix(self, metric: str = "success") -> np.ndarray:
+        """[(training seed, evaluation seed), tasks] of the per-(task, seed) mean of
+        ``metric``: for one policy, the rows of an evaluation interval."""
         tasks, seeds = self.tasks, self.seeds
         out = np.full((len(seeds), len(tasks)), np.nan)
         for r in self.results:
             out[seeds.index(r.seed), tasks.index(r.task_id)] = np.mean(getattr(r, metric))
         return out
+
+    def matrix(self, metric: str = "success") -> np.ndarray:
+        """[training seeds, tasks]: rliable's score matrix (runs x tasks), each entry one
+        training seed's policy averaged over its evaluation seeds and episodes."""
+        return by_training_seed(self.evaluation_matrix(metric), self.seeds, self.SEED_STRIDE)
 
     def to_json(self) -> dict[str, Any]:
         return {"policy": self.policy, "taskset": self.taskset, "split": self.split,

@@ -1,11 +1,18 @@
 """Aggregate statistics with rliable (Agarwal et al., 2021): no mean-only tables.
 
-A score matrix is ``[runs, tasks]`` (runs: training seeds x evaluation seeds); the point
-estimate is the interquartile mean over all its entries, the interval a stratified bootstrap
-(tasks are the strata) at 95%; the probability of improvement P(X > Y) compares two entries
-task by task. All three are rliable's own functions; this module only shapes the input and
-names the output. Beside them, :func:`mean_sd` gives the mean and standard deviation over
-training seeds, as papers (ARM-FM among them) print them.
+A score matrix is ``[runs, tasks]``, and rliable's runs are independent training runs: a
+method's matrix is ``[training seeds, tasks]``, each entry that seed's policy averaged over
+its evaluation seeds and episodes (``EvalResult.matrix``). The point estimate is the
+interquartile mean over all its entries, the interval a stratified bootstrap (tasks are the
+strata) at 95%; the probability of improvement P(X > Y) compares two entries task by task.
+All three are rliable's own functions; this module only shapes the input and names the
+output. Beside them, :func:`mean_sd` gives the mean and standard deviation over training
+seeds, as papers (ARM-FM among them) print them.
+
+One trained policy is an evaluation, not a method's result: :func:`estimate` gives it an
+interval over its evaluation seeds (``EvalResult.evaluation_matrix``), says so in ``over``
+(``"evaluation"`` against ``"training-seeds"``), and never passes it off as a method's
+interval (:func:`method_comparison`).
 
 Example:
     >>> import numpy as np
@@ -17,12 +24,19 @@ Example:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from harness.errors import HarnessError
 
 REPS = 2000  # bootstrap resamples (rliable's papers use 50k; 2k keeps a board fast)
+#: What an interval is over: independent training runs (a method's result), or the evaluation
+#: seeds of one fixed policy (an evaluation's).
+TRAINING_SEEDS, EVALUATION = "training-seeds", "evaluation"
+#: What a run of one training seed says beside its intervals.
+ONE_POLICY = ("one training seed: its intervals are one policy's evaluation, not the "
+              "method's, and no P(X > Y) between methods is given (run --train-seeds 0,1,2)")
 
 
 class StatsError(HarnessError, ValueError):
@@ -31,15 +45,39 @@ class StatsError(HarnessError, ValueError):
 
 @dataclass(frozen=True)
 class Estimate:
+    """A point and its 95% interval; ``over`` and ``runs`` say what the interval is over
+    (:data:`TRAINING_SEEDS` or :data:`EVALUATION`, and how many rows), where known."""
+
     point: float
     low: float
     high: float
+    over: str = ""
+    runs: int = 0
 
     def __str__(self) -> str:
         return f"{self.point:.3f} [{self.low:.3f}, {self.high:.3f}]"
 
-    def to_json(self) -> dict[str, float]:
-        return {"point": self.point, "low": self.low, "high": self.high}
+    @property
+    def label(self) -> str:
+        """What the interval is over, for a table (:func:`over_label`)."""
+        return over_label(self.over, self.runs)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"point": self.point, "low": self.low, "high": self.high}
+        if self.over:
+            out.update(over=self.over, runs=self.runs)
+        return out
+
+
+def over_label(over: str, runs: int) -> str:
+    """What an interval is over, short enough for a table column: ``3 train seeds``, ``1
+    policy, 5 eval seeds``; for an estimate recorded before intervals said what they were
+    over, what they were over then."""
+    if over == TRAINING_SEEDS:
+        return f"{runs} train seed{'s' * (runs != 1)}"
+    if over == EVALUATION:
+        return f"1 policy, {runs} eval seed{'s' * (runs != 1)}"
+    return "train x eval seeds (old)"
 
 
 @dataclass(frozen=True)
@@ -96,14 +134,43 @@ def _interval(scores: dict, fn, reps: int, seed: int):
         np.random.set_state(saved)
 
 
-def iqm(scores, reps: int = REPS, seed: int = 0) -> Estimate:
+def iqm(scores, reps: int = REPS, seed: int = 0, over: str = "") -> Estimate:
     """Interquartile mean of ``scores`` ([runs, tasks]) with a 95% stratified-bootstrap
-    interval."""
+    interval; ``over`` names what the rows are (:data:`TRAINING_SEEDS`, :data:`EVALUATION`)."""
     from rliable import metrics
 
     m = _matrix(scores)
     point, ci = _interval({"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps, seed)
-    return Estimate(float(point["x"][0]), float(ci["x"][0][0]), float(ci["x"][1][0]))
+    return Estimate(float(point["x"][0]), float(ci["x"][0][0]), float(ci["x"][1][0]),
+                    over, m.shape[0] if over else 0)
+
+
+def estimate(ev, metric: str = "success", reps: int = REPS, seed: int = 0) -> Estimate:
+    """The IQM of ``metric`` in ``ev`` (an ``EvalResult``) over the right runs: its training
+    seeds where it has two or more (a method's interval), else its one policy's evaluation
+    seeds (an evaluation interval, labelled as one).
+
+    >>> from harness.eval.rollout import EvalResult, TaskResult
+    >>> one = EvalResult("p", "ts", "train", [TaskResult(t, "train", s, success=[s / 4])
+    ...                                       for s in range(3) for t in "ab"])
+    >>> e = estimate(one, reps=200)
+    >>> e.over, e.runs, e.label
+    ('evaluation', 3, '1 policy, 3 eval seeds')
+    """
+    if ev.train_seeds >= 2:
+        return iqm(ev.matrix(metric), reps, seed, over=TRAINING_SEEDS)
+    return iqm(ev.evaluation_matrix(metric), reps, seed, over=EVALUATION)
+
+
+def method_comparison(*train_seeds: int) -> str | None:
+    """Why variants trained on ``train_seeds`` seeds each cannot be compared as methods (None
+    when they can): a method's interval, and P(X > Y) between methods, need two or more
+    independent training runs on every side.
+
+    >>> method_comparison(3, 3) is None, method_comparison(3, 1)[:18]
+    (True, 'one training seed:')
+    """
+    return None if min(train_seeds) >= 2 else ONE_POLICY
 
 
 def probability_of_improvement(x, y, reps: int = REPS, seed: int = 0) -> Estimate:
