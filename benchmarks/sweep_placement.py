@@ -40,9 +40,10 @@ def main() -> None:
     p.add_argument("--runs", type=int, default=2)
     args = p.parse_args()
 
+    from harness.cluster import usable_cores
     from harness.provenance import provenance
     from harness.rl.train import TrainConfig
-    from harness.rl.tuning import train_trials, usable_cores
+    from harness.rl.tuning import train_trials
 
     cores = len(usable_cores())
     root = tempfile.mkdtemp(prefix="placement-")

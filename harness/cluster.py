@@ -58,6 +58,15 @@ def init_ray(address: str | None = None, **kwargs: Any) -> None:
     ray.init(address=address, **{**options, **kwargs})
 
 
+def usable_cores() -> list[int]:
+    """The cores this process may run on (its affinity mask, not the machine's count): what a
+    thread pool should be sized to, since a pool larger than its cores spins against itself."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux: no affinity masks, every core
+        return list(range(os.cpu_count() or 1))
+
+
 def where() -> dict[str, str | int | None]:
     """Where this process runs: the host, the process id and, inside Ray, the Ray node's id
     (what ``ray.get_runtime_context().get_node_id()`` and ``ray.nodes()`` call it).

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-from harness.cluster import init_ray, where
+from harness.cluster import init_ray, usable_cores, where
 from harness.larm.diagnostics import has_errors
 from harness.larm.verifier import verify
 from llm_serving.base import FMError
@@ -95,7 +95,7 @@ def run_pool(spec: ModelSpec, tasks: Sequence, cfg: GenerationConfig, workers: i
     _init_ray(address)
     local = address is None
     gpus = spec.num_gpus if spec.backend == "vllm" and spec.tensor_parallel_size == 1 else 0
-    threads = max(1, (os.cpu_count() or 1) // max(1, workers)) if local else None
+    threads = max(1, len(usable_cores()) // max(1, workers)) if local else None
     actor_cls = ray.remote(GenerationWorker).options(num_cpus=1 if not local else 0,
                                                      num_gpus=gpus, max_restarts=0)
 

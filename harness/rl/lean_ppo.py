@@ -45,6 +45,8 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
                                      NUM_ENV_STEPS_SAMPLED_LIFETIME, NUM_EPISODES_LIFETIME,
                                      NUM_ENV_STEPS_TRAINED_LIFETIME)
 
+from harness.cluster import usable_cores
+
 from .encoders import (MEMORY_IN, MEMORY_RESET, EncoderError, initial_memory, memory_size,
                        recurrent_step)
 from .intrinsic import IntrinsicError, intrinsic_of
@@ -281,8 +283,8 @@ class LeanPPO(PPO):
         if not self._lean:
             return super().training_step()
         threads = torch.get_num_threads()
-        if self.config.torch_threads:
-            torch.set_num_threads(self.config.torch_threads)
+        if self.config.torch_threads:  # no more than the cores it may run on
+            torch.set_num_threads(min(self.config.torch_threads, len(usable_cores())))
         try:
             self._lean_step()
         finally:

@@ -47,14 +47,6 @@ MAX_FAILURES = 3
 EXPERIMENT_PREFIX = "trials-"
 
 
-def usable_cores() -> list[int]:
-    """The cores this process may run on (its affinity mask, not the machine's count)."""
-    try:
-        return sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux: no affinity masks, every core
-        return list(range(os.cpu_count() or 1))
-
-
 def cpus_needed(cfg: TrainConfig) -> int:
     """The cores one run keeps busy: its own process and each remote env runner."""
     from tasksets.registry import load_taskset
@@ -416,4 +408,4 @@ def _read_trained(path: str) -> dict[str, Any]:
 
 
 __all__ = ["MAX_FAILURES", "Trial", "cpus_needed", "experiment_name", "finished", "plan_trials",
-           "run_trial", "train_trials", "usable_cores"]
+           "run_trial", "train_trials"]
