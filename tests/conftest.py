@@ -34,7 +34,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.pop("LINES", None)
 
 PAPER = Path(__file__).parents[1] / "tasksets" / "paper"  # the paper's printed machines
-DURATIONS = Path(__file__).parent / "durations.json"  # scripts/test_durations.py keeps it
+DURATIONS = Path(__file__).parent / "durations.json"  # scripts/ci_phases.py --junit keeps it
 
 
 def pytest_collection_modifyitems(config, items):
