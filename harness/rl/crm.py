@@ -30,10 +30,11 @@ lived, and an env that tracks the task itself (TileSequence's progress, an env's
 would have gone on, unpaid, in another. Counterfactuals still take the env's reward of the
 steps before, so a dense env reward that depends on the task's progress breaks them.
 
-Sampling uniformly over pairs (the paper's CRM) makes the state the agent was really in one
-pair among |U| - 1. ``crm_real`` (a preset hyperparameter) draws that fraction of every batch at
-the records' real machine states instead, so a machine with many states does not thin out the
-experience the agent is living.
+Sampling uniformly over pairs (CRM as Toro Icarte et al. define it; ARM-FM itself replays no
+counterfactuals) makes the state the agent was really in one pair among |U| - 1. ``crm_real``
+(a preset hyperparameter) draws that fraction of every batch at the records' real machine
+states instead, so a machine with many states does not thin out the experience the agent is
+living.
 """
 
 from __future__ import annotations

@@ -41,9 +41,11 @@ ALGOS = ("dqn", "rainbow", "ppo", "sac")
 NO_INTRINSIC = {"intrinsic_reward": "none", "intrinsic_coef": 0.01, "intrinsic_decay": 0.0}
 #: The replaying learners' counterfactual mix (with --crm): the fraction of each batch drawn at
 #: the machine state the agent was in, the rest uniformly over (transition, state) pairs. 0 is
-#: the paper's CRM (harness.rl.crm); it needs uniform replay, so Rainbow keeps 0.
+#: uniform CRM as Toro Icarte et al. define it (harness.rl.crm); it needs uniform replay, so
+#: Rainbow keeps 0.
 #: crm_consistent: counterfactuals start only from the machine states the labels of s leave
-#: at rest (harness.rl.crm: the states the agent could be in at s); False is the paper's CRM.
+#: at rest (harness.rl.crm: the states the agent could be in at s); False is uniform CRM
+#: (Toro Icarte et al.).
 CRM_MIX = {"crm_real": 0.0, "crm_consistent": False}
 
 PRESETS: dict[str, dict[str, Any]] = {
