@@ -399,7 +399,7 @@ def test_the_compiled_vector_envs_labels_step_every_machine_as_the_env_did(embed
     assert moved > 0 and len(seen) > 1  # machines moved, and labels varied
 
 
-def test_a_short_crm_training_learns_from_counterfactuals(local_ray, tmp_path):
+def test_a_short_crm_training_replays_counterfactual_pairs_and_their_td_errors(local_ray, tmp_path):
     """Rainbow with a remote env runner: the episodes' infos cross to the learner, and
     batches hold states the agent was not in."""
     cfg = TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5", "doorkey-6x6"],

@@ -109,7 +109,7 @@ def _dqn(tmp_path, algo="dqn", runners=0, hook=None, **overrides):
     return build_algorithm(cfg, config_hook=hook)[0]
 
 
-def test_lean_dqn_learns_with_the_learners_own_module(local_ray, tmp_path):
+def test_lean_dqn_updates_the_learners_own_module_at_the_papers_replay_ratio(local_ray, tmp_path):
     algo = _dqn(tmp_path)
     try:
         learner = algo.learner_group._learner
