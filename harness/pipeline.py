@@ -524,7 +524,8 @@ class Prepared:
 def prepare(plan: RunPlan, console) -> Prepared:
     """Generation, verification and correctness (the ``larm-correctness`` board), then every
     training run's config; ``result.stopped`` says why nothing is to be trained."""
-    from leaderboards.store import Store, board_name, default_uri
+    from harness.runs import default_uri
+    from leaderboards.store import Store, board_name
 
     ts, fm, budget, b = plan.ts, plan.fm, plan.budget, plan.spec
     algo = plan.algo

@@ -29,12 +29,12 @@ from typing import Any, Sequence
 
 from harness.errors import HarnessError
 from harness.rl.tracking import first_use_lock
+from harness.runs import artifact_location, default_uri
 
 from . import metrics as names
 
 SCHEMA_VERSION = "1"
 KINDS = ("larm-correctness", "policy")
-DEFAULT_STORE = "runs"
 
 
 class BoardError(HarnessError, ValueError):
@@ -81,11 +81,6 @@ def board_name(kind: str, taskset: str) -> str:
     if kind not in KINDS:
         raise BoardError(f"board kind {kind!r}: use one of {', '.join(KINDS)}")
     return f"{kind}/{taskset}"
-
-
-def default_uri(store: str = DEFAULT_STORE) -> str:
-    return os.environ.get("MLFLOW_TRACKING_URI") or \
-        f"sqlite:///{os.path.abspath(os.path.join(store, 'mlflow.db'))}"
 
 
 def taskset_version(taskset) -> str:
@@ -195,13 +190,9 @@ class Store:
     def _experiment(self, board: str, create: bool):
         exp = self.client.get_experiment_by_name(board)
         if exp is None and create:
-            location = None
-            if self.uri.startswith("sqlite:///"):  # artifacts beside the database
-                location = "file://" + os.path.join(os.path.dirname(self.uri[len("sqlite:///"):]),
-                                                    "mlartifacts", board.replace("/", "_"))
             try:
                 exp_id = self.client.create_experiment(
-                    board, artifact_location=location,
+                    board, artifact_location=artifact_location(self.uri, board),
                     tags={"board": board, "schema_version": SCHEMA_VERSION})
             except Exception:  # noqa: BLE001 - another process made it first: take theirs
                 exp = self.client.get_experiment_by_name(board)

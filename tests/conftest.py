@@ -50,6 +50,15 @@ def pytest_collection_modifyitems(config, items):
 PAPER_MACHINES = sorted(p.stem for p in PAPER.glob("*.rm"))
 
 
+@pytest.fixture(autouse=True, scope="module")
+def no_ray_left_behind():
+    """Each test file starts with no Ray connection from the file before it: files run in
+    their measured order, so any file may follow any other on a worker."""
+    yield
+    if "ray" in sys.modules and sys.modules["ray"].is_initialized():
+        sys.modules["ray"].shutdown()
+
+
 @pytest.fixture(scope="session")
 def embedder():
     from harness.larm.embeddings import SentenceTransformerEmbedder

@@ -25,6 +25,7 @@ SHORT = GenerationConfig(rounds=1, repairs=0, max_tokens_rm=64, max_tokens_criti
 
 @pytest.fixture(scope="module")
 def local_ray():
+    ray.shutdown()  # this module's Ray has JAX on the CPU for its actors
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"JAX_PLATFORMS": "cpu"}})
     yield

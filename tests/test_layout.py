@@ -21,7 +21,7 @@ PACKAGES = ("harness", "llm_serving", "tasksets", "leaderboards")
 #: groups may import each other as long as no cycle forms.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("harness", "harness.errors", "harness.provenance", "harness.progress", "harness.quiet",
-     "harness.cluster", "harness.safe_yaml"),
+     "harness.cluster", "harness.safe_yaml", "harness.runs"),
     ("harness.larm",),
     ("harness.envs", "harness.families"),
     ("llm_serving",),

@@ -106,7 +106,8 @@ def test_training_on_two_nodes_goes_on_when_one_node_dies(two_nodes, tmp_path):
     proc = harness(two_nodes, "train", "--taskset", "minigrid-doorkey", "--task",
                    "doorkey-5x5", "--algo", "dqn", "--steps", str(steps),
                    "--num-env-runners", "2", "--checkpoint-every", "1", "--out",
-                   str(tmp_path), wait=False)
+                   str(tmp_path), "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db",
+                   wait=False)
     # state.json is written after the first iteration: kill b only once that one is on record
     # (a fixed wait was too short on a slower machine, and its first iteration saw the loss).
     deadline = time.monotonic() + COMMAND_TIMEOUT_S
@@ -138,7 +139,8 @@ def ppo_policy(tmp_path_factory) -> str:
     out = tmp_path_factory.mktemp("ppo")
     rc, text = harness(None, "train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5",
                        "--algo", "ppo", "--steps", "512", "--hp", "num_envs=2", "--hp",
-                       "rollout_steps=128", "--out", str(out))
+                       "rollout_steps=128", "--out", str(out), "--tracking-uri",
+                       f"sqlite:///{out}/mlflow.db")
     assert rc == 0, text[-3000:]
     return str(next(out.rglob("policy")))
 

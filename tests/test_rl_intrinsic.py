@@ -158,7 +158,7 @@ def test_dqn_with_icm_trains_for_real_and_records_the_bonus(local_ray, tmp_path)
         "train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "dqn",
         "--variant", "baseline", "--steps", "1500", "--hp", "learning_starts=500",
         "--intrinsic", "icm", "--intrinsic-coef", "0.05", "--num-env-runners", "0",
-        "--out", str(tmp_path)])
+        "--out", str(tmp_path), "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"])
     assert result.exit_code == 0, result.output
     run_dir = tmp_path / "minigrid-doorkey" / "reference" / "dqn-icm" / "baseline" / "seed0"
     curve = json.loads((run_dir / "state.json").read_text())["curve"]

@@ -16,14 +16,21 @@ from harness.rl.train import TrainConfig, TrainError, train
 PPO_SMALL = {"lr": 3e-4, "num_envs": 2, "rollout_steps": 128}  # 256 env steps an iteration
 
 
-def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
+def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path, monkeypatch):
+    """`harness train` in an empty folder, with its defaults: the run, the default store
+    (runs/mlflow.db) and the store's artifacts all land under runs/, and no ./mlruns."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     runner = CliRunner()
     args = ["train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "ppo",
-            "--out", str(tmp_path), "--checkpoint-every", "1", "--hp", "lr=3e-4", "--hp",
-            "num_envs=2", "--hp", "rollout_steps=128"]
+            "--checkpoint-every", "1", "--hp", "lr=3e-4", "--hp", "num_envs=2", "--hp",
+            "rollout_steps=128"]
     first = runner.invoke(app, args + ["--steps", "512"])
     assert first.exit_code == 0, first.output
-    run_dir = tmp_path / "minigrid-doorkey" / "reference" / "ppo" / "full" / "seed0"
+    assert [p.name for p in tmp_path.iterdir()] == ["runs"]
+    assert (tmp_path / "runs" / "mlflow.db").is_file()
+    run_dir = tmp_path / "runs" / "train" / "minigrid-doorkey" / "reference" / "ppo" / "full" \
+        / "seed0"
     state = json.loads((run_dir / "state.json").read_text())
     assert [c["env_steps"] for c in state["curve"]] == [256, 512]
     # relative to the run folder, so that the folder can move (a sweep's storage)
@@ -37,11 +44,22 @@ def test_train_then_resume_from_the_checkpoint(local_ray, tmp_path):
     assert state2["run_id"] == state["run_id"]
     assert state2["resumed_from"] == [512]
     import mlflow
-    client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    client = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/runs/mlflow.db")
+    experiment = client.get_experiment(client.get_run(state["run_id"]).info.experiment_id)
+    assert experiment.artifact_location.startswith(f"file://{tmp_path}/runs/mlartifacts/")
     history = client.get_metric_history(state["run_id"], "env_steps")
     assert [m.value for m in history] == [256, 512, 768, 1024]
     params = client.get_run(state["run_id"]).data.params
     assert params["algo"] == "ppo" and params["variant"] == "full" and params["hp.lr"] == "0.0003"
+    # $MLFLOW_TRACKING_URI, where it is set, is the default store instead
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path}/elsewhere/mlflow.db")
+    (tmp_path / "elsewhere").mkdir()
+    other = runner.invoke(app, args + ["--steps", "256", "--seed", "1"])
+    assert other.exit_code == 0, other.output
+    there = mlflow.tracking.MlflowClient(f"sqlite:///{tmp_path}/elsewhere/mlflow.db")
+    [recorded] = there.search_runs([e.experiment_id for e in there.search_experiments()])
+    assert recorded.data.params["seed"] == "1"
+    assert not client.search_runs([experiment.experiment_id], "params.seed = '1'")
 
 
 @pytest.mark.parametrize("variant, rm_in_reward", [("full", True), ("no-rm-reward", False),

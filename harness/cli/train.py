@@ -106,18 +106,21 @@ def train_cmd(
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
     tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
-                                               help="MLflow store (default: sqlite in --out)."),
+                                               help="MLflow store (default: "
+                                               "$MLFLOW_TRACKING_URI, else runs/mlflow.db)."),
 ) -> None:
     """Train one embedding-conditioned policy over a task set's train split with RLlib."""
     from harness.rl.train import train
+    from harness.runs import default_uri
 
     cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant, steps=steps,
                       seed=seed, tasks=list(task), num_env_runners=num_env_runners,
                       num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
                       out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
                       fusion=fusion, overrides=overrides_of(config, hp),
-                      tracking_uri=tracking_uri, crm=crm, shaping=shaping, embedder=embedder,
-                      intrinsic=intrinsic, intrinsic_coef=intrinsic_coef, reward=reward,
+                      tracking_uri=tracking_uri or default_uri(), crm=crm, shaping=shaping,
+                      embedder=embedder, intrinsic=intrinsic, intrinsic_coef=intrinsic_coef,
+                      reward=reward,
                       clip_model=clip_model, clip_baseline=clip_baseline)
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}

@@ -273,17 +273,27 @@ def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
     experiment."""
     import mlflow
 
+    from harness.runs import artifact_location
+
     from .tracking import first_use_lock, tolerate_outages
 
-    uri = cfg.tracking_uri
+    # A TrainConfig without a store (a library call, a test) keeps one beside its runs; the
+    # commands give the default one (harness.runs.default_uri)
+    uri = cfg.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
     if not uri:
         os.makedirs(cfg.out, exist_ok=True)
         uri = f"sqlite:///{os.path.abspath(cfg.out)}/mlflow.db"
     if uri.startswith(("http://", "https://")):
         tolerate_outages()
     mlflow.set_tracking_uri(uri)
+    name = f"train/{taskset_name}"
     with first_use_lock(uri):
-        mlflow.set_experiment(f"train/{taskset_name}")
+        if mlflow.get_experiment_by_name(name) is None:  # its artifacts beside a sqlite
+            try:                                         # store, not in ./mlruns
+                mlflow.create_experiment(name, artifact_location(uri, name))
+            except Exception:  # noqa: BLE001 - another process made it first: theirs is fine
+                pass
+        mlflow.set_experiment(name)
     return uri
 
 

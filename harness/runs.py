@@ -1,0 +1,37 @@
+"""Where runs land: the ``runs/`` folder, the one default MLflow store in it, and MLflow's
+artifacts beside a sqlite store.
+
+Every command that records (``harness run``, ``train``, ``submit``, ``sweep``, the boards)
+opens the same store by default: ``$MLFLOW_TRACKING_URI`` where it is set, else
+``runs/mlflow.db``. MLflow puts an experiment's artifacts under ``./mlruns`` of whatever folder
+the process started in unless told otherwise; a sqlite store here keeps them beside the
+database instead (``mlartifacts/<experiment>``), so nothing lands outside ``runs/``.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: The folder commands write under when not told otherwise.
+DEFAULT_STORE = "runs"
+
+
+def default_uri(store: str = DEFAULT_STORE) -> str:
+    """``$MLFLOW_TRACKING_URI``, else the sqlite store ``<store>/mlflow.db`` (absolute)."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or \
+        f"sqlite:///{os.path.abspath(os.path.join(store, 'mlflow.db'))}"
+
+
+def artifact_location(uri: str, experiment: str) -> str | None:
+    """Where a new experiment's artifacts go: beside a sqlite store's database; a tracking
+    server decides for itself (None).
+
+    >>> artifact_location("sqlite:////data/runs/mlflow.db", "policy/xland-1")
+    'file:///data/runs/mlartifacts/policy_xland-1'
+    >>> artifact_location("http://mlflow:5000", "policy/xland-1") is None
+    True
+    """
+    if not uri.startswith("sqlite:///"):
+        return None
+    folder = os.path.dirname(uri[len("sqlite:///"):])
+    return "file://" + os.path.join(folder, "mlartifacts", experiment.replace("/", "_"))
