@@ -59,6 +59,18 @@ def no_ray_left_behind():
         sys.modules["ray"].shutdown()
 
 
+@pytest.fixture(autouse=True)
+def no_tracking_uri_left_behind():
+    """mlflow.set_tracking_uri sets $MLFLOW_TRACKING_URI in the process, so a test that
+    trained against one store would be every later test's default store: put it back."""
+    before = os.environ.get("MLFLOW_TRACKING_URI")
+    yield
+    if before is None:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    else:
+        os.environ["MLFLOW_TRACKING_URI"] = before
+
+
 @pytest.fixture(scope="session")
 def embedder():
     from harness.larm.embeddings import SentenceTransformerEmbedder

@@ -180,7 +180,8 @@ def test_another_embedder_trains_is_recorded_and_is_loaded_only_when_named(local
     result = CliRunner().invoke(app, [
         "train", "--taskset", "minigrid-doorkey", "--task", "doorkey-5x5", "--algo", "ppo",
         "--steps", "256", "--hp", "num_envs=2", "--hp", "rollout_steps=128",
-        "--embedder", embedder_32d, "--out", str(tmp_path)])
+        "--embedder", embedder_32d, "--out", str(tmp_path), "--tracking-uri",
+        f"sqlite:///{tmp_path}/mlflow.db"])
     assert result.exit_code == 0, result.output
     # Its own run folder (another phi is another run), and the spec names the folder.
     [policy] = list(tmp_path.rglob("policy"))

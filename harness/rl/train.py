@@ -278,8 +278,9 @@ def open_experiment(cfg: TrainConfig, taskset_name: str) -> str:
     from .tracking import first_use_lock, tolerate_outages
 
     # A TrainConfig without a store (a library call, a test) keeps one beside its runs; the
-    # commands give the default one (harness.runs.default_uri)
-    uri = cfg.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
+    # commands give the default one (harness.runs.default_uri). Not $MLFLOW_TRACKING_URI
+    # here: mlflow.set_tracking_uri sets it, so in-process it names the last store opened.
+    uri = cfg.tracking_uri
     if not uri:
         os.makedirs(cfg.out, exist_ok=True)
         uri = f"sqlite:///{os.path.abspath(cfg.out)}/mlflow.db"
