@@ -104,7 +104,7 @@ def xland(n_envs: int, steps: int, seed: int) -> dict:
     venv = XLandVectorEnv(tasks)
     venv.reset(seed=seed)
     actions = rng.integers(0, 6, (steps, n_envs))
-    venv.step(actions[0])  # compile
+    venv.precompile()  # every reset-slot count: none compiles inside the timed steps
     build = time.perf_counter() - t0
     bare_step = jax.jit(jax.vmap(venv.env.step))
     params, state = venv.params, [venv._carry[0]]
@@ -138,7 +138,7 @@ def craftax(n_envs: int, steps: int, seed: int) -> dict:
     venv = CraftaxVectorEnv([task] * n_envs)
     venv.reset(seed=seed)
     actions = rng.integers(0, 17, (steps, n_envs))
-    venv.step(actions[0])  # compile
+    venv.precompile()  # every reset-slot count: none compiles inside the timed steps
     build = time.perf_counter() - t0
 
     def bare(state, a, key):
@@ -171,6 +171,8 @@ def main() -> None:
     ap.add_argument("--craftax-envs", type=int, default=256)
     ap.add_argument("--craftax-steps", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--save", metavar="PATH", help="also keep the result as a record (command, "
+                    "git sha, date, machine, protocol) at PATH")
     args = ap.parse_args()
     result = minigrid(args.minigrid_steps, args.seed)
     print(f"MiniGrid DoorKey-8x8: bare {result['minigrid_bare_steps_per_s']:.0f} steps/s, "
@@ -187,6 +189,14 @@ def main() -> None:
           f"{result['craftax_throughput_ratio_wrapped_over_bare']:.3f} (target >= 0.9)",
           flush=True)
     print(json.dumps(result))
+    from record import save
+
+    save(args.save, what="env step rates with and without the LARM",
+         protocol=f"MiniGrid DoorKey-8x8 {args.minigrid_steps} random steps; XLand "
+                  f"{args.xland_envs} sub-envs x {args.xland_steps} steps; Craftax-Classic "
+                  f"{args.craftax_envs} sub-envs x {args.craftax_steps} steps; random "
+                  "actions, every reset-slot count compiled first; bare and wrapped back to "
+                  "back, 7 pairs, the ratio the median of per-pair ratios", result=result)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import cProfile
 import json
 import os
 import pstats
+import statistics
 import sys
 import time
 
@@ -47,19 +48,83 @@ BUCKETS = [
 ]
 
 
-def build(step: str, args):
+def build(step: str, taskset: str, overrides: dict):
+    """PPO (``step``: the lean training step or RLlib's own) on ``taskset`` in this process,
+    the preset with ``overrides``."""
     from harness.rl.train import TrainConfig, build_algorithm
 
-    cfg = TrainConfig(taskset="xland-10", algo="ppo", steps=10**9, overrides={
-        "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
-        "update_epochs": args.epochs, "num_minibatches": args.minibatches,
-        "torch_threads": args.torch_threads})
+    cfg = TrainConfig(taskset=taskset, algo="ppo", steps=10**9, overrides=overrides)
     algo, _ = build_algorithm(cfg, config_hook=lambda c: c.lean(lean_step=step == "lean"))
     return algo
 
 
+def _median_ms(fn, calls: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1000 * statistics.median(times)
+
+
+def bound(algo, calls: int = 20) -> dict:
+    """The bare parts of one lean PPO iteration, each timed alone on ``algo``'s own env and
+    module (after its run: this steps its env), and the bound they set.
+
+    - ``env_step_ms``: one step of every sub-env (random actions, every reset-slot count
+      compiled first);
+    - ``forward_ms``: the sampling forward pass over every sub-env (actions, log-probs,
+      values);
+    - ``update_ms``: one learner update of one minibatch of a real rollout;
+    - ``bound_steps_per_s``: env steps per second when an iteration costs only its env steps
+      and its epochs x minibatches updates; ``bound_with_sampling_steps_per_s`` adds the
+      forward passes, which acting cannot skip.
+    """
+    import numpy as np
+    import torch
+    from ray.rllib.core import DEFAULT_MODULE_ID
+
+    from harness.cluster import usable_cores
+    from harness.rl.tensors import map_nested, to_torch
+
+    cfg, env, learner = algo.config, algo._env, algo._learner
+    if algo._memory:
+        raise ValueError("bound: a recurrent module's minibatches are whole columns; "
+                         "time a feed-forward one")
+    threads = torch.get_num_threads()
+    if cfg.torch_threads:  # as the training step sets them
+        torch.set_num_threads(min(cfg.torch_threads, len(usable_cores())))
+    try:
+        steps, n = algo.rollout_steps, env.num_envs
+        env.unwrapped.precompile()
+        rng = np.random.default_rng(0)
+        env_ms = _median_ms(lambda: env.step(rng.integers(0, env.single_action_space.n, n)),
+                            calls)
+        obs = env.step(np.zeros(n, np.int64))[0]
+        forward_ms = _median_ms(lambda: algo._policy(obs, commit=False), calls)
+        batch, size = algo.batch_of(algo._rollout(steps))
+        minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
+        rows = torch.arange(size // minibatches)
+        mb = map_nested(to_torch(batch, learner._device), lambda x: x[rows])
+        update_ms = _median_ms(lambda: learner._update({DEFAULT_MODULE_ID: mb}), calls)
+    finally:
+        torch.set_num_threads(threads)
+    updates = cfg.num_epochs * minibatches
+    per_iteration = steps * env_ms + updates * update_ms
+    return {"envs": n, "rollout_steps": steps, "updates_per_iteration": updates,
+            "minibatch": len(rows), "env_step_ms": env_ms, "forward_ms": forward_ms,
+            "update_ms": update_ms,
+            "bound_steps_per_s": 1000 * steps * n / per_iteration,
+            "bound_with_sampling_steps_per_s":
+                1000 * steps * n / (per_iteration + steps * forward_ms)}
+
+
 def profile(step: str, args) -> dict:
-    algo = build(step, args)
+    algo = build(step, args.taskset, {
+        "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
+        "update_epochs": args.epochs, "num_minibatches": args.minibatches,
+        "torch_threads": args.torch_threads})
     # Warm up past every sub-env's first timeout (243 steps on 9x9): the vector env compiles
     # one step per reset-slot count, and the first mass timeout needs the largest.
     for _ in range(args.warmup or -(-260 // args.rollout_steps)):
@@ -99,6 +164,8 @@ def profile(step: str, args) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--taskset", default="xland-10",
+                   help="a vectorized task set (xland-*, craftax-*)")
     p.add_argument("--iterations", type=int, default=3)
     p.add_argument("--warmup", type=int, default=0,
                    help="iterations before profiling (0: past the first timeout of every env)")

@@ -1,7 +1,7 @@
 """Training throughput: env steps/s including learning, as ratios measured in one command.
 
     python benchmarks/train_throughput.py [--steps 6000] [--repeats 5]
-        [--part dqn,crm,intrinsic,sac,ppo,memory,rainbow|all]
+        [--part dqn,crm,intrinsic,sac,ppo,memory,rainbow,craftax|all]
 
 DQN part (DoorKey-8x8, the reference LARM, ``full``, the paper's ratio: one update of batch 32
 per 4 env steps, learning from step 1000, one torch thread per process): the harness's DQN and
@@ -37,6 +37,15 @@ timed in the same command): ``sac_metaworld_steps_per_s`` (the lean step's) and
 Rainbow part: ``benchmarks/rainbow_profile.py`` in this command (the bare update of xland-10's
 Rainbow, the bound it sets, and ``--rainbow-steps`` of a real run): ``rainbow_xland_steps_per_s``
 and ``rainbow_xland_vs_bound``.
+
+Craftax part: ``harness train --algo ppo`` on craftax-diamond (the paper's PPO table: 4 epochs
+of 4 minibatches) at ``--craftax-envs`` x ``--craftax-rollout`` steps, timed over
+``--craftax-iterations`` after a first iteration (the Craftax step's compilation, reported as
+``craftax_ppo_first_iteration_s``) with every reset-slot count compiled; then the bare parts on
+the same env and module (``benchmarks/ppo_profile.py``'s ``bound``: one env step, one sampling
+forward, one minibatch update, each timed alone). Keys: ``craftax_ppo_steps_per_s`` and
+``craftax_ppo_vs_bound`` (against env steps plus updates), ``craftax_ppo_vs_bound_with_sampling``
+(the forward passes added). Targets: >= 4,000 steps/s at 256 or more envs, >= 0.7 of the bound.
 
 Intrinsic part: ``harness train --algo dqn --intrinsic icm|rnd|disagreement`` against plain DQN,
 interleaved; keys ``intrinsic_<name>_dqn_ratio`` (with the bonus over plain).
@@ -222,6 +231,29 @@ def ppo_anchor(steps: int) -> float:
                       "steps_per_s"]
 
 
+def craftax_ppo(num_envs: int, rollout_steps: int, iterations: int) -> dict:
+    """The lean PPO step on craftax-diamond, timed over ``iterations``, against its bound."""
+    from ppo_profile import bound, build
+
+    algo = build("lean", "craftax-diamond", {"num_envs": num_envs,
+                                              "rollout_steps": rollout_steps})
+    t0 = time.perf_counter()
+    algo.train()  # compiles the Craftax step
+    first = time.perf_counter() - t0
+    algo._env.unwrapped.precompile()
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        algo.train()
+    rate = iterations * num_envs * rollout_steps / (time.perf_counter() - t0)
+    parts = bound(algo)
+    algo.stop()
+    return {"craftax_ppo_steps_per_s": rate, "craftax_ppo_first_iteration_s": first,
+            **{f"craftax_ppo_{k}": v for k, v in parts.items()},
+            "craftax_ppo_vs_bound": rate / parts["bound_steps_per_s"],
+            "craftax_ppo_vs_bound_with_sampling":
+                rate / parts["bound_with_sampling_steps_per_s"]}
+
+
 def spread(values) -> dict:
     """Median, min and max of a list of per-pair figures."""
     values = list(values)
@@ -229,7 +261,7 @@ def spread(values) -> dict:
             "pairs": len(values)}
 
 
-PARTS = ("dqn", "crm", "intrinsic", "sac", "ppo", "memory", "rainbow")
+PARTS = ("dqn", "crm", "intrinsic", "sac", "ppo", "memory", "rainbow", "craftax")
 
 
 def parts_of(text: str) -> set[str]:
@@ -253,6 +285,11 @@ def main() -> None:
     p.add_argument("--sac-steps", type=int, default=1500)
     p.add_argument("--rainbow-steps", type=int, default=20000,
                    help="Rainbow's env steps on xland-10 past learning start")
+    p.add_argument("--save", metavar="PATH", help="also keep the result as a record (command, "
+                   "git sha, date, machine, protocol) at PATH, e.g. docs/results/NAME.json")
+    p.add_argument("--craftax-envs", type=int, default=256)
+    p.add_argument("--craftax-rollout", type=int, default=32, help="steps per env an iteration")
+    p.add_argument("--craftax-iterations", type=int, default=6)
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
     args = p.parse_args()
@@ -325,6 +362,14 @@ def main() -> None:
         out["rainbow_bound_steps_per_s"] = res["bound_steps_per_s"]
         out["rainbow_xland_steps_per_s"] = res["rainbow_xland_steps_per_s"]
         out["rainbow_xland_vs_bound"] = res["rainbow_xland_vs_bound"]
+    if "craftax" in args.part:
+        out |= craftax_ppo(args.craftax_envs, args.craftax_rollout, args.craftax_iterations)
+        print(f"Craftax PPO x{args.craftax_envs}: {out['craftax_ppo_steps_per_s']:.0f} steps/s, "
+              f"{out['craftax_ppo_vs_bound']:.2f} of the bound "
+              f"({out['craftax_ppo_bound_steps_per_s']:.0f}; env step "
+              f"{out['craftax_ppo_env_step_ms']:.1f} ms, forward "
+              f"{out['craftax_ppo_forward_ms']:.1f} ms, update {out['craftax_ppo_update_ms']:.1f} "
+              f"ms x {out['craftax_ppo_updates_per_iteration']})", flush=True)
     if "memory" in args.part:
         pairs = []
         for r in range(args.repeats):
@@ -363,6 +408,35 @@ def main() -> None:
         out["ppo_larm_ratio"] = statistics.median(larm_ratios)
         out["ppo_larm_ratio_spread"] = spread(larm_ratios)
     print(json.dumps(out))
+    from record import save
+
+    save(args.save, what=f"training throughput, parts {', '.join(sorted(args.part))}",
+         protocol=protocol_of(args), result=out)
+
+
+def protocol_of(args) -> str:
+    """How each part that ran was measured, in words (the module docstring has the detail)."""
+    said = {
+        "dqn": f"DoorKey-8x8, {args.steps} env steps a run, {args.repeats} interleaved pairs "
+               "against the in-file CleanRL-style loop",
+        "crm": f"DoorKey-8x8 DQN with and without --crm, {args.repeats} interleaved pairs",
+        "intrinsic": f"DoorKey-8x8 DQN with each bonus against none, {args.repeats} pairs",
+        "sac": f"one Meta-World task, {args.sac_steps} env steps a run, {args.repeats} pairs "
+               "of the lean step against RLlib's; bound from sac_profile.py in this command",
+        "ppo": f"xland-10 ppo-xland preset, {args.ppo_steps} env steps a run, {args.repeats} "
+               "repeats of without LARM, with LARM, the JAX anchor and one shared encoder",
+        "memory": f"xland-10 PPO, 2 epochs, GRU {args.memory} against feed-forward, "
+                  f"{args.repeats} pairs",
+        "rainbow": f"xland-10 Rainbow, bare update timed alone (rainbow_profile.py) and "
+                   f"{args.rainbow_steps} env steps of a run past learning start",
+        "craftax": f"craftax-diamond, the ppo preset (4 epochs x 4 minibatches), "
+                   f"{args.craftax_envs} envs x {args.craftax_rollout} steps, "
+                   f"{args.craftax_iterations} iterations timed after the first, every "
+                   "reset-slot count compiled; bound = envs x steps / (steps x env step + "
+                   "epochs x minibatches x one minibatch update), each part the median of "
+                   "20 calls timed alone on the run's own env and module",
+    }
+    return "; ".join(f"{part}: {said[part]}" for part in PARTS if part in args.part)
 
 
 if __name__ == "__main__":

@@ -86,6 +86,28 @@ def test_the_vector_env_driven_by_the_scripted_player_pays_the_chain_and_ends_fi
         assert rm[b] == pytest.approx(3 * 0.16 + 1.0)  # wood, table, pickaxe, then the goal
 
 
+def test_ended_sub_envs_start_on_fresh_worlds_from_the_pool_and_it_refills():
+    # 2 sub-envs truncated after 3 steps, a pool of 3: the resets at steps 3, 7 and 11 (the
+    # step after each end) take 2 worlds each, so the pool is refilled twice; every reset
+    # row must start on a new, unseen world
+    env = CraftaxVectorEnv([_task("collect_wood", max_steps=3)] * 2, reset_pool=3)
+    env.reset(seed=0)
+    maps = [m.tobytes() for m in np.asarray(env._carry[0].map)]
+    resets = 0
+    for t in range(12):
+        *_, term, trunc, info = env.step(np.zeros(2, int))  # noop
+        state = jax.device_get(env._carry[0])
+        fresh = info["larm_event"] == -1
+        assert fresh.all() if t % 4 == 3 else not fresh.any(), (t, info["larm_event"])
+        for b in np.flatnonzero(fresh):
+            assert state.timestep[b] == 0 and not state.achievements[b].any()
+            assert info["larm_state"][b] == 0
+            maps.append(state.map[b].tobytes())
+            resets += 1
+    assert resets == 6 and len(set(maps)) == len(maps)  # no world dealt twice
+    assert int(env._carry[4]) == 2  # taken from the last refill
+
+
 @pytest.mark.slow  # 1 min compiling a Craftax step of its own; XLand's ablation modes are CI's
 def test_baseline_variant_pays_no_rm_reward_and_hides_the_embedding():
     env = CraftaxVectorEnv([_task("collect_wood")] * 2, variant="baseline")

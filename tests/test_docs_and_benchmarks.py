@@ -210,6 +210,40 @@ def test_train_throughput_takes_a_list_of_parts_and_refuses_an_unknown_one():
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # compiles a Craftax step for PPO (about 1.5 min)
+def test_train_throughput_times_craftax_ppo_against_its_bound_and_keeps_a_record(tmp_path):
+    kept = tmp_path / "craftax.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/train_throughput.py"),
+                           "--part", "craftax", "--craftax-envs", "8", "--craftax-rollout", "8",
+                           "--craftax-iterations", "1", "--save", str(kept)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (result["craftax_ppo_envs"], result["craftax_ppo_rollout_steps"],
+            result["craftax_ppo_updates_per_iteration"]) == (8, 8, 16)  # 4 epochs x 4
+    bound = 64 / (8 * result["craftax_ppo_env_step_ms"] / 1000 +
+                  16 * result["craftax_ppo_update_ms"] / 1000)
+    assert result["craftax_ppo_bound_steps_per_s"] == pytest.approx(bound)
+    assert result["craftax_ppo_vs_bound"] == pytest.approx(
+        result["craftax_ppo_steps_per_s"] / bound)
+    record = json.loads(kept.read_text())
+    assert record["result"] == result and "--part craftax" in record["command"]
+    assert record["command"].startswith("python benchmarks/train_throughput.py")
+    assert "4 epochs x 4 minibatches" in record["protocol"] and record["git_sha"]
+
+
+def test_a_kept_record_says_what_ran_where_and_how(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from record import save
+
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "benchmarks/x.py"), "--steps", "3 4"])
+    save(str(tmp_path / "r.json"), what="a test", protocol="none", result={"rate": 1.5})
+    record = json.loads((tmp_path / "r.json").read_text())
+    assert record["command"] == "python benchmarks/x.py --steps '3 4'"
+    assert set(record) == {"what", "command", "git_sha", "date", "host", "protocol", "result"}
+    assert record["result"] == {"rate": 1.5} and "usable cores" in record["host"]
+
+
 @pytest.mark.slow  # compiles the anchor's whole training step (about a minute)
 def test_ppo_anchor_trains_on_the_harness_xland_step_and_prints_json_last():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/ppo_anchor.py"), "--taskset",

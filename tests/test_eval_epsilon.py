@@ -7,6 +7,7 @@ submission records the epsilon it was evaluated with."""
 import json
 import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -128,3 +129,20 @@ def test_a_q_learner_is_evaluated_at_the_epsilon_its_training_ended_at(dqn, tmp_
     assert greedy.exit_code == 0 and "(epsilon" not in greedy.output, greedy.output
     both = run.invoke(app, base + ["--greedy", "--epsilon", "0.1"])
     assert both.exit_code == 2 and "--greedy and --epsilon 0.1: give one of them" in both.output
+
+
+def test_evaluate_defaults_to_the_held_out_split_where_there_is_one_and_names_it(dqn, tmp_path):
+    run = CliRunner()
+    base = ["evaluate", dqn["policy"], "--seeds", "0", "--episodes", "1", "--max-steps", "5"]
+    held = run.invoke(app, base)
+    assert held.exit_code == 0 and "tasks of doorkey-tiny/held-out)" in held.output, held.output
+    # the same policy on a set with no held-out task: its train split, and --split held-out
+    # is refused with the splits the set has
+    train_only = tmp_path / "train-only.yaml"
+    text = Path(dqn["taskset"]).read_text()
+    train_only.write_text(text[:text.index("  - id: doorkey-6x6")])
+    train = run.invoke(app, base + ["--taskset", str(train_only)])
+    assert train.exit_code == 0 and "tasks of doorkey-tiny/train)" in train.output, train.output
+    refused = run.invoke(app, base + ["--taskset", str(train_only), "--split", "held-out"])
+    assert refused.exit_code == 2, refused.output
+    assert "no held-out task; its splits: train (1 task)" in " ".join(refused.output.split())

@@ -20,7 +20,9 @@ def evaluate_cmd(
     policy: Optional[Path] = typer.Argument(None, help="A policy folder (<run>/policy from "
                                             "`harness train`) or a training run folder."),
     taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
-    split: str = typer.Option("held-out", "--split", help="train | held-out (zero-shot) | all"),
+    split: Optional[str] = typer.Option(None, "--split", help="train | held-out (zero-shot) | "
+                                        "all (default: held-out where the task set has it, "
+                                        "else train)."),
     larms: Optional[str] = typer.Option(None, "--larms", help="'reference', 'paper' "
                                         "or an FM's artifact folder (default: the policy's)."),
     seeds_: str = typer.Option("0,1,2", "--seeds", help="Evaluation seeds, comma-separated."),
@@ -70,7 +72,8 @@ def evaluate_cmd(
                       epsilon=epsilon_option(epsilon, greedy))
     est = estimate(ev)
     out.print(eval_table(ev))
-    out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks); "
+    out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks of {ev.taskset}/"
+              f"{ev.split}); "
               f"mean {ev.matrix('success').mean():.3f}"
               + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""), highlight=False)
     if as_json:

@@ -214,8 +214,12 @@ class CraftaxVectorEnv(LARMVectorEnv):
 
     def __init__(self, tasks: Sequence[CraftaxTask], env_id: str = DEFAULT_ENV,
                  variant: str = "full", reset_slots: int | Sequence[int] = (8, 64),
-                 with_larm: bool = True):
+                 with_larm: bool = True, reset_pool: int = 64):
+        # A world costs ~0.8 ms to generate, one at a time or in a batch, and random play at
+        # 256 envs ends ~1.5 episodes a step: 8 reset slots generated on every such step,
+        # a pool of 64 refilled every ~40 steps costs a fifth of that (benchmarks/env_step.py).
         check_env_id(env_id)
+        self.reset_pool = int(reset_pool)
         self.params, self.static, self._step_one, self._render, self._world = _craftax()
         self.goals = jnp.asarray([t.goal for t in tasks], jnp.int32)
         self.max_steps = jnp.asarray([t.max_steps for t in tasks], jnp.int32)

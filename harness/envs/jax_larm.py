@@ -14,6 +14,10 @@ Autoreset is gymnasium's NEXT_STEP mode (what RLlib assumes): a sub-env whose ep
 returns its reset observation on the next call and ignores that action. Only the ended
 sub-envs are reset, in the smallest of a few fixed slot counts that holds them (8, 64, or all
 sub-envs when more ended): each count is one compiled step, and unused slots still cost a reset.
+An env whose fresh state does not depend on the sub-env's task (Craftax: a world is a world)
+keeps a pool of fresh states instead (``reset_pool``): an ended sub-env takes the next one, and
+the pool is refilled in one call when it runs short, so a step pays a copy where it paid a
+world's generation.
 """
 
 from __future__ import annotations
@@ -218,6 +222,9 @@ class LARMVectorEnv(gym.vector.VectorEnv):
     policy: SandboxPolicy
     #: Names of the bool columns of ``infos["achievements"]``, where the env reports them.
     achievement_names: tuple[str, ...] = ()
+    #: Fresh env states kept ready for resets (0: none). Only for an env whose
+    #: :meth:`_env_reset` ignores ``rows``: a pooled state goes to whichever sub-env ends.
+    reset_pool: int = 0
 
     # -- the env's part: pure, traced functions over batched env states
     def _env_reset(self, rows: jax.Array, keys: jax.Array):
@@ -331,25 +338,48 @@ class LARMVectorEnv(gym.vector.VectorEnv):
     def _reset_all(self, consts, key):
         env_state = self._env_reset(jnp.arange(self.num_envs),
                                     jax.random.split(key, self.num_envs))
-        return _strong(env_state), consts[3], key
+        key, sub = jax.random.split(key)
+        pool = self._fresh_pool(sub) if self.reset_pool else None
+        return _strong(env_state), consts[3], key, pool, jnp.int32(0)
+
+    def _fresh_pool(self, key):
+        size = self.reset_pool
+        return _strong(self._env_reset(jnp.zeros(size, jnp.int32), jax.random.split(key, size)))
+
+    def _fresh(self, reset_rows, key, pool, taken):
+        """Fresh env states for the slots ``reset_rows`` (ended rows first, then padding
+        ``num_envs``): generated, or the pool's next ones (refilled first when it has fewer
+        left than the rows that ended). Returns (states, pool, count taken from it)."""
+        slots = reset_rows.shape[0]
+        if not self.reset_pool or slots > self.reset_pool:  # (all sub-envs ended: generate)
+            rows = jnp.minimum(reset_rows, self.num_envs - 1)
+            return self._env_reset(rows, jax.random.split(key, slots)), pool, taken
+        ended = (reset_rows < self.num_envs).sum(dtype=jnp.int32)
+        pool, taken = jax.lax.cond(taken + ended > self.reset_pool,
+                                   lambda: (self._fresh_pool(jax.random.fold_in(key, 2)),
+                                            jnp.int32(0)),
+                                   lambda: (pool, taken))
+        picks = jnp.minimum(taken + jnp.arange(slots), self.reset_pool - 1)
+        return jax.tree.map(lambda x: x[picks], pool), pool, taken + ended
 
     def _step(self, consts, carry, actions, reset_rows):
         next_state, reward, priority, initial, final, emb = consts
-        env_state, u, key = carry
+        env_state, u, key, pool, taken = carry
         key, sub = jax.random.split(key)
         stepped = self._env_step(env_state, actions, sub)
 
-        def with_resets(stepped):
+        def with_resets(operand):
             # NEXT_STEP autoreset: rows listed in reset_rows (padded with num_envs) start over.
-            rows = jnp.minimum(reset_rows, self.num_envs - 1)
-            fresh = self._env_reset(rows, jax.random.split(sub, reset_rows.shape[0]))
+            stepped, pool, taken = operand
+            fresh, pool, taken = self._fresh(reset_rows, sub, pool, taken)
             return jax.tree.map(lambda s, f: s.at[reset_rows].set(f, mode="drop"),
-                                stepped, fresh)
+                                stepped, fresh), pool, taken
 
         # A step in which no episode ended skips the resets (a Craftax world costs more to
         # generate than a step of all sub-envs); the result is the same either way.
-        env_state = jax.lax.cond(jnp.any(reset_rows < self.num_envs), with_resets,
-                                 lambda s: s, stepped)
+        env_state, pool, taken = jax.lax.cond(jnp.any(reset_rows < self.num_envs),
+                                              with_resets, lambda o: o,
+                                              (stepped, pool, taken))
         is_reset = jnp.zeros(self.num_envs, bool).at[reset_rows].set(True, mode="drop")
         if self.with_larm:
             holds = self.labels(self._label_input(env_state))
@@ -370,14 +400,24 @@ class LARMVectorEnv(gym.vector.VectorEnv):
                     "larm_labels": jnp.where(is_reset, 0, labels),
                     "larm_final": final[rows_all, u_next],
                     "reward_rm": r_rm if self.use_rm_reward else jnp.zeros_like(r_rm)})
-        return (_strong(env_state), u_next, key), out
+        return (_strong(env_state), u_next, key, pool, taken), out
+
+    def precompile(self) -> None:
+        """Compile the step for every reset-slot count now; otherwise the first step that
+        resets that many sub-envs compiles it, mid-run (benchmarks time steps, not that)."""
+        if self._carry is None:
+            raise RuntimeError("call reset() before precompile()")
+        actions = jnp.zeros(self.num_envs, jnp.int32)
+        for slots in sorted(set(self.reset_buckets) | {self.num_envs}):
+            rows = jnp.arange(slots, dtype=jnp.int32)  # pure: the carry is left as it was
+            jax.block_until_ready(self._step_fn(self._consts, self._carry, actions, rows))
 
     # -- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         seed = int(np.random.SeedSequence(seed).generate_state(1)[0]) if seed is None else seed
         self._carry = self._reset_fn(self._consts, jax.random.key(seed))
         self._done[:] = False
-        env_state, u, _ = self._carry
+        env_state, u = self._carry[:2]
         u = np.asarray(u)
         rows = np.arange(self.num_envs)
         obs = {"obs": np.asarray(self._observe_fn(env_state)),

@@ -171,7 +171,7 @@ class ReActSpec:
     overrides: dict = field(default_factory=dict)
 
 
-def evaluate_react(fm: str, taskset: str, split: str = "held-out", larms: str = "reference",
+def evaluate_react(fm: str, taskset: str, split: str | None = None, larms: str = "reference",
                    seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
                    tasks: Sequence[str] = (), max_steps: int | None = None,
                    models: Sequence[str] = (), progress: bool = True, backend=None,
@@ -190,7 +190,7 @@ def evaluate_react(fm: str, taskset: str, split: str = "held-out", larms: str = 
 
     if episodes < 1 or not seeds:
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
-    ts, pairs = split_pairs(taskset, split, larms, tasks)
+    ts, split, pairs = split_pairs(taskset, split, larms, tasks)
     family = families.get(ts.tasks[0].family)
     if not family.react_actions:
         raise EvalError(f"--agent react on {ts.name}: {family.title} has no text rendering of "

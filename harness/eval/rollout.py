@@ -280,16 +280,18 @@ def _drain(pending) -> None:
             pass
 
 
-def split_pairs(taskset: str, split: str, larms: str, tasks: Sequence[str] = ()):
-    """(task set, [(split, TaskLARM)]) for ``split`` (``all``: train then held-out), only
-    ``tasks`` where given; an unknown or empty choice is an :class:`EvalError`."""
+def split_pairs(taskset: str, split: str | None, larms: str, tasks: Sequence[str] = ()):
+    """(task set, split, [(split, TaskLARM)]) for ``split`` (``all``: train then held-out;
+    None: the held-out split where the set has one, else train), only ``tasks`` where given;
+    an unknown or empty choice is an :class:`EvalError` that lists the splits there are."""
     from harness.rl.train import TrainError, task_larms
     from tasksets.registry import TaskSetError, load_taskset
 
-    if split not in SPLITS:
+    if split is not None and split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
     try:
         ts = load_taskset(taskset)
+        split = split or ("held-out" if ts.split("held-out") else "train")
         pairs = []
         for s in (["train", "held-out"] if split == "all" else [split]):
             if not ts.split(s):
@@ -301,19 +303,23 @@ def split_pairs(taskset: str, split: str, larms: str, tasks: Sequence[str] = ())
     except (TrainError, TaskSetError) as e:
         raise EvalError(str(e)) from None
     if not pairs:
+        there = [f"{s} ({len(ts.split(s))} task{'s' * (len(ts.split(s)) != 1)})"
+                 for s in ("train", "held-out") if ts.split(s)]
         raise EvalError(f"task set {ts.name} has no {split} task"
-                        + (f" among {', '.join(tasks)}" if tasks else ""))
-    return ts, pairs
+                        + (f" among {', '.join(tasks)}" if tasks else "")
+                        + f"; its splits: {', '.join(there) or 'none'}")
+    return ts, split, pairs
 
 
-def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
+def evaluate(policy_dir, taskset: str | None = None, split: str | None = None,
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
              progress: bool = True, embedder=None, embedder_model: str | None = None,
              epsilon: float | None = None) -> EvalResult:
     """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
     :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
-    ``split`` of ``taskset`` (default: the one it was trained on), with the LARMs of
+    ``split`` of ``taskset`` (default: the one it was trained on; the split: its held-out
+    one where it has one, else train), with the LARMs of
     ``larms`` (default: the ones it was trained with), over ``seeds``; one Ray task per
     (task, seed). ``embedder_model``: the user's ``--embedder``, which must name the policy's
     own when that is not the packaged default (a policy file alone never loads a model).
@@ -328,7 +334,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     from harness.rl.policy import (Q_LEARNERS, PolicyError, PolicyFiles, epsilon_applies,
                                    eval_epsilon, read_policy)
 
-    if split not in SPLITS:
+    if split is not None and split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
     if episodes < 1 or not seeds:
         raise EvalError("--episodes must be at least 1 and --seeds not empty")
@@ -344,7 +350,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str = "held-out",
     taskset = taskset or spec.taskset
     if not taskset:
         raise EvalError(f"{files.folder}: the policy names no task set; pass --taskset")
-    ts, pairs = split_pairs(taskset, split, larms or spec.larms, tasks)
+    ts, split, pairs = split_pairs(taskset, split, larms or spec.larms, tasks)
     table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
                              embedder or SentenceTransformerEmbedder(spec.embedder))
     try:  # the driver checks the weights once (size, pickles, non-finite values), so a bad

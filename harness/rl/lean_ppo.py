@@ -290,13 +290,28 @@ class LeanPPO(PPO):
         finally:
             torch.set_num_threads(threads)
 
-    def _lean_step(self) -> None:
+    @property
+    def rollout_steps(self) -> int:
+        """Steps of every sub-env in one iteration's rollout."""
         cfg = self.config
-        t0 = time.perf_counter()
-        steps = cfg.rollout_fragment_length if isinstance(cfg.rollout_fragment_length, int) \
+        return cfg.rollout_fragment_length if isinstance(cfg.rollout_fragment_length, int) \
             else max(1, cfg.train_batch_size_per_learner // self._env.num_envs)
-        roll = self._rollout(steps)
+
+    def _lean_step(self) -> None:
+        t0 = time.perf_counter()
+        roll = self._rollout(self.rollout_steps)
         t1 = time.perf_counter()
+        batch, size = self.batch_of(roll)
+        t2 = time.perf_counter()
+        self._learn(batch, size, roll["memory_in"])
+        t3 = time.perf_counter()
+        for key, dt in (("sample", t1 - t0), ("gae", t2 - t1), ("learn", t3 - t2)):
+            self.timings[key] += dt
+
+    def batch_of(self, roll: dict) -> tuple[dict, int]:
+        """The learner's batch of a rollout (advantages by GAE, normalised; value targets) and
+        its number of transitions."""
+        cfg = self.config
         valid = roll["valid"].reshape(-1)
         rows = np.flatnonzero(valid)
         if self.intrinsic is not None:
@@ -320,11 +335,7 @@ class LeanPPO(PPO):
         if self._memory:
             batch[Columns.LOSS_MASK] = valid
             batch[MEMORY_RESET] = roll["reset"].reshape(-1)
-        t2 = time.perf_counter()
-        self._learn(batch, len(rows), roll["memory_in"])
-        t3 = time.perf_counter()
-        for key, dt in (("sample", t1 - t0), ("gae", t2 - t1), ("learn", t3 - t2)):
-            self.timings[key] += dt
+        return batch, len(rows)
 
     def _learn(self, batch: dict, size: int, memory_in: dict | None = None) -> None:
         """Epochs of minibatch updates over ``batch`` (``size`` transitions). With

@@ -1,0 +1,40 @@
+"""A kept result (``docs/results/*.json``) as a benchmark writes it: what it measured, the
+command, the commit, the date, the machine and the protocol beside the figures, so no figure
+in the docs is typed by hand.
+
+    from record import save
+    save(path, what="...", protocol="...", result=out)
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shlex
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def record(what: str, protocol: str, result) -> dict:
+    from harness.cluster import usable_cores
+    from harness.provenance import git_sha
+
+    script = os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)
+    return {"what": what,
+            "command": " ".join(["python", script, *map(shlex.quote, sys.argv[1:])]),
+            "git_sha": git_sha(), "date": datetime.date.today().isoformat(),
+            "host": f"{len(usable_cores())} usable cores of {os.cpu_count()}",
+            "protocol": protocol, "result": result}
+
+
+def save(path: str | None, what: str, protocol: str, result) -> None:
+    """Write the record to ``path`` (nothing when None) and say where."""
+    if not path:
+        return
+    with open(path, "w") as f:
+        json.dump(record(what, protocol, result), f, indent=1)
+        f.write("\n")
+    print(f"kept in {path}", file=sys.stderr)  # the last stdout line stays the JSON
