@@ -18,13 +18,13 @@ import cProfile
 import json
 import os
 import pstats
-import statistics
 import sys
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 # (bucket, file part, function name[, the caller's file part]).
 BUCKETS = [
@@ -58,16 +58,6 @@ def build(step: str, taskset: str, overrides: dict):
     return algo
 
 
-def _median_ms(fn, calls: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(calls):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1000 * statistics.median(times)
-
-
 def bound(algo, calls: int = 20) -> dict:
     """The bare parts of one lean PPO iteration, each timed alone on ``algo``'s own env and
     module (after its run: this steps its env), and the bound they set.
@@ -85,6 +75,8 @@ def bound(algo, calls: int = 20) -> dict:
     import torch
     from ray.rllib.core import DEFAULT_MODULE_ID
 
+    from rainbow_profile import timed
+
     from harness.cluster import usable_cores
     from harness.rl.tensors import map_nested, to_torch
 
@@ -99,15 +91,15 @@ def bound(algo, calls: int = 20) -> dict:
         steps, n = algo.rollout_steps, env.num_envs
         env.unwrapped.precompile()
         rng = np.random.default_rng(0)
-        env_ms = _median_ms(lambda: env.step(rng.integers(0, env.single_action_space.n, n)),
+        env_ms = timed(lambda: env.step(rng.integers(0, env.single_action_space.n, n)),
                             calls)
         obs = env.step(np.zeros(n, np.int64))[0]
-        forward_ms = _median_ms(lambda: algo._policy(obs, commit=False), calls)
+        forward_ms = timed(lambda: algo._policy(obs, commit=False), calls)
         batch, size = algo.batch_of(algo._rollout(steps))
         minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
         rows = torch.arange(size // minibatches)
         mb = map_nested(to_torch(batch, learner._device), lambda x: x[rows])
-        update_ms = _median_ms(lambda: learner._update({DEFAULT_MODULE_ID: mb}), calls)
+        update_ms = timed(lambda: learner._update({DEFAULT_MODULE_ID: mb}), calls)
     finally:
         torch.set_num_threads(threads)
     updates = cfg.num_epochs * minibatches

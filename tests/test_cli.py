@@ -142,3 +142,47 @@ def test_the_command_line_keeps_jax_programs_on_disk(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == str(tmp_path / "mine") and os.listdir(out)
+
+
+def _commands(command, path=()):
+    """(path, click command) of every command under ``command``, groups included."""
+    yield path, command
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _commands(sub, path + (name,))
+
+
+def test_every_commands_help_renders_its_text_whole_with_h_or_help():
+    """Help is Markdown (harness.cli.common.MARKUP): RST's double backticks would show, and an
+    angle-bracket placeholder outside backticks is taken for an HTML tag and dropped."""
+    import re
+
+    import typer
+    from typer.testing import CliRunner
+
+    from harness.cli import app
+
+    runner = CliRunner()
+    root = typer.main.get_command(app)
+    seen = 0
+    for path, command in _commands(root):
+        texts = [command.help or ""] + [getattr(p, "help", None) or "" for p in command.params]
+        for text in texts:
+            bare = re.sub(r"`[^`]*`", "", text)
+            assert "``" not in text and not re.search(r"<[a-z_]+>", bare), (path, text)
+        shown = runner.invoke(app, [*path, "-h"], prog_name="harness")  # 80 columns
+        assert shown.exit_code == 0 and "Usage: harness" in shown.output, (path, shown.output)
+        assert shown.output == runner.invoke(app, [*path, "--help"], prog_name="harness").output
+        assert "…" not in shown.output, (path, shown.output)  # a word too long for its column
+        flat = "".join(shown.output.replace("│", " ").split())  # wrapped lines joined
+        for text in texts:
+            for placeholder in re.findall(r"`[^`]*(<[a-z_]+>)[^`]*`", text):
+                assert placeholder in flat, (path, placeholder)
+        seen += 1
+    assert seen > 20  # every group and command, not only the top
+
+
+def test_version_prints_the_package_version():
+    from harness import __version__
+
+    proc = run("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith(f"armfm-harness {__version__}")

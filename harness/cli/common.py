@@ -38,14 +38,39 @@ class HarnessGroup(TyperGroup):
             raise typer.Exit(e.exit_code) from None
 
 
+#: Help is Markdown: a docstring's lines join into paragraphs, `code` shows as code, and
+#: anything in angle brackets goes in backticks (Markdown would take it for an HTML tag).
+MARKUP = "markdown"
+
+
 def group(help: str) -> typer.Typer:
-    return typer.Typer(help=help, no_args_is_help=True)
+    return typer.Typer(help=help, no_args_is_help=True, rich_markup_mode=MARKUP)
 
 
 app = typer.Typer(cls=HarnessGroup,
                   help="ARM-FM benchmark harness: Language-Aligned Reward Machines written by "
                        "foundation models, policies trained with RLlib, MLflow leaderboards.",
-                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False,
+                  rich_markup_mode=MARKUP,
+                  context_settings={"help_option_names": ["-h", "--help"]})
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from harness import __version__
+        from harness.provenance import git_sha
+
+        sha = git_sha()
+        out.print(f"armfm-harness {__version__}" + (f" ({sha})" if sha else ""),
+                  highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(version: bool = typer.Option(False, "--version", callback=_print_version,
+                                          is_eager=True, help="Print the version and exit.")
+             ) -> None:
+    pass
 
 
 #: A config file's bound (a few options; a real one is under a kilobyte).

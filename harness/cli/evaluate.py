@@ -17,8 +17,9 @@ from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, epsilon_option,
 
 @app.command("evaluate")
 def evaluate_cmd(
-    policy: Optional[Path] = typer.Argument(None, help="A policy folder (<run>/policy from "
-                                            "`harness train`) or a training run folder."),
+    policy: Optional[Path] = typer.Argument(None, metavar="POLICY", help="A policy folder "
+                                            "(`<run>/policy` from `harness train`) or a "
+                                            "training run folder."),
     taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
     split: Optional[str] = typer.Option(None, "--split", help="train | held-out (zero-shot) | "
                                         "all (default: held-out where the task set has it, "
@@ -43,13 +44,13 @@ def evaluate_cmd(
     greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
     models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="Where --agent "
-                                               "react is recorded (policy/<taskset>)."),
+                                               "react is recorded (`policy/<taskset>`)."),
     record: bool = typer.Option(True, "--record/--no-record", help="Record --agent react on "
-                                "the policy board as react/<fm>."),
+                                "the policy board as `react/<fm>`."),
 ) -> None:
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
     success, return, length and LARM progress, with the IQM of success and its 95% CI.
-    ``--agent react --fm F`` evaluates the FM itself as the agent, on the same episodes."""
+    `--agent react --fm F` evaluates the FM itself as the agent, on the same episodes."""
     from harness.eval.rollout import evaluate
     from harness.eval.stats import estimate
 
@@ -172,10 +173,11 @@ def correctness_cmd(
 
 @app.command("submit")
 def submit_cmd(
-    checkpoint: Path = typer.Argument(..., help="A policy folder: policy.json and "
-                                      "weights.safetensors (or weights.pt, tensors only)."),
+    checkpoint: Path = typer.Argument(..., metavar="POLICY", help="A policy folder: "
+                                      "policy.json and weights.safetensors (or weights.pt, "
+                                      "tensors only)."),
     taskset: str = typer.Option(..., "--taskset"),
-    name: str = typer.Option(..., "--name", help="The entry's name on policy/<taskset>."),
+    name: str = typer.Option(..., "--name", help="The entry's name on `policy/<taskset>`."),
     larms: str = typer.Option("reference", "--larms", help="The LARMs it is evaluated with."),
     seeds_: str = typer.Option("0,1,2", "--seeds"),
     episodes: int = typer.Option(10, "--episodes", min=1),
@@ -187,7 +189,7 @@ def submit_cmd(
                                             help=EPSILON_HELP),
     greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
 ) -> None:
-    """Evaluate a policy with the harness and record it on policy/<taskset>. Weights are
+    """Evaluate a policy with the harness and record it on `policy/<taskset>`. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
     one entry."""
     from leaderboards.records import submit

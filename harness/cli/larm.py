@@ -31,7 +31,8 @@ def _parse(path: Path):
 
 @larm_app.command("check")
 def larm_check(
-    files: list[Path] = typer.Argument(..., help="LARM files (.rm/.txt plaintext or .json)."),
+    files: list[Path] = typer.Argument(..., metavar="FILES",
+                                       help="LARM files (.rm/.txt plaintext or .json)."),
     labels: Path | None = typer.Option(None, "--labels", help="Python file with the "
                                           "labeling functions (checked against every FILE)."),
     env: str | None = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
@@ -103,7 +104,7 @@ def _print_finding(d, where: str | None) -> None:
 
 @larm_app.command("show")
 def larm_show(
-    file: Path = typer.Argument(..., help="A LARM file."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A LARM file."),
     png: Path | None = typer.Option(None, "--png", help="Write the drawing as PNG here."),
     dot: Path | None = typer.Option(None, "--dot", help="Write the drawing as DOT here."),
 ) -> None:
@@ -150,7 +151,7 @@ def larm_paper(
     gamma: float | None = typer.Option(None, "--gamma", help="Also report cycles that pay "
                                        "under this training discount."),
 ) -> None:
-    """The paper's six printed machines (the ``--larms paper`` source): the tasks each is
+    """The paper's six printed machines (the `--larms paper` source): the tasks each is
     for, whether it can be trained on as printed, and the verifier's findings on it."""
     from harness.larm.verifier import discounted_cycle_diagnostics
     from tasksets.paper_machines import paper_machines

@@ -10,14 +10,16 @@ from rich.markup import escape
 
 from .common import UsageError, app, group, out
 
-leaderboard_app = group("The MLflow leaderboards: larm-correctness/<taskset>, policy/<taskset>.")
+leaderboard_app = group("The MLflow leaderboards: `larm-correctness/<taskset>`, "
+                        "`policy/<taskset>`.")
 app.add_typer(leaderboard_app, name="leaderboard")
 FORMATS = ("table", "md", "html", "csv")
 
 
 @leaderboard_app.command("show")
 def leaderboard_show(
-    board: str = typer.Argument(..., help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
+    board: str = typer.Argument(..., metavar="BOARD",
+                                help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
     fmt: str = typer.Option("table", "--format", help="table | md | html | csv"),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri",
                                                help="Default: sqlite in runs/."),

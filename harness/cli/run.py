@@ -24,8 +24,9 @@ def run_cmd(
     fm: str = typer.Option("reference", "--fm", help="Who writes the LARMs: 'reference' (the "
                            "reference compiler) or a registered FM (harness fms list)."),
     budget: str = typer.Option("small", "--budget", help="smoke | small | paper"),
-    out_dir: Optional[Path] = typer.Option(None, "--out", help="Default: runs/run/<taskset>/"
-                                           "<fm>/<budget>."),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="Where the run writes "
+                                           "(default: under runs/run, a folder per task set, "
+                                           "FM and budget)."),
     variant: List[str] = typer.Option([], "--variant", help="Override the budget's variants "
                                       "(arms: a variant, or one with a bonus: baseline+icm)."),
     per_task: bool = typer.Option(False, "--per-task", help="One policy per train task, each "

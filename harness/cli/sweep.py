@@ -15,7 +15,7 @@ from .common import app, out
 
 @app.command("sweep")
 def sweep_cmd(
-    grid: Path = typer.Argument(..., help="A sweep's YAML grid (sweeps/*.yaml)."),
+    grid: Path = typer.Argument(..., metavar="GRID", help="A sweep's YAML grid (sweeps/*.yaml)."),
     plan: bool = typer.Option(False, "--plan", help="Print every trial with the resources "
                               "it asks for and the hours it should take; run nothing."),
     storage: str = typer.Option("runs", "--storage", help="Where the trials and their "

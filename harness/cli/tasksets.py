@@ -69,8 +69,8 @@ def tasksets_list() -> None:
 
 @tasksets_app.command("show")
 def tasksets_show(
-    name: str = typer.Argument(..., help="A registered task set (see `harness tasksets list`) "
-                               "or a YAML file."),
+    name: str = typer.Argument(..., metavar="NAME", help="A registered task set (see "
+                               "`harness tasksets list`) or a YAML file."),
     task: str | None = typer.Option(None, "--task", help="Show only this task id."),
     larm: bool | None = typer.Option(None, "--larm/--no-larm", help="Also print the "
                                         "reference LARM and its labeling source (default: on "

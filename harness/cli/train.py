@@ -51,7 +51,7 @@ def train_cmd(
     taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
     larms: str = typer.Option(_default("larms"), "--larms", help="'reference', 'paper' (the "
                               "paper's printed machines, as printed: `harness larm paper`), or "
-                              "an FM's artifact folder from `harness generate` (OUT/<fm>)."),
+                              "an FM's artifact folder from `harness generate` (`OUT/<fm>`)."),
     algo: str = typer.Option(_default("algo"), "--algo", help="dqn | rainbow | ppo | sac (the "
                              "paper's presets; sac is for Meta-World)."),
     variant: str = typer.Option(_default("variant"), "--variant", help="full | no-rm-reward | "
