@@ -8,7 +8,9 @@ console, each filtered where it starts:
 - RLlib's ``You are running ... on the new API stack!`` notice (the harness chose that stack);
 - transformers' "Loading weights" bar (the sentence embedder, loaded once per command);
 - everything Ray Tune and Ray Train log (``harness sweep`` and ``harness run`` train their runs
-  as Tune trials and show one progress line per trial instead).
+  as Tune trials and show one progress line per trial instead);
+- MLflow's notes on a new store (its schema migrations, through alembic) and on a new
+  experiment (the harness made both on purpose).
 
 Everything else, warnings included, still reaches the console.
 """
@@ -25,9 +27,10 @@ from typing import Iterator
 #: Substrings of the warnings that go to the log instead of the console.
 QUIET_WARNINGS = ("os.fork() was called", "already in registry")
 #: Logger name -> substrings of its records that go to the log.
-QUIET_LOGS = {"ray.rllib.algorithms.algorithm_config": ("on the new API stack!",)}
+QUIET_LOGS = {"ray.rllib.algorithms.algorithm_config": ("on the new API stack!",),
+              "mlflow.tracking.fluent": ("does not exist. Creating a new experiment",)}
 #: Loggers whose every record, their children's included, goes to the log.
-QUIET_TREES = ("ray.tune", "ray.train")
+QUIET_TREES = ("ray.tune", "ray.train", "mlflow.store.db.utils", "alembic")
 LOG_NAME = "third-party.log"
 _ACTIVE: list[str] = []  # the log of the outermost block, while one is open
 

@@ -77,3 +77,19 @@ def test_a_spec_asking_for_a_huge_or_unknown_module_is_refused_when_read(
     (folder / SPEC_FILE).write_text(json.dumps(spec))
     with pytest.raises(PolicyError, match=message):
         read_spec(str(folder))  # before any module is built (200k atoms took 3.9 GB)
+
+
+def test_a_submission_keeps_third_party_notes_off_the_console(tiny, tmp_path):  # noqa: F811
+    """MLflow's new-store and new-experiment notes and the embedder's loading bar go to
+    runs/third-party.log of the folder the command ran in."""
+    res = subprocess.run(HARNESS + ["submit", tiny["policy"], "--taskset", tiny["taskset"],
+                                    "--name", "quiet", "--episodes", "1", "--seeds", "0",
+                                    "--tracking-uri", f"sqlite:///{tmp_path}/m.db"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    text = res.stdout + res.stderr
+    assert res.returncode == 0, text[-3000:]
+    for note in ("INFO mlflow", "Creating initial MLflow database", "does not exist. Creating",
+                 "Loading weights"):
+        assert note not in text, text[-3000:]
+    log = (tmp_path / "runs" / "third-party.log").read_text()
+    assert "Creating initial MLflow database tables" in log, log

@@ -5,6 +5,8 @@ found, 1 = errors found, 2 = unusable input. Any exception that is not a
 
 from __future__ import annotations
 
+import functools
+import os
 from pathlib import Path
 
 import typer
@@ -71,6 +73,20 @@ def _options(version: bool = typer.Option(False, "--version", callback=_print_ve
                                           is_eager=True, help="Print the version and exit.")
              ) -> None:
     pass
+
+
+def logs_under_runs(command):
+    """A command with no run folder of its own: the third-party messages that ask nothing of
+    the user (:mod:`harness.quiet`) go to ``runs/third-party.log``, not the console."""
+    @functools.wraps(command)
+    def quietly(*args, **kwargs):
+        from harness.quiet import quiet
+        from harness.runs import DEFAULT_STORE
+
+        with quiet(os.path.abspath(DEFAULT_STORE)):
+            return command(*args, **kwargs)
+
+    return quietly
 
 
 #: A config file's bound (a few options; a real one is under a kilobyte).

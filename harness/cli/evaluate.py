@@ -12,10 +12,11 @@ from rich.markup import escape
 from rich.table import Table
 
 from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, epsilon_option, eval_table,
-                     out, seeds)
+                     logs_under_runs, out, seeds)
 
 
 @app.command("evaluate")
+@logs_under_runs
 def evaluate_cmd(
     policy: Optional[Path] = typer.Argument(None, metavar="POLICY", help="A policy folder "
                                             "(`<run>/policy` from `harness train`) or a "
@@ -117,6 +118,7 @@ def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, mod
 
 
 @app.command("correctness")
+@logs_under_runs
 def correctness_cmd(
     taskset: str = typer.Option(..., "--taskset"),
     fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
@@ -172,6 +174,7 @@ def correctness_cmd(
 
 
 @app.command("submit")
+@logs_under_runs
 def submit_cmd(
     checkpoint: Path = typer.Argument(..., metavar="POLICY", help="A policy folder: "
                                       "policy.json and weights.safetensors (or weights.pt, "

@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 
-from .common import UsageError, app, group, out
+from .common import UsageError, app, group, logs_under_runs, out
 
 leaderboard_app = group("The MLflow leaderboards: `larm-correctness/<taskset>`, "
                         "`policy/<taskset>`.")
@@ -17,6 +17,7 @@ FORMATS = ("table", "md", "html", "csv")
 
 
 @leaderboard_app.command("show")
+@logs_under_runs
 def leaderboard_show(
     board: str = typer.Argument(..., metavar="BOARD",
                                 help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
@@ -35,6 +36,7 @@ def leaderboard_show(
 
 
 @leaderboard_app.command("list")
+@logs_under_runs
 def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri")) -> None:
     """The boards in the store, with their entry counts."""
     from leaderboards.store import Store
@@ -45,6 +47,7 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
 
 
 @leaderboard_app.command("chart")
+@logs_under_runs
 def leaderboard_chart(
     png: Path = typer.Option(Path("success-vs-tasks.png"), "--png"),
     board: List[str] = typer.Option([], "--board", help="Policy boards (default: all)."),
