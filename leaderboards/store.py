@@ -21,6 +21,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 import time
 import uuid
@@ -329,13 +330,30 @@ def policy_order_key(success_iqm: float | None, scores: dict) -> tuple[float, ..
             round(float(np.mean(progress)), 6) if progress else float("-inf"))
 
 
+class Figures(str):
+    """A cell shown as one text whose numbers an export keeps apart: CSV and JSON give each
+    of ``fields`` (header -> number) a column of its own."""
+
+    fields: dict[str, float]
+
+    def __new__(cls, text: str, fields: dict[str, float]):
+        cell = super().__new__(cls, text)
+        cell.fields = fields
+        return cell
+
+
+def _interval_cell(low: float, high: float, digits: int) -> Figures:
+    return Figures(f"[{low:.{digits}f}, {high:.{digits}f}]", {"CI low": low, "CI high": high})
+
+
 def _mean_sd_cell(metrics: dict, split: str) -> str:
     """``0.342 ± 0.021 (3)``; ``-`` for an entry recorded before boards kept it."""
     mean = metrics.get(names.policy(split, "success", "mean"))
     if mean is None:
         return "-"
-    return (f"{mean:.3f} ± {metrics.get(names.policy(split, 'success', 'sd'), 0.0):.3f} "
-            f"({int(metrics.get(names.train_seeds(split), 1))})")
+    sd = metrics.get(names.policy(split, "success", "sd"), 0.0)
+    n = int(metrics.get(names.train_seeds(split), 1))
+    return Figures(f"{mean:.3f} ± {sd:.3f} ({n})", {"mean": mean, "sd": sd, "n": n})
 
 
 def _training_cell(metrics: dict) -> str:
@@ -344,7 +362,9 @@ def _training_cell(metrics: dict) -> str:
     mean = metrics.get(names.training_success("mean"))
     if mean is None:
         return "-"
-    return f"{mean:.3f} ± {metrics.get(names.training_success('sd'), 0.0):.3f}"
+    sd = metrics.get(names.training_success("sd"), 0.0)
+    return Figures(f"{mean:.3f} ± {sd:.3f}",
+                   {"training success mean": mean, "training success sd": sd})
 
 
 def _improvement(here: dict, below: dict) -> str:
@@ -404,8 +424,8 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                 else i + 1
             rows.append([rank, t.get("entry"), t.get("algo"), t.get("variant"), t.get("fm"),
                          t.get("source"), f"{m.get(key, float('nan')):.3f}",
-                         f"[{m.get(names.policy(split, 'success', 'low'), nan):.3f}, "
-                         f"{m.get(names.policy(split, 'success', 'high'), nan):.3f}]",
+                         _interval_cell(m.get(names.policy(split, "success", "low"), nan),
+                                        m.get(names.policy(split, "success", "high"), nan), 3),
                          over_label(*names.interval_over(m, split)),
                          _mean_sd_cell(m, split),
                          f"{m.get(names.policy(split, 'return_env'), nan):.3f}",
@@ -434,24 +454,68 @@ def ranked(store: Store, board: str) -> tuple[list[str], list[list[Any]]]:
                      int(m.get("tasks", 0)),
                      *(f"{m.get(names.check(c), nan):.2f}" for c in
                        ("parses", "verifies", "structure", "labeling", "fully_correct")),
-                     f"[{m.get(names.check('fully_correct', 'low'), nan):.2f}, "
-                     f"{m.get(names.check('fully_correct', 'high'), nan):.2f}]",
+                     _interval_cell(m.get(names.check("fully_correct", "low"), nan),
+                                    m.get(names.check("fully_correct", "high"), nan), 2),
                      "" if kappa is None else f"{kappa:.2f}"])
     return cols, rows
 
 
-def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: str = "") -> str:
-    """``table`` (rich, for a terminal), ``md``, ``html`` or ``csv``."""
+#: A standalone HTML page's style: readable in any browser, nothing fetched.
+HTML_STYLE = ("body{font-family:system-ui,sans-serif;margin:2em}"
+              "table{border-collapse:collapse}caption{font-weight:bold;margin:.5em}"
+              "th,td{border:1px solid #ccc;padding:.3em .6em;text-align:left}"
+              "th{background:#f3f3f3}tr:nth-child(even){background:#fafafa}")
+FORMATS = ("table", "md", "html", "csv", "json")
+
+
+def _number(text: str):
+    try:
+        value = float(text)
+    except ValueError:
+        return text
+    return int(value) if value.is_integer() and "." not in text else value
+
+
+def exported(cols: Sequence[str], rows: Sequence[Sequence[Any]]) -> tuple[list[str], list[list]]:
+    """Columns and rows for a data export: a :class:`Figures` column becomes one column per
+    number it holds, and number-like text becomes a number."""
+    wide = [next((list(r[i].fields) for r in rows if isinstance(r[i], Figures)), None)
+            for i in range(len(cols))]
+    head = [name for c, fields in zip(cols, wide) for name in (fields or [c])]
+    out = []
+    for row in rows:
+        line = []
+        for cell, fields in zip(row, wide):
+            if fields:
+                values = cell.fields if isinstance(cell, Figures) else {}
+                line += [values.get(f) for f in fields]
+            else:
+                line.append(cell if cell is None or not isinstance(cell, str) else
+                            _number(cell))
+        out.append(line)
+    return head, out
+
+
+def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: str = "",
+           width: int | None = None) -> str:
+    """``table`` (rich, for a terminal ``width`` wide: the terminal's by default; the entry
+    column is never cut), ``md``, ``html`` (a standalone page), ``csv`` or ``json`` (numbers
+    in columns of their own: :func:`exported`)."""
     import csv
     import html
     import io
+    import json
 
     cells = [[("" if c is None else str(c)) for c in row] for row in rows]
-    if fmt == "csv":
+    if fmt in ("csv", "json"):
+        head, data = exported(cols, rows)
+        if fmt == "json":
+            return json.dumps({"board": title, "rows": [dict(zip(head, r)) for r in data]},
+                              indent=1, allow_nan=False, default=str) + "\n"
         buf = io.StringIO()
         writer = csv.writer(buf)
-        writer.writerow(cols)
-        writer.writerows(cells)
+        writer.writerow(head)
+        writer.writerows(["" if v is None else v for v in r] for r in data)
         return buf.getvalue()
     if fmt == "md":
         esc = [[c.replace("|", "\\|") for c in row] for row in cells]
@@ -463,7 +527,11 @@ def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: 
         body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
                        for row in cells)
         cap = f"<caption>{html.escape(title)}</caption>" if title else ""
-        return f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>\n"
+        return (f"<!doctype html>\n<html><head><meta charset=\"utf-8\">"
+                f"<title>{html.escape(title or 'leaderboard')}</title>"
+                f"<style>{HTML_STYLE}</style></head><body>\n"
+                f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>\n"
+                "</body></html>\n")
     if fmt == "table":
         from rich.console import Console
         from rich.table import Table
@@ -471,10 +539,13 @@ def render(cols: Sequence[str], rows: Sequence[Sequence[Any]], fmt: str, title: 
         table = Table(title=title or None)
         for i, c in enumerate(cols):  # a column no narrower than its longest word (to 24)
             words = [len(w) for row in cells for w in row[i].split()] or [0]
-            table.add_column(c, min_width=min(24, max(words)))
+            whole = c in ("entry", "fm")  # the name a reader looks for is never cut
+            table.add_column(c, min_width=max(words) if whole else min(24, max(words)),
+                             no_wrap=whole)
         for row in cells:
             table.add_row(*row)
         buf = io.StringIO()
-        Console(file=buf, width=160, color_system=None).print(table)
+        Console(file=buf, width=width or shutil.get_terminal_size((160, 24)).columns,
+                color_system=None).print(table)
         return buf.getvalue()
-    raise BoardError(f"--format {fmt}: use table, md, html or csv")
+    raise BoardError(f"--format {fmt}: use {', '.join(FORMATS)}")

@@ -194,11 +194,23 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
     rows = list(csv.reader(io.StringIO(result.output)))
     assert rows[0][:2] == ["rank", "entry"] and rows[1][1] == "untrained-ppo"
     assert rows[0][6] == "held-out success IQM"
+    # the interval and the mean ± sd as numbers, a column each, not "[0.000, 0.000]"
+    head = rows[0]
+    assert head[7:9] == ["CI low", "CI high"] and {"mean", "sd", "n"} <= set(head)
+    low, high = (float(rows[1][head.index(c)]) for c in ("CI low", "CI high"))
+    assert 0 <= low <= float(rows[1][6]) <= high <= 1 and rows[1][head.index("n")] == "1"
+    shown = CliRunner().invoke(app, ["leaderboard", "show", "policy/doorkey-tiny", "--format",
+                                     "json", "--tracking-uri", uri])
+    (entry,) = json.loads(shown.output)["rows"]
+    assert entry["entry"] == "untrained-ppo" and entry["CI low"] == low and entry["n"] == 1
     for fmt, needle in (("md", "| 1 | untrained-ppo |"), ("html", "<td>untrained-ppo</td>"),
-                        ("table", "untrained-ppo")):
+                        ("html", "<!doctype html>"), ("table", "untrained-ppo")):
         r = CliRunner().invoke(app, ["leaderboard", "show", "policy/doorkey-tiny", "--format",
                                      fmt, "--tracking-uri", uri])
         assert r.exit_code == 0 and needle in r.output, r.output
+    # a terminal of 80 columns: the table fits it and the entry's name is whole
+    narrow = render(*ranked(store, "policy/doorkey-tiny"), "table", width=80)
+    assert max(map(len, narrow.splitlines())) <= 80 and "untrained-ppo" in narrow, narrow
 
 
 def test_an_unknown_board_names_the_boards_there(tmp_path):

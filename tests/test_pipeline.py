@@ -37,7 +37,11 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
     # One training seed: mean ± sd over it is its mean, sd 0, n 1.
     assert row["train"]["success_mean_sd"]["n"] == 1 and row["train"]["success_mean_sd"]["sd"] == 0
     assert 0.0 <= row["train"]["success_mean_sd"]["mean"] <= 1.0
-    assert "±" in result.output  # the summary table shows it
+    # one training seed: no mean ± sd column (its sd is 0 by definition); one line says
+    # what every row's interval is over, and the training episodes have their own table
+    assert "mean ± sd" not in result.output
+    assert "intervals over: 1 policy, 1 eval seed" in result.output
+    assert "training episodes (the paper's statistic" in result.output
     assert set(summary["seconds"]) >= {"generate + verify", "correctness", "train",
                                        "evaluate ppo/full", "plots", "total"}
     for name in ("learning-success.png", "learning-return_rm.png", "success-vs-tasks.png",
@@ -45,7 +49,10 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
         path = root / "out" / "plots" / name
         assert path.stat().st_size > 5000 and path.read_bytes()[:4] == b"\x89PNG"
     assert "MLflow UI: mlflow ui --backend-store-uri" in result.output
-    assert "wall time" in result.output
+    assert "s of stages," in result.output and "since the command started" in result.output
+    # the smoke budget's few envs live past an episode's step limit: episodes end, so the
+    # training columns and the curves have values (the README's first run shows something)
+    assert row["train_success"]["last_tenth"] is not None, row
 
 
 def test_harness_run_fills_both_boards_with_the_record_schema(smoke):

@@ -8,12 +8,13 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 
+from leaderboards.store import FORMATS
+
 from .common import UsageError, app, group, logs_under_runs, out
 
 leaderboard_app = group("The MLflow leaderboards: `larm-correctness/<taskset>`, "
                         "`policy/<taskset>`.")
 app.add_typer(leaderboard_app, name="leaderboard")
-FORMATS = ("table", "md", "html", "csv")
 
 
 @leaderboard_app.command("show")
@@ -21,7 +22,9 @@ FORMATS = ("table", "md", "html", "csv")
 def leaderboard_show(
     board: str = typer.Argument(..., metavar="BOARD",
                                 help="e.g. policy/xland-10 or larm-correctness/xland-1000"),
-    fmt: str = typer.Option("table", "--format", help="table | md | html | csv"),
+    fmt: str = typer.Option("table", "--format", help="table (fits the terminal) | md | "
+                            "html (a standalone page) | csv | json (numbers in columns of "
+                            "their own)."),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri",
                                                help="Default: sqlite in runs/."),
 ) -> None:
@@ -29,7 +32,7 @@ def leaderboard_show(
     from leaderboards.store import Store, ranked, render
 
     if fmt not in FORMATS:
-        raise UsageError(f"--format {fmt}: use table, md, html or csv")
+        raise UsageError(f"--format {fmt}: use {', '.join(FORMATS)}")
     cols, rows = ranked(Store(tracking_uri, read_only=True), board)
     text = render(cols, rows, fmt, board)
     typer.echo(text, nl=not text.endswith("\n"))
@@ -43,7 +46,8 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
 
     store = Store(tracking_uri, read_only=True)
     for board in store.boards():
-        out.print(f"{board}: {len(store.entries(board))} entries", highlight=False)
+        n = len(store.entries(board))
+        out.print(f"{board}: {n} entr{'y' if n == 1 else 'ies'}", highlight=False)
 
 
 @leaderboard_app.command("chart")

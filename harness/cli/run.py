@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich import box
 from rich.markup import escape
 from rich.table import Table
 
@@ -91,29 +93,48 @@ def print_summary(s) -> None:
     from harness.eval.stats import EVALUATION, ONE_POLICY, over_label
 
     out.rule("[bold]summary")
-    table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}")
-    for c in ("variant", "split", "evaluated success IQM [95% CI]", "interval over",
-              "mean ± sd (train seeds)", "env return", "RM return", "LARM states reached",
-              "train RM return (first -> last tenth)",
-              "training episodes' success (last tenth)"):
-        table.add_column(c)
+    rows = [(variant, split, row.splits[split]) for variant, row in s.variants.items()
+            for split in ("train", "held-out") if split in row.splits]
+    overs = {over_label(r.success.get("over", ""), r.success.get("runs", 0))
+             for _, _, r in rows}
+    spread = any(r.success_mean_sd and r.success_mean_sd["n"] > 1 for _, _, r in rows)
+    # Fits 80 columns: the interval never wraps; what every row shares (the runs an interval
+    # is over, a mean ± sd of one seed) is said once under the table instead of per row.
+    table = Table(title=f"{s.taskset}: LARMs from {s.fm}, {s.algo}, budget {s.budget}",
+                  box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True)
+    table.add_column("variant", no_wrap=True)
+    table.add_column("split", no_wrap=True)
+    table.add_column("success IQM [95% CI]", no_wrap=True)
+    if len(overs) > 1:
+        table.add_column("interval over")
+    if spread:
+        table.add_column("mean ± sd", no_wrap=True)
+    for c in ("env return", "RM return", "LARM states"):
+        table.add_column(c, justify="right", min_width=6)  # the header wraps, not the value
+    for variant, split, r in rows:
+        e, m = r.success, r.success_mean_sd
+        cells = [variant, split, f"{e['point']:.3f} [{e['low']:.3f}, {e['high']:.3f}]"]
+        if len(overs) > 1:
+            cells.append(over_label(e.get("over", ""), e.get("runs", 0)))
+        if spread:
+            cells.append(f"{m['mean']:.3f} ± {m['sd']:.3f}" if m else "-")
+        cells += [f"{r.return_env:.2f}", f"{r.return_rm:.2f}",
+                  f"{sum(p := list(r.progress.values())) / len(p):.2f}"]
+        table.add_row(*cells)
+    out.print(table)
+    if len(overs) == 1:
+        out.print(f"intervals over: {overs.pop()}", highlight=False)
+    training = Table(title="training episodes (the paper's statistic, not an evaluation)",
+                     box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True)
+    for c in ("variant", "RM return, first -> last tenth", "success, last tenth"):
+        training.add_column(c, no_wrap=c != "variant")
     for variant, row in s.variants.items():
         first, last = row.train_return_rm
-        rise = "-" if first is None else f"{first:.3f} -> {last:.3f}"
-        lived = "-" if row.train_success[1] is None else f"{row.train_success[1]:.3f}"
-        for split in ("train", "held-out"):
-            if split in row.splits:
-                r = row.splits[split]
-                e = r.success
-                m = r.success_mean_sd
-                table.add_row(variant, split, f"{e['point']:.3f} [{e['low']:.3f}, "
-                              f"{e['high']:.3f}]", over_label(e.get("over", ""),
-                                                              e.get("runs", 0)),
-                              f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-",
-                              f"{r.return_env:.3f}", f"{r.return_rm:.3f}",
-                              f"{sum(p := list(r.progress.values())) / len(p):.2f}", rise,
-                              lived)
-    out.print(table)
+        lived = row.train_success[1]
+        training.add_row(variant, "no episode ended" if first is None else
+                         f"{first:.3f} -> {last:.3f}",
+                         "no episode ended" if lived is None else f"{lived:.3f}")
+    out.print(training)
     for pair, by_split in s.comparisons.items():  # methods compared over training seeds
         for split, p in by_split.items():
             if "point" in p:
@@ -135,4 +156,8 @@ def print_summary(s) -> None:
     out.print("boards: " + ", ".join(s.boards) + "  (harness leaderboard show BOARD)",
               highlight=False)
     out.print(f"MLflow UI: mlflow ui --backend-store-uri {s.tracking_uri}", highlight=False)
-    out.print(f"wall time: {s.seconds['total']:.0f} s", highlight=False)
+    from harness.cli import STARTED
+
+    out.print(f"wall time: {s.seconds['total']:.0f} s of stages, "
+              f"{time.perf_counter() - STARTED:.0f} s since the command started "
+              "(imports, Ray's start)", highlight=False)

@@ -5,6 +5,7 @@ values; ``--config`` takes preset overrides as YAML, ``--hp`` one at a time."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import List, Optional
 
@@ -124,7 +125,12 @@ def train_cmd(
                       clip_model=clip_model, clip_baseline=clip_baseline)
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}
-    out.print(f"trained {last.get('env_steps', 0):,.0f} env steps in {result['seconds']:.0f} s; "
-              f"success {last.get('success', float('nan')):.2f}", highlight=False)
+    steps = last.get("env_steps", 0)
+    success = last.get("success", float("nan"))
+    out.print(f"trained {steps:,.0f} env steps in {result['seconds']:.0f} s; " + (
+        f"success {success:.2f} (training episodes)" if math.isfinite(success) else
+        f"no episode ended in {steps:,.0f} steps, so no success yet"), highlight=False)
+    out.print(f"policy: {escape(str(result['policy']))} (for harness evaluate and submit)",
+              highlight=False)
     out.print(f"checkpoint: {escape(str(result['checkpoint']))}", highlight=False)
     out.print(f"MLflow run {result['run_id']}", highlight=False)

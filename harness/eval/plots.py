@@ -37,13 +37,27 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+def no_data_note(curves: Mapping[str, Sequence[Sequence[dict]]], metric: str) -> str | None:
+    """What an empty plot of ``metric`` says on its axes (None when some point has a value):
+    episode metrics exist only once an episode has ended."""
+    points = [p for seeds in curves.values() for c in seeds for p in c]
+    if any(np.isfinite(float(p.get(metric, np.nan))) for p in points):
+        return None
+    steps = max((int(p.get("env_steps", 0)) for p in points), default=0)
+    if metric.startswith(("success", "return", "episode")):
+        return f"no episode ended in {steps:,} env steps"
+    return f"no {metric.replace('_', ' ')} recorded in {steps:,} env steps"
+
+
 def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
                     metric: str = "success", title: str = "", smooth: int = 5) -> str:
     """``curves``: variant -> one curve per seed (``harness train``'s list of per-iteration
-    metric dicts, each with ``env_steps``)."""
+    metric dicts, each with ``env_steps``). A variant with no value draws no line; with none
+    at all, the axes say why (:func:`no_data_note`)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4))
-    for variant, seeds in curves.items():
+    note = no_data_note(curves, metric)
+    for variant, seeds in ({} if note else curves).items():
         grid = np.unique(np.concatenate([[p["env_steps"] for p in c] for c in seeds if c]
                                         or [[0.0]]))
         ys = []
@@ -58,6 +72,8 @@ def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
         with warnings.catch_warnings():  # steps where no seed has a value yet
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(ys, axis=0)
+        if np.isnan(mean).all():
+            continue
         ax.plot(grid, mean, label=variant)
         if len(ys) > 1:
             with warnings.catch_warnings():
@@ -66,7 +82,10 @@ def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
     ax.set_xlabel("env steps")
     ax.set_ylabel(metric.replace("_", " "))
     ax.set_title(title or f"{metric} during training")
-    ax.legend()
+    if note:
+        ax.text(0.5, 0.5, note, ha="center", va="center", transform=ax.transAxes)
+    elif ax.lines:
+        ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
