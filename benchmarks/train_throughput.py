@@ -39,7 +39,8 @@ Rainbow, the bound it sets, and ``--rainbow-steps`` of a real run): ``rainbow_xl
 and ``rainbow_xland_vs_bound``.
 
 Craftax part: ``harness train --algo ppo`` on craftax-diamond (the paper's PPO table: 4 epochs
-of 4 minibatches) at ``--craftax-envs`` x ``--craftax-rollout`` steps, timed over
+of 4 minibatches; torch on ``--craftax-threads``, default 2, where the preset keeps 1) at
+``--craftax-envs`` x ``--craftax-rollout`` steps, timed over
 ``--craftax-iterations`` after a first iteration (the Craftax step's compilation, reported as
 ``craftax_ppo_first_iteration_s``) with every reset-slot count compiled; then the bare parts on
 the same env and module (``benchmarks/ppo_profile.py``'s ``bound``: one env step, one sampling
@@ -231,12 +232,13 @@ def ppo_anchor(steps: int) -> float:
                       "steps_per_s"]
 
 
-def craftax_ppo(num_envs: int, rollout_steps: int, iterations: int) -> dict:
-    """The lean PPO step on craftax-diamond, timed over ``iterations``, against its bound."""
+def craftax_ppo(num_envs: int, rollout_steps: int, iterations: int, threads: int) -> dict:
+    """The lean PPO step on craftax-diamond, timed over ``iterations``, against its bound,
+    torch on ``threads`` threads."""
     from ppo_profile import bound, build
 
-    algo = build("lean", "craftax-diamond", {"num_envs": num_envs,
-                                              "rollout_steps": rollout_steps})
+    algo = build("lean", "craftax-diamond", {"num_envs": num_envs, "rollout_steps": rollout_steps,
+                                              "torch_threads": threads})
     t0 = time.perf_counter()
     algo.train()  # compiles the Craftax step
     first = time.perf_counter() - t0
@@ -290,6 +292,8 @@ def main() -> None:
     p.add_argument("--craftax-envs", type=int, default=256)
     p.add_argument("--craftax-rollout", type=int, default=32, help="steps per env an iteration")
     p.add_argument("--craftax-iterations", type=int, default=6)
+    p.add_argument("--craftax-threads", type=int, default=2,
+                   help="torch threads of the Craftax part (--hp torch_threads; preset: 1)")
     p.add_argument("--against", nargs="+", default=list(HARNESS_RUNS), choices=list(HARNESS_RUNS),
                    help="what the DQN part compares with the loop")
     args = p.parse_args()
@@ -363,7 +367,8 @@ def main() -> None:
         out["rainbow_xland_steps_per_s"] = res["rainbow_xland_steps_per_s"]
         out["rainbow_xland_vs_bound"] = res["rainbow_xland_vs_bound"]
     if "craftax" in args.part:
-        out |= craftax_ppo(args.craftax_envs, args.craftax_rollout, args.craftax_iterations)
+        out |= craftax_ppo(args.craftax_envs, args.craftax_rollout, args.craftax_iterations,
+                           args.craftax_threads)
         print(f"Craftax PPO x{args.craftax_envs}: {out['craftax_ppo_steps_per_s']:.0f} steps/s, "
               f"{out['craftax_ppo_vs_bound']:.2f} of the bound "
               f"({out['craftax_ppo_bound_steps_per_s']:.0f}; env step "
@@ -429,7 +434,8 @@ def protocol_of(args) -> str:
                   f"{args.repeats} pairs",
         "rainbow": f"xland-10 Rainbow, bare update timed alone (rainbow_profile.py) and "
                    f"{args.rainbow_steps} env steps of a run past learning start",
-        "craftax": f"craftax-diamond, the ppo preset (4 epochs x 4 minibatches), "
+        "craftax": f"craftax-diamond, the ppo preset (4 epochs x 4 minibatches) with "
+                   f"torch_threads {args.craftax_threads}, "
                    f"{args.craftax_envs} envs x {args.craftax_rollout} steps, "
                    f"{args.craftax_iterations} iterations timed after the first, every "
                    "reset-slot count compiled; bound = envs x steps / (steps x env step + "

@@ -65,7 +65,8 @@ BUDGETS = {
                     {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
                      # 8 XLand envs (or the next multiple of the task count) live 400+
                      # steps each in 4k, past a 9x9 episode's 243: episodes end, a curve shows
-                     "ppo-xland": {"num_envs": 8, **_XLAND_MEMORY}}, (8, 1),
+                     "ppo-xland": {"num_envs": 8, "rollout_steps": 32, **_XLAND_MEMORY}},
+                    (8, 1),
                     # a Craftax episode may last 10,000 steps; a smoke run needs fewer
                     eval_max_steps=1000),
     # The default: shows learning on xland-10 in 12-17 minutes on a 2-core CPU (docs/run.md).

@@ -3,10 +3,6 @@ options, calls one library function and renders what it returns; errors are caug
 place (:class:`~harness.cli.common.HarnessGroup`)."""
 
 import os
-import time
-
-#: When the command started (before its imports): what a user's clock says it took.
-STARTED = time.perf_counter()
 
 # XLand's and Craftax's steps (with the lifted labeling functions) compile with JAX in every
 # process that runs them, seconds each; kept on disk, a repeated command and every Ray worker

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import os
+import time
 from pathlib import Path
 
 import typer
@@ -16,6 +17,10 @@ from rich.table import Table
 from typer.core import TyperGroup
 
 from harness.errors import HarnessError
+
+#: When the command started (this module is the first the CLI imports): what a user's clock
+#: says a command took.
+STARTED = time.perf_counter()
 
 # Long paths and messages stay on one line in logs. No emoji codes: ":warning:" in a user's
 # text is text. User text (names, paths, messages) goes through escape() or markup=False.

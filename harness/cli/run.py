@@ -13,7 +13,7 @@ from rich.table import Table
 
 from harness.generation.loop import GenerationConfig
 
-from .common import app, out, seeds, with_config
+from .common import STARTED, app, out, seeds, with_config
 
 _GENERATION = GenerationConfig()
 
@@ -156,8 +156,6 @@ def print_summary(s) -> None:
     out.print("boards: " + ", ".join(s.boards) + "  (harness leaderboard show BOARD)",
               highlight=False)
     out.print(f"MLflow UI: mlflow ui --backend-store-uri {s.tracking_uri}", highlight=False)
-    from harness.cli import STARTED
-
     out.print(f"wall time: {s.seconds['total']:.0f} s of stages, "
               f"{time.perf_counter() - STARTED:.0f} s since the command started "
               "(imports, Ray's start)", highlight=False)

@@ -69,9 +69,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
         "max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
         "clip_vloss": True, "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5,
-        # not the table's: torch's threads (a run pinned to one core, or a Tune trial, gets
-        # fewer); on 2 cores the 4 epochs of updates are most of Craftax's iteration
-        "torch_threads": 2, "share_encoder": False, "head_hidden": 0, "memory": 0, "latent": 256,
+        # not the table's: torch's threads in the training step (one: runs side by side and
+        # CI's two workers share 2 cores; --hp torch_threads=2 makes a lone Craftax run 1.3x
+        # faster here, benchmarks/train_throughput.py --part craftax)
+        "torch_threads": 1, "share_encoder": False, "head_hidden": 0, "memory": 0, "latent": 256,
         **NO_INTRINSIC,
     },
     # PPO on XLand-MiniGrid, from xland-minigrid's own baseline (training/train_single_task.py:
