@@ -96,7 +96,7 @@ def bound(algo, calls: int = 20) -> dict:
         obs = env.step(np.zeros(n, np.int64))[0]
         forward_ms = timed(lambda: algo._policy(obs, commit=False), calls)
         batch, size = algo.batch_of(algo._rollout(steps))
-        minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
+        minibatches = algo.minibatches
         rows = torch.arange(size // minibatches)
         mb = map_nested(to_torch(batch, learner._device), lambda x: x[rows])
         update_ms = timed(lambda: learner._update({DEFAULT_MODULE_ID: mb}), calls)

@@ -57,7 +57,7 @@ def learning_curves(curves: Mapping[str, Sequence[Sequence[dict]]], path: str,
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4))
     note = no_data_note(curves, metric)
-    for variant, seeds in ({} if note else curves).items():
+    for variant, seeds in curves.items():
         grid = np.unique(np.concatenate([[p["env_steps"] for p in c] for c in seeds if c]
                                         or [[0.0]]))
         ys = []

@@ -297,6 +297,12 @@ class LeanPPO(PPO):
         return cfg.rollout_fragment_length if isinstance(cfg.rollout_fragment_length, int) \
             else max(1, cfg.train_batch_size_per_learner // self._env.num_envs)
 
+    @property
+    def minibatches(self) -> int:
+        """Minibatches an epoch splits the rollout's batch into."""
+        cfg = self.config
+        return max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
+
     def _lean_step(self) -> None:
         t0 = time.perf_counter()
         roll = self._rollout(self.rollout_steps)
@@ -342,7 +348,7 @@ class LeanPPO(PPO):
         ``memory_in`` (recurrent) the batch holds every row ``[T, B]`` time-major and a
         minibatch is a random set of sub-env columns, all T rows of each."""
         cfg, learner = self.config, self._learner
-        minibatches = max(1, round(cfg.train_batch_size_per_learner / cfg.minibatch_size))
+        minibatches = self.minibatches
         device = learner._device
         tensors = to_torch(batch, device)
         rng = np.random.default_rng((cfg.seed or 0) + self.iteration)
