@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -468,12 +469,20 @@ HTML_STYLE = ("body{font-family:system-ui,sans-serif;margin:2em}"
 FORMATS = ("table", "md", "html", "csv", "json")
 
 
-def _number(text: str):
-    try:
-        value = float(text)
-    except ValueError:
-        return text
-    return int(value) if value.is_integer() and "." not in text else value
+def _number(value):
+    """A cell's text as a number where it is one; a missing or non-finite figure is None (an
+    export's empty cell: JSON has no NaN)."""
+    if isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+        if math.isfinite(number) and number.is_integer() and "." not in value:
+            return int(number)
+        value = number
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def exported(cols: Sequence[str], rows: Sequence[Sequence[Any]]) -> tuple[list[str], list[list]]:
@@ -488,10 +497,9 @@ def exported(cols: Sequence[str], rows: Sequence[Sequence[Any]]) -> tuple[list[s
         for cell, fields in zip(row, wide):
             if fields:
                 values = cell.fields if isinstance(cell, Figures) else {}
-                line += [values.get(f) for f in fields]
+                line += [_number(values.get(f)) for f in fields]
             else:
-                line.append(cell if cell is None or not isinstance(cell, str) else
-                            _number(cell))
+                line.append(_number(cell))
         out.append(line)
     return head, out
 

@@ -457,3 +457,15 @@ def test_the_training_episodes_success_stands_labelled_beside_the_evaluation(tmp
     # board where every entry is greedy shows no epsilon column)
     assert len({r[cols.index("train success IQM")] for r in rows}) == 1
     assert "eval epsilon" not in cols
+
+
+def test_an_export_leaves_a_missing_figure_empty_and_never_writes_nan():
+    from leaderboards.store import Figures
+
+    cols = ["entry", "IQM", "95% CI"]
+    rows = [["old", "nan", Figures("[nan, nan]", {"CI low": float("nan"), "CI high": 0.5})],
+            ["new", "0.250", "-"]]
+    data = json.loads(render(cols, rows, "json", "policy/x"))["rows"]
+    assert data == [{"entry": "old", "IQM": None, "CI low": None, "CI high": 0.5},
+                    {"entry": "new", "IQM": 0.25, "CI low": None, "CI high": None}]
+    assert render(cols, rows, "csv").splitlines()[1] == "old,,,0.5"
