@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from harness.errors import HarnessError
+from harness.runs import sweep_folder
 from harness.pipeline import (RunPlan, conclude, hp_tag, prepare, _finish,
                               _train_title)
 
@@ -35,12 +36,6 @@ AXES = ("tasksets", "variants", "train_seeds", "algos", "hp")
 SETTINGS = ("name", "budget", "fm", "steps", "eval_seeds", "episodes", "splits", "crm",
             "models", "embedder", "learner_gpus", "per_task", "checkpoint_every", "description")
 SPLITS = ("train", "held-out")
-#: Measured env steps a second of one run on one core, per family and algorithm, including
-#: learning (docs/facts.md, "Training speeds"): what ``--plan`` estimates hours from.
-RATES = {("xland", "ppo"): 2_100, ("xland", "rainbow"): 349, ("xland", "dqn"): 550,
-         ("minigrid", "ppo"): 1_500, ("minigrid", "dqn"): 340, ("minigrid", "rainbow"): 250,
-         ("craftax", "ppo"): 1_200, ("craftax", "dqn"): 340, ("craftax", "rainbow"): 250,
-         ("metaworld", "sac"): 10}
 #: A run's start-up (Ray, the env's compile, RLlib's build), added to each trial's estimate.
 STARTUP_S = 30.0
 
@@ -126,8 +121,7 @@ def read_sweep(path: str, storage: str = "runs", tracking_uri: str | None = None
             raise SweepError(f"{path}: hp: each setting is a mapping of hyperparameters "
                              f"(got {setting!r})")
     remote = is_uri(storage)
-    out = os.path.abspath(os.path.join("runs", "sweep", name) if remote
-                          else os.path.join(storage, name))
+    out = os.path.abspath(sweep_folder(name) if remote else os.path.join(storage, name))
     variants = [v for v in axes["variants"] if v is not None] or None
     seeds = data.get("train_seeds")
     plans = []
@@ -190,7 +184,7 @@ def planned_trials(sweep: Sweep, cpus_total: int, cpus_per_node: int, gpus_per_n
         if t.gpus > gpus_per_node:
             raise SweepError(f"{sweep.path}: {t.label} asks for {t.gpus:g} GPUs; no node "
                              f"has more than {gpus_per_node:g}")
-        rate = RATES.get((plan.ts.tasks[0].kind.name, cfg.algo), 1_000)
+        rate = plan.ts.tasks[0].kind.train_rates.get(cfg.algo, 1_000)
         trials.append(PlannedTrial(plan, cfg, t.cpus, t.gpus,
                                    (cfg.steps / rate + STARTUP_S) / 3600))
     return trials
@@ -358,5 +352,5 @@ def _markdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["AXES", "RATES", "SETTINGS", "Sweep", "SweepError", "estimate_hours",
+__all__ = ["AXES", "SETTINGS", "Sweep", "SweepError", "estimate_hours",
            "planned_trials", "read_sweep", "run_sweep"]

@@ -16,7 +16,7 @@ from harness.larm.labeling import load_labeling
 from harness.larm.text import parse_larm
 from harness.rl.config import TrainError
 from harness.rl.crm import CRMError, CRMMachines
-from harness.rl.lean_dqn import TransitionReplay
+from harness.rl.lean_replay import TransitionReplay
 from harness.rl.train import TrainConfig, build_algorithm
 
 # Two machines of different sizes, so the batch pads: a has a priority between two events that

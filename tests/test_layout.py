@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import textwrap
 
 import networkx as nx
@@ -173,3 +174,54 @@ def test_no_family_switch_outside_families():
                 if switch.search(line):
                     found.append(f"{os.path.relpath(path, ROOT)}:{i}: {line.strip()}")
     assert found == []
+
+
+#: An algorithm's name compared, tested for membership, or switched on in a dict: what only
+#: harness/rl/algos/ may do (everything else asks the Algorithm object).
+ALGO_SWITCH = re.compile(
+    r"""\balgo\w*\s*(==|!=)\s*["']"""                              # algo == "ppo"
+    r"""|\balgo\w*\s+(not\s+)?in\s*[(\[{]\s*["']"""                 # algo in ("dqn", ...)
+    r"""|["'](dqn|rainbow|ppo|sac)["']\s*(==|!=|(not\s+)?in\b)"""   # "ppo" == algo
+    r"""|\{\s*["'](dqn|rainbow|ppo|sac)["']\s*:""")                  # {"ppo": ..., ...}
+#: A family declares the algorithms it trains with and its own preset for one: data, not a
+#: switch (``presets = {"ppo": "ppo-xland"}``).
+FAMILY_DECLARATION = re.compile(r"^\s*(algos|presets|budget_algo|train_rates)\s*=")
+
+
+def algorithm_switches(root: str) -> list[str]:
+    found = []
+    for mod, path in _modules(root).items():
+        if mod.startswith("harness.rl.algos"):
+            continue
+        with open(path, encoding="utf-8") as f:
+            for i, line in enumerate(f, 1):
+                if mod.startswith("harness.families") and FAMILY_DECLARATION.search(line):
+                    continue
+                if ALGO_SWITCH.search(line.split("#")[0]):
+                    found.append(f"{os.path.relpath(path, root)}:{i}: {line.strip()}")
+    return found
+
+
+def test_no_algorithm_switch_outside_algos():
+    """What an algorithm is lives in harness/rl/algos/: no other module compares its name."""
+    assert algorithm_switches(ROOT) == []
+
+
+def test_the_algorithm_check_finds_a_planted_switch(tmp_path):
+    planted = {
+        "harness/__init__.py": "",
+        "harness/rl/__init__.py": "",
+        "harness/rl/train.py": 'def f(cfg):\n    return cfg.algo == "ppo"\n',
+        "harness/eval/__init__.py": "",
+        "harness/eval/x.py": 'EPS = {"dqn": 0.05}\nok = algo in ("dqn", "rainbow")  # two\n',
+        "harness/rl/algos/__init__.py": "",
+        "harness/rl/algos/ppo.py": 'def mine(algo):\n    return algo == "ppo"\n',
+        "harness/families/__init__.py": "",
+        "harness/families/xland.py": 'class X:\n    presets = {"ppo": "ppo-xland"}\n',
+    }
+    for rel, text in planted.items():
+        os.makedirs(tmp_path / os.path.dirname(rel), exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    found = sorted(algorithm_switches(str(tmp_path)))
+    assert [f.split(": ", 1)[0] for f in found] == [
+        "harness/eval/x.py:1", "harness/eval/x.py:2", "harness/rl/train.py:2"], found

@@ -13,7 +13,8 @@ from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 
-from harness.rl.lean_dqn import LeanDQNTorchLearner, SumTree, TransitionReplay
+from harness.rl.lean_dqn import LeanDQNTorchLearner
+from harness.rl.lean_replay import SumTree, TransitionReplay
 from harness.rl.tensors import to_torch
 from harness.rl.train import TrainConfig, build_algorithm
 
@@ -139,7 +140,7 @@ def test_the_lean_loss_is_rllibs_loss(local_ray, tmp_path, algo, overrides):
     and the expected-value one; and logs what the step and the curve read."""
     from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
 
-    from harness.rl.lean_dqn import TD_ERROR_KEY
+    from harness.rl.lean_replay import TD_ERROR_KEY
 
     algo_ = _dqn(tmp_path, algo=algo, **overrides)  # Rainbow's table: double Q
     try:

@@ -101,3 +101,61 @@ def test_more_minibatches_than_the_batch_is_refused_by_name():
     with pytest.raises(PresetError, match=r"num_minibatches = 16 is more than the batch "
                                           r"\(num_envs x rollout_steps = 1\)"):
         rllib_config("ppo-xland", 1000, {"num_envs": 1, "rollout_steps": 1})
+
+
+def test_every_number_of_every_preset_is_bounded_by_its_algorithm():
+    """A submission's policy.json may ask for any value: each number a preset has must have a
+    bound, or an untrusted spec could build a module of any size."""
+    from harness.rl import algos
+
+    for algo in algos.all_algorithms():
+        for name, table in algo.presets.items():
+            unbounded = [k for k, v in table.items() if isinstance(v, (int, float))
+                         and not isinstance(v, bool) and algo.bound(k) is None]
+            assert unbounded == [], f"{algo.name}/{name}: {unbounded}"
+            low, high = algo.bound("lr")
+            with pytest.raises(PresetError, match="out of bounds"):
+                preset(name, {"lr": high * 2})
+
+
+def test_an_algorithm_is_asked_for_its_traits_not_compared_by_name():
+    from harness.rl import algos
+
+    assert algos.names() == ("dqn", "rainbow", "ppo", "sac")
+    assert algos.where("q_learner") == ("dqn", "rainbow")
+    assert algos.where("replays") == ("dqn", "rainbow", "sac")
+    assert [a.name for a in algos.all_algorithms() if a.recurrent] == ["ppo"]
+    assert algos.owner("ppo-xland") is algos.get("ppo")
+    # the evaluation epsilon: a Q-learner's final exploration, 0 for a sampling policy
+    assert algos.get("rainbow").final_epsilon(preset("rainbow")) == 0.05
+    assert algos.get("sac").final_epsilon(preset("sac")) == 0.0
+    assert algos.get("dqn").epsilon_applies(0.05) and not algos.get("ppo").epsilon_applies(0.05)
+    with pytest.raises(algos.AlgorithmError, match="unknown algorithm 'a2c'; use one of dqn"):
+        algos.get("a2c")
+    # one catalog per algorithm, RLlib's module with the product encoder
+    assert {a.catalog().__name__ for a in algos.all_algorithms()} == {
+        "ProductDQNCatalog", "ProductPPOCatalog", "ProductSACCatalog"}
+
+
+def test_a_run_folder_names_what_makes_another_run():
+    """Another bonus, or a module of another shape, is another run folder; another learning
+    rate is the same run's setting."""
+    from harness.rl import algos
+
+    ppo, sac = algos.get("ppo"), algos.get("sac")
+    assert ppo.folder_suffix({}) == "" and ppo.folder_suffix({"lr": 1e-3}) == ""
+    assert ppo.folder_suffix({"memory": 128, "latent": "128"}) == "-gru128-latent128"
+    assert ppo.folder_suffix({"intrinsic_reward": "RND"}) == "-rnd"
+    assert sac.folder_suffix({}) == "" and sac.folder_suffix({"intrinsic_reward": "none"}) == \
+        "-none"
+
+
+def test_the_ppo_batch_stays_one_rollout_of_every_env():
+    from harness.rl import algos
+
+    ppo = algos.get("ppo")
+    config = rllib_config("ppo-xland", 1000)  # 1,024 envs x 16 steps in 16 minibatches
+    assert ppo.fit_batch(config, 64) is None
+    assert (config.train_batch_size_per_learner, config.minibatch_size) == (64 * 16, 64)
+    refused = ppo.fit_batch(rllib_config("ppo-xland", 1000, {"rollout_steps": 1}), 8)
+    assert refused and "a batch of 8 steps cannot make 16 minibatches" in refused

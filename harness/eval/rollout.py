@@ -331,8 +331,8 @@ def evaluate(policy_dir, taskset: str | None = None, split: str | None = None,
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from harness.progress import progress_bar
     from harness.rl.envs import TableEmbedder
-    from harness.rl.policy import (Q_LEARNERS, PolicyError, PolicyFiles, epsilon_applies,
-                                   eval_epsilon, read_policy)
+    from harness.rl import algos
+    from harness.rl.policy import PolicyError, PolicyFiles, eval_epsilon, read_policy
 
     if split is not None and split not in SPLITS:
         raise EvalError(f"--split {split}: use one of {', '.join(SPLITS)}")
@@ -341,11 +341,12 @@ def evaluate(policy_dir, taskset: str | None = None, split: str | None = None,
     files = policy_dir if isinstance(policy_dir, PolicyFiles) else read_policy(policy_dir)
     spec = files.spec
     epsilon = eval_epsilon(spec, epsilon)
-    if not epsilon_applies(epsilon, spec.algo):  # here, before any Ray task loads it
+    if not spec.algorithm.epsilon_applies(epsilon):  # here, before any Ray task loads it
         raise EvalError(f"--epsilon {epsilon}: a probability in [0, 1], for "
-                        f"{' and '.join(Q_LEARNERS)} policies only; {files.folder} holds a "
-                        f"{spec.algo} policy" + (", which samples its own distribution"
-                                                  if spec.algo not in Q_LEARNERS else ""))
+                        f"{' and '.join(algos.where('q_learner'))} policies only; "
+                        f"{files.folder} holds a {spec.algo} policy"
+                        + ("" if spec.algorithm.q_learner
+                           else ", which samples its own distribution"))
     _check_embedder(spec.embedder, embedder_model, files.folder)
     taskset = taskset or spec.taskset
     if not taskset:

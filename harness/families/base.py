@@ -15,7 +15,7 @@ it (``family: xland``), and every layer above asks it instead of comparing names
 - RL: :meth:`rl_observation` (what the encoder reads), ``vectorized`` with :meth:`vector_env`
   (all tasks in one compiled vector env), ``algos`` (the algorithms it trains with),
   ``presets`` (an algorithm's family-specific preset), and ``budget_steps`` /
-  ``budget_algo`` (per ``harness run`` budget).
+  ``budget_algo`` (per ``harness run`` budget), ``train_rates`` (measured, per algorithm).
 
 Imports of env libraries stay inside the methods, so that a MiniGrid user never imports JAX.
 """
@@ -70,6 +70,9 @@ class Family:
     presets: Mapping[str, str] = {}
     budget_steps: Mapping[str, int] = {}
     budget_algo: Mapping[str, str] = {}
+    #: Measured env steps a second of one run on one core per algorithm, learning included
+    #: (docs/facts.md, "Training speeds"): what ``harness sweep --plan`` estimates hours from.
+    train_rates: Mapping[str, float] = {}
     env_prefixes: tuple[str, ...] = ()  # env ids ``harness larm check --env`` probes
     # The ReAct agent (harness.eval.react): the action names an FM picks from, in the env's
     # action order (empty: the family has no text rendering for an FM to read), the no-op

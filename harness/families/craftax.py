@@ -38,6 +38,7 @@ class Craftax(Family):
     # small: two variants at about 1,200 env steps/s here fit the default run's quarter hour
     budget_steps = {"smoke": 2048, "small": 400_000, "paper": 10_000_000}
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "ppo"}
+    train_rates = {"ppo": 1_200, "dqn": 340, "rainbow": 250}
 
     def api(self) -> str:
         from harness.envs.craftax import CRAFTAX_API

@@ -23,6 +23,7 @@ class MetaWorld(FileTasks, Family):
     algos = ("sac",)
     budget_steps = {"smoke": 600, "small": 5_000, "paper": 1_000_000}
     budget_algo = {"smoke": "sac", "small": "sac", "paper": "sac"}
+    train_rates = {"sac": 10}
     env_prefixes = ("Meta-World/",)
 
     def api(self) -> str:

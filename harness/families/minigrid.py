@@ -24,6 +24,7 @@ class MiniGrid(FileTasks, Family):
     policy = MINIGRID
     budget_steps = {"smoke": 2048, "small": 60_000, "paper": 10_000_000}
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "dqn"}
+    train_rates = {"ppo": 1_500, "dqn": 340, "rainbow": 250}
     env_prefixes = ("MiniGrid-", "BabyAI-")
     frames = True
     paper_baselines = ("baseline+icm", "baseline+rnd", "baseline+disagreement")

@@ -27,6 +27,7 @@ class XLand(Family):
     presets = {"ppo": "ppo-xland"}
     budget_steps = {"smoke": 4096, "small": 1_800_000, "paper": 5_000_000}
     budget_algo = {"smoke": "ppo", "small": "ppo", "paper": "rainbow"}
+    train_rates = {"ppo": 2_100, "rainbow": 349, "dqn": 550}
 
     def api(self) -> str:
         from harness.envs.xland import XLAND_API  # JAX is imported only for XLand users

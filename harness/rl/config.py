@@ -9,8 +9,10 @@ from typing import Any
 
 from harness.errors import HarnessError
 from harness.larm.embeddings import DEFAULT_MODEL
+from harness.runs import TRAIN_FOLDER
 
-from .presets import ALGOS, INTRINSICS, PRESETS, bool_word
+from . import algos
+from .presets import INTRINSICS, PRESETS, bool_word
 
 
 #: What ``--reward`` takes: the env's own, or CLIP's (harness.rl.clip_reward).
@@ -31,11 +33,11 @@ class TrainConfig:
     variant: str = "full"
     steps: int = 100_000
     seed: int = 0
-    num_env_runners: int | None = None  # None: default_env_runners (train.py)
+    num_env_runners: int | None = None  # None: the algorithm's default_env_runners
     num_envs_per_env_runner: int | None = None
     num_gpus: float = 0
     address: str | None = None
-    out: str = "runs/train"
+    out: str = TRAIN_FOLDER
     checkpoint_every: int = 20
     resume: bool = False
     fusion: str = "concat"
@@ -63,7 +65,7 @@ class TrainConfig:
 
         from .encoders import FUSIONS  # torch and RLlib: imported when a config is made
 
-        for flag, value, allowed in (("--algo", self.algo, ALGOS),
+        for flag, value, allowed in (("--algo", self.algo, algos.names()),
                                      ("--variant", self.variant, VARIANTS),
                                      ("--fusion", self.fusion, FUSIONS)):
             if value not in allowed:
@@ -94,20 +96,21 @@ class TrainConfig:
         if self.reward != "clip" and (self.clip_model or self.clip_baseline):
             raise TrainError("--clip-model and --clip-baseline go with --reward clip")
         if self.crm:
-            from .crm import CRM_ALGOS, CRM_VARIANTS
+            from .crm import CRM_VARIANTS
 
-            if self.algo not in CRM_ALGOS:
+            if not self.algorithm.replays:
                 raise TrainError(f"--crm with --algo {self.algo}: counterfactual experience is "
                                  f"replayed, so it takes an off-policy learner "
-                                 f"({' or '.join(CRM_ALGOS)})")
+                                 f"({' or '.join(algos.where('replays'))})")
             if self.variant not in CRM_VARIANTS:
                 raise TrainError(f"--crm with --variant {self.variant}: counterfactual "
                                  f"experience needs a policy that sees z_u "
                                  f"({' or '.join(CRM_VARIANTS)})")
-            if self.algo == "rainbow" and self._crm_real > 0:
-                raise TrainError(f"--hp crm_real={self._crm_real:g} with --algo rainbow: the "
-                                 "mix needs uniform replay (dqn, sac); prioritized replay "
-                                 "draws every pair by its priority")
+            if not self.algorithm.uniform_replay and self._crm_real > 0:
+                uniform = [n for n in algos.where("replays") if algos.get(n).uniform_replay]
+                raise TrainError(f"--hp crm_real={self._crm_real:g} with --algo {self.algo}: "
+                                 f"the mix needs uniform replay ({', '.join(uniform)}); "
+                                 "prioritized replay draws every pair by its priority")
         self._check_overrides()
         self.run_dir  # noqa: B018 - its parts are checked when it is made, before any folder
 
@@ -123,6 +126,10 @@ class TrainConfig:
                 preset(name, self.overrides)
             except PresetError as e:
                 raise TrainError(f"--hp: {e}") from None
+
+    @property
+    def algorithm(self) -> algos.Algorithm:
+        return algos.get(self.algo)
 
     @property
     def _crm_real(self) -> float:
@@ -151,16 +158,7 @@ class TrainConfig:
             f"-{self.shaping}" if self.shaping != "none" else "")
         if self.reward != "env":
             algo += f"-{self.reward}"
-        bonus = str(self.overrides.get("intrinsic_reward", PRESETS[self.algo]["intrinsic_reward"]))
-        if bonus.lower() != PRESETS[self.algo]["intrinsic_reward"]:  # another bonus: another run
-            algo += f"-{bonus.lower()}"
-        # A module of another shape is another run (it never resumes this one's checkpoint):
-        # a recurrent one, or fused features of another width. Only a number names a suffix;
-        # a bad value fails in presets, which names the key.
-        for key, tag in (("memory", "gru"), ("latent", "latent")):
-            value = str(self.overrides.get(key, PRESETS["ppo"][key])).strip()
-            if value.isdigit() and int(value) != PRESETS["ppo"][key]:
-                algo += f"-{tag}{int(value)}"
+        algo += self.algorithm.folder_suffix(self.overrides)
         if self.embedder != DEFAULT_MODEL:  # another phi is another run
             algo += "-" + os.path.basename(os.path.normpath(self.embedder))
         for what, part in (("task set", taskset), ("--larms", name), ("algo", algo)):

@@ -3,7 +3,7 @@
 One real transition (s, a, s') with the labels of s' says what would have happened in *every*
 machine state u: the machine steps u -> u' on those labels, pays R(u, L(s'), u'), and the
 transition ends when u' is final (even where the real episode went on, in another state). The
-replay (:class:`harness.rl.lean_dqn.TransitionReplay`) keeps one compact record per real
+replay (:class:`harness.rl.lean_replay.TransitionReplay`) keeps one compact record per real
 transition: the env's observations, its env rewards, and the labels of every event of the
 task's machine as a bitmask, one per step of the n-step window. It expands a record to the
 (transition, u) pair it samples here, with rewards, ends and z_u from the compiled tables: no
@@ -51,8 +51,6 @@ from harness.larm.runtime import NOT_LISTED, BatchTables, stack_tables
 #: of different machine states are different inputs. Without z_u (no-embedding) they would be
 #: one input with several rewards; without a LARM (baseline) there is nothing to expand.
 CRM_VARIANTS = ("full", "no-rm-reward")
-#: The learners that replay it: the lean off-policy step's (DQN, Rainbow and SAC).
-CRM_ALGOS = ("dqn", "rainbow", "sac")
 
 
 class CRMError(HarnessError, ValueError):

@@ -1,8 +1,8 @@
 """RLlib's SAC with the lean off-policy step and the two rows of the paper's SAC table that
 RLlib lacks (``--algo sac``).
 
-- **The lean step** (:class:`harness.rl.lean_dqn.LeanDQN`'s, which reads only what DQN and SAC
-  share): a numpy transition replay and batches straight to ``Learner._update``, acting with
+- **The lean step** (:mod:`harness.rl.lean_replay`'s, which reads only what DQN, Rainbow and
+  SAC share): a numpy transition replay and batches straight to ``Learner._update``, acting with
   the learner's own module. RLlib's own SAC step ran at about 9 env steps/s here (one update of
   512 per env step, most of it episode-buffer sampling and connector glue). SAC samples one env
   step per training step (rollout fragment 1), so the target networks' Polyak update, which
@@ -25,7 +25,7 @@ from ray.rllib.algorithms.sac import SAC, SACConfig
 from ray.rllib.algorithms.sac.torch.sac_torch_learner import SACTorchLearner
 from ray.rllib.core import ALL_MODULES
 
-from .lean_dqn import LeanDQN, LeanStepConfig
+from .lean_replay import LeanReplayStep, LeanStepConfig
 
 #: The optimizers the delay holds back (RLlib's names for them).
 DELAYED = ("policy", "alpha")
@@ -45,7 +45,7 @@ class LeanSACConfig(LeanStepConfig, SACConfig):
         return self
 
 
-class LeanSAC(LeanDQN, SAC):
+class LeanSAC(LeanReplayStep, SAC):
     @classmethod
     def get_default_config(cls) -> LeanSACConfig:
         return LeanSACConfig()

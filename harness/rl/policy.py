@@ -80,9 +80,13 @@ class PolicySpec:
         which sample their own distribution."""
         from .presets import preset
 
-        if self.algo not in Q_LEARNERS:
-            return 0.0
-        return float(preset(self.preset_name, self.overrides)["epsilon_end"])
+        return self.algorithm.final_epsilon(preset(self.preset_name, self.overrides))
+
+    @property
+    def algorithm(self):
+        from . import algos
+
+        return algos.get(self.algo)
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "algo": self.algo, "preset": self.preset_name,
@@ -98,7 +102,8 @@ class PolicySpec:
 
         from .config import REWARDS, SHAPINGS
         from .encoders import FUSIONS
-        from .presets import ALGOS, PresetError, preset, presets_of
+        from . import algos
+        from .presets import PresetError, preset, presets_of
 
         if not isinstance(data, dict):
             raise PolicyError(f"{where}: expected a JSON object, got {type(data).__name__}")
@@ -107,7 +112,7 @@ class PolicySpec:
         unknown = set(data) - set(cls.__dataclass_fields__) - {"format"}
         if unknown:
             raise PolicyError(f"{where}: unknown keys {sorted(unknown)}")
-        checks = {"algo": (lambda v: v in ALGOS, f"one of {', '.join(ALGOS)}"),
+        checks = {"algo": (lambda v: v in algos.names(), f"one of {', '.join(algos.names())}"),
                   "variant": (lambda v: v in VARIANTS, f"one of {', '.join(VARIANTS)}"),
                   "fusion": (lambda v: v in FUSIONS, f"one of {', '.join(FUSIONS)}"),
                   # Only a name: a model folder is code and pickles too, so evaluation
@@ -139,7 +144,6 @@ class PolicySpec:
 
 def _rllib_spec(spec: PolicySpec, observation_space, action_space):
     """The RLModuleSpec training used for ``spec`` on these spaces."""
-    from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
     from .presets import PresetError, rllib_config
 
     try:
@@ -147,8 +151,7 @@ def _rllib_spec(spec: PolicySpec, observation_space, action_space):
     except PresetError as e:
         raise PolicyError(f"{SPEC_FILE}: overrides: {e}") from None
     rl_spec = config.get_default_rl_module_spec()
-    rl_spec.catalog_class = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(
-        spec.algo, ProductDQNCatalog)
+    rl_spec.catalog_class = spec.algorithm.catalog()
     rl_spec.observation_space, rl_spec.action_space = observation_space, action_space
     rl_spec.model_config = {**config.model_config, "fusion": spec.fusion}
     rl_spec.inference_only = True  # acting needs no target nets or PPO's value branch
@@ -289,20 +292,10 @@ def digest(folder: str) -> str:
     return read_policy(folder).digest
 
 
-#: The learners whose policy is the argmax of Q: the ones an evaluation epsilon applies to.
-Q_LEARNERS = ("dqn", "rainbow")
-
-
 def eval_epsilon(spec: PolicySpec, epsilon: float | None) -> float:
     """The evaluation epsilon of a policy of ``spec``: ``epsilon`` when given (0: greedy),
     else the one its training ended at (:attr:`PolicySpec.final_epsilon`)."""
     return spec.final_epsilon if epsilon is None else float(epsilon)
-
-
-def epsilon_applies(epsilon: float, algo: str) -> bool:
-    """Whether ``algo``'s policy can be evaluated with ``epsilon``: a probability, above 0
-    only for a Q-learner (the others sample their own distribution)."""
-    return 0.0 <= epsilon <= 1.0 and (epsilon == 0 or algo in Q_LEARNERS)
 
 
 class Policy:
@@ -318,16 +311,20 @@ class Policy:
         from .encoders import memory_size
 
         self.spec, self.module = spec, module
-        self.greedy = spec.algo in Q_LEARNERS if greedy is None else greedy
-        if not epsilon_applies(epsilon, spec.algo):
+        from . import algos
+
+        algo = spec.algorithm
+        self.greedy = algo.q_learner if greedy is None else greedy
+        if not algo.epsilon_applies(epsilon):
             raise PolicyError(f"epsilon {epsilon}: an evaluation epsilon is a probability in "
-                              f"[0, 1] and applies to {' and '.join(Q_LEARNERS)} policies only "
+                              f"[0, 1] and applies to {' and '.join(algos.where('q_learner'))} "
+                              "policies only "
                               f"(a {spec.algo} policy samples its own distribution)")
         self.epsilon = float(epsilon)
         self.module.eval()
         # a recurrent PPO module carries a GRU state per row of the batch between calls
-        self.memory = memory_size(module) if spec.algo == "ppo" else 0
-        self._state = None
+        self.memory = memory_size(module) if algo.recurrent else 0
+        self._state: dict | None = None
 
     def reset(self) -> None:
         """Forget the recurrent state: the next ``act`` starts every row's episode."""
@@ -347,11 +344,12 @@ class Policy:
         with torch.no_grad():
             if self.memory:
                 rows = len(obs["larm"])
-                fresh = self._state is None or len(self._state["actor"]) != rows
-                if fresh:
-                    self._state = initial_memory(self.module, rows, values=False)
+                state = self._state
+                fresh = state is None or len(state["actor"]) != rows
+                if state is None or fresh:
+                    state = initial_memory(self.module, rows, values=False)
                 logits, _, self._state = recurrent_step(
-                    self.module, batch[Columns.OBS], self._state,
+                    self.module, batch[Columns.OBS], state,
                     torch.full((rows,), float(fresh)), values=False)
                 out = {Columns.ACTION_DIST_INPUTS: logits}
             else:
@@ -397,6 +395,6 @@ def load_policy(folder: "str | PolicyFiles", observation_space, action_space,
     return Policy(spec, module, greedy, epsilon)
 
 
-__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy", "Q_LEARNERS", "epsilon_applies",
+__all__ = ["PolicyError", "PolicyFiles", "PolicySpec", "Policy",
            "eval_epsilon", "export_policy", "load_policy", "read_policy", "read_spec",
            "read_weights", "digest"]

@@ -101,25 +101,6 @@ def larm_warnings(triples: Sequence[TaskLARM], gamma: float, larms: str) -> list
                   for d in discounted_cycle_diagnostics(larm, gamma)]
 
 
-#: DQN/Rainbow on a compiled vector env (XLand): sub-envs (rounded up to a multiple of the
-#: tasks) and steps of each per training step. 80 x 4 gives 320 env steps, then 80 updates,
-#: per training step, and keeps the sampling's fixed cost per vector step (RLlib's runner, the
-#: module's forward) near 0.2 ms per env step (benchmarks/rainbow_profile.py).
-VECTOR_REPLAY_ENVS, VECTOR_REPLAY_STEPS = 80, 4
-
-
-def default_env_runners(algo: str, vectorized: bool) -> int:
-    """One remote runner for DQN/Rainbow on envs stepped one by one in Python (MiniGrid),
-    where a second core exists: the lean step then samples while it learns
-    (benchmarks/train_throughput.py). On a compiled vector env (XLand) a sample costs little
-    beside the updates, and a sampling process on the second core slowed the learner beside
-    it (Rainbow on xland-10: 300 env steps/s with a remote runner, 332 in one process), so
-    the run keeps to one process and one core, as PPO does (it samples synchronously, so a
-    remote runner only adds a round trip)."""
-    return 1 if (algo in ("dqn", "rainbow") and not vectorized
-                 and (os.cpu_count() or 1) >= 2) else 0
-
-
 def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=None):
     """The RLlib Algorithm for ``cfg`` (the env registered under a run-specific name);
     ``config_hook(config) -> config`` may change the RLlib config last, before the build;
@@ -130,7 +111,6 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     from harness.larm.embeddings import SentenceTransformerEmbedder
     from tasksets.registry import load_taskset
 
-    from .catalogs import ProductDQNCatalog, ProductPPOCatalog, ProductSACCatalog
     from .envs import MultiTaskEnv, TableEmbedder, product_env, vector_train_env
 
     taskset = load_taskset(cfg.taskset)
@@ -155,25 +135,18 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
         config = rllib_config(family.preset(cfg.algo), cfg.steps, cfg.overrides)
     except PresetError as e:
         raise TrainError(str(e)) from None
-    runner_kwargs = {"num_env_runners": default_env_runners(cfg.algo, vectorized)
-                     if cfg.num_env_runners is None else cfg.num_env_runners}
-    default_envs = config.num_envs_per_env_runner
-    if vectorized and cfg.algo in ("dqn", "rainbow"):
-        default_envs = VECTOR_REPLAY_ENVS
-        runner_kwargs["rollout_fragment_length"] = max(VECTOR_REPLAY_STEPS, config.n_step)
-    num_envs = cfg.num_envs_per_env_runner or default_envs
+    algo = cfg.algorithm
+    runner_kwargs = {"num_env_runners": algo.default_env_runners(vectorized)
+                     if cfg.num_env_runners is None else cfg.num_env_runners,
+                     **algo.runner_settings(config, vectorized)}
+    num_envs = cfg.num_envs_per_env_runner or runner_kwargs["num_envs_per_env_runner"]
     if vectorized:  # every task gets the same number of sub-envs
         num_envs = -(-num_envs // len(triples)) * len(triples)
         runner_kwargs["gym_env_vectorize_mode"] = "vector_entry_point"
     runner_kwargs["num_envs_per_env_runner"] = num_envs
-    if cfg.algo == "ppo" and num_envs != config.num_envs_per_env_runner:
-        # PPO's batch is one rollout of every env: keep it so, and the minibatch count too.
-        minibatches = config.train_batch_size_per_learner // config.minibatch_size
-        batch = num_envs * config.rollout_fragment_length
-        if minibatches > batch:
-            raise TrainError(f"--num-envs {num_envs}: a batch of {batch} steps cannot make "
-                             f"{minibatches} minibatches; give more envs or fewer minibatches")
-        config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
+    refused = algo.fit_batch(config, num_envs)
+    if refused:
+        raise TrainError(refused)
 
     table_values = preset(family.preset(cfg.algo), cfg.overrides)
     shaping_gamma = table_values["gamma"] if cfg.shaping == "potential" else None
@@ -209,8 +182,7 @@ def build_algorithm(cfg: TrainConfig, embedder=None, config_hook=None, triples=N
     env.close()
     env_name = f"armfm-{taskset.name}-{os.getpid()}-{time.time_ns()}"
     register_env(env_name, make_env)
-    catalog = {"ppo": ProductPPOCatalog, "sac": ProductSACCatalog}.get(cfg.algo,
-                                                                        ProductDQNCatalog)
+    catalog = algo.catalog()
     config = (config.environment(env_name)
               .env_runners(**runner_kwargs)
               .learners(num_gpus_per_learner=cfg.num_gpus)

@@ -51,12 +51,10 @@ def cpus_needed(cfg: TrainConfig) -> int:
     """The cores one run keeps busy: its own process and each remote env runner."""
     from tasksets.registry import load_taskset
 
-    from .train import default_env_runners
-
     if cfg.num_env_runners is not None:
         return 1 + cfg.num_env_runners
     vectorized = load_taskset(cfg.taskset).tasks[0].kind.vectorized
-    return 1 + default_env_runners(cfg.algo, vectorized)
+    return 1 + cfg.algorithm.default_env_runners(vectorized)
 
 
 def is_uri(storage: str) -> bool:
