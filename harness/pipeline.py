@@ -26,18 +26,19 @@ from harness.envs.product import VARIANTS
 from harness.errors import HarnessError
 from harness.generation.loop import GenerationConfig
 from harness.larm.embeddings import DEFAULT_MODEL, resolve_model_path
+from harness.runs import run_folder
 
 
 @dataclass(frozen=True)
 class Budget:
     """What a budget fixes for every family; its env steps and algorithm per family are the
-    family's (``Family.budget_steps``, ``Family.budget_algo``)."""
+    family's (``Family.budget_steps``, ``Family.budget_algo``), and what it changes in an
+    algorithm's presets the algorithm's (``Algorithm.budget_hp``)."""
 
     variants: tuple[str, ...]
     seeds: tuple[int, ...]
     eval_seeds: tuple[int, ...]
     episodes: int
-    hp: dict[str, dict[str, Any]] = field(default_factory=dict)  # per preset (presets.py)
     samples: tuple[int, int] = (32, 2)  # correctness: random states, solved episodes
     eval_max_steps: int | None = None  # evaluation's cap on an episode's steps (None: the env's)
     # A DQN / Rainbow policy's evaluation epsilon (0: greedy; None: the epsilon its training
@@ -51,28 +52,15 @@ class Budget:
     baselines: bool = False
 
 
-# PPO on MiniGrid: the paper's table with a larger step size and more envs. PPO on XLand: the
-# ppo-xland preset with 2 epochs, which solved more of xland-10 per env step than 1 epoch
-# (evaluated IQM 0.20 at 3M steps against 0.09 at 4M) and than 256 envs (0.16 at 3M), and a
-# GRU of 128 over fused features of 128: xland-10's success IQM 0.42 at 2.3M steps against
-# the feed-forward module's 0.27, at about 0.78 of its speed (docs/run.md).
-_XLAND_MEMORY = {"memory": 128, "latent": 128}
-_FAST_HP = {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
-            "ppo-xland": {"update_epochs": 2, **_XLAND_MEMORY}}
 BUDGETS = {
     # A few thousand steps: checks that every stage runs and joins up (CI's end-to-end run).
-    "smoke": Budget(("full",), (0,), (0,), 4,
-                    {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
-                     # 8 XLand envs (or the next multiple of the task count) live 400+
-                     # steps each in 4k, past a 9x9 episode's 243: episodes end, a curve shows
-                     "ppo-xland": {"num_envs": 8, "rollout_steps": 32, **_XLAND_MEMORY}},
-                    (8, 1),
+    "smoke": Budget(("full",), (0,), (0,), 4, (8, 1),
                     # a Craftax episode may last 10,000 steps; a smoke run needs fewer
                     eval_max_steps=1000),
     # The default: shows learning on xland-10 in 12-17 minutes on a 2-core CPU (docs/run.md).
-    "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16, _FAST_HP),
+    "small": Budget(("full", "baseline"), (0,), (0, 1, 2), 16),
     # The paper's budgets, algorithms and four variants over three seeds: a cluster's job.
-    "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, {}, (64, 4), baselines=True),
+    "paper": Budget(VARIANTS, (0, 1, 2), (0, 1, 2, 3, 4), 32, (64, 4), baselines=True),
 }
 
 
@@ -236,9 +224,10 @@ def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequenc
 
 def uses_crm(crm: bool, algo: str, variant: str) -> bool:
     """Whether a run asked for counterfactual experience gets it: only where it applies."""
-    from harness.rl.crm import CRM_ALGOS, CRM_VARIANTS
+    from harness.rl import algos
+    from harness.rl.crm import CRM_VARIANTS
 
-    return crm and algo in CRM_ALGOS and variant in CRM_VARIANTS
+    return crm and algos.get(algo).replays and variant in CRM_VARIANTS
 
 
 def arms(budget: Budget, family, chosen: Sequence[str] | None = None) -> tuple[str, ...]:
@@ -356,30 +345,16 @@ def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[
     return out
 
 
-def run(taskset: str, fm: str = "reference", budget: str = "small", out: str | None = None,
-        tracking_uri: str | None = None, variants: tuple[str, ...] | None = None,
-        steps: int | None = None, algo: str | None = None, models: tuple[str, ...] = (),
-        console=None, crm: bool | None = None, address: str | None = None,
-        embedder: str = DEFAULT_MODEL, per_task: bool = False,
-        train_seeds: Sequence[int] | None = None,
-        generation_config: GenerationConfig | None = None) -> RunResult:
-    """Run every stage; returns the result (also written to ``<out>/summary.json``).
-    Third-party chatter goes to ``<out>/third-party.log`` (:mod:`harness.quiet`).
-    ``address``: a Ray cluster that every stage runs on (generation actors, RLlib's runners
-    and learner, evaluation tasks); default a local Ray. ``embedder``: phi of the
-    instructions (``harness train --embedder``). ``per_task``: one policy per train task, each
-    evaluated on its own task (the paper's MiniGrid protocol), one board entry per arm.
-    ``variants`` are arms: a variant, or a variant with an exploration bonus
-    (``baseline+icm``); the ``paper`` budget adds the family's baselines. ``train_seeds``:
-    the training seeds (default the budget's). ``generation_config``: how an FM writes the
-    LARMs (rounds, repairs, token caps; default :class:`GenerationConfig`'s)."""
+def run(plan: "RunPlan", console=None, address: str | None = None) -> RunResult:
+    """Run every stage of a checked plan (:meth:`RunPlan.make`); returns the result (also
+    written to ``<plan.out>/summary.json``). Third-party chatter goes to
+    ``<plan.out>/third-party.log`` (:mod:`harness.quiet`). ``address``: a Ray cluster that
+    every stage runs on (generation actors, RLlib's runners and learner, evaluation tasks);
+    default a local Ray."""
     from rich.console import Console
 
     from harness.quiet import quiet
 
-    plan = RunPlan.make(taskset, fm, budget, out, tracking_uri, variants, steps, algo,
-                        models, crm, embedder, per_task, train_seeds,
-                        generation_config=generation_config)
     if address is not None and not isinstance(address, str):  # from a --config file
         raise PipelineError(f"address = {address!r}: expected a Ray address (text)")
     os.makedirs(plan.out, exist_ok=True)
@@ -406,7 +381,15 @@ def _is_bool(name: str, value) -> None:
 class RunPlan:
     """What one task set's run is to do, checked whole before any stage writes a file: a bad
     budget, ``steps``, ``algo``, variant, seed or hyperparameter (from the command line, a
-    ``--config`` or a sweep's grid) is refused here, not after the LARMs are written."""
+    ``--config`` or a sweep's grid) is refused here, not after the LARMs are written.
+
+    ``variants`` are arms: a variant, or a variant with an exploration bonus
+    (``baseline+icm``); the ``paper`` budget adds the family's baselines. ``per_task``: one
+    policy per train task, each evaluated on its own task (the paper's MiniGrid protocol), one
+    board entry per arm. ``embedder``: phi of the instructions (``harness train
+    --embedder``). ``seeds``: the training seeds (default the budget's).
+    ``generation_config``: how an FM writes the LARMs (rounds, repairs, token caps). ``out``
+    defaults to :func:`harness.runs.run_folder`."""
 
     taskset: str
     ts: Any  # tasksets.registry.TaskSet
@@ -474,7 +457,7 @@ class RunPlan:
             b = replace(b, eval_seeds=tuple(eval_seeds))
         if episodes is not None:
             b = replace(b, episodes=episodes)
-        out = os.path.abspath(out or os.path.join("runs", "run", ts.name, fm, budget))
+        out = os.path.abspath(out or run_folder(ts.name, fm, budget))
         plan = cls(taskset, ts, fm, budget, out, tracking_uri, variants,
                    steps or family.budget_steps[budget], algo, tuple(models),
                    b.crm if crm is None else crm, str(embedder), bool(per_task), seeds,
@@ -492,7 +475,10 @@ class RunPlan:
     @property
     def overrides(self) -> dict[str, Any]:
         """The budget's hyperparameters for this family's preset, then the plan's own."""
-        return {**self.spec.hp.get(self.ts.tasks[0].kind.preset(self.algo), {}), **self.hp}
+        from harness.rl import algos
+
+        budget = algos.get(self.algo).budget_hp.get(self.budget, {})
+        return {**budget.get(self.ts.tasks[0].kind.preset(self.algo), {}), **self.hp}
 
     def configs(self, larms: str, variant: str, bonus: str | None, tasks: Sequence[str],
                 uri: str, where: str) -> list:
@@ -585,7 +571,7 @@ def conclude(prepared: Prepared, trained: list[dict], console) -> RunResult:
     """Stages 5-7 for a prepared run whose runs ``trained`` (in ``prepared.cfgs``' order):
     evaluation on the train and held-out splits, the ``policy`` board entries, ReAct where
     the budget has it, plots and ``summary.json``."""
-    from harness.rl.policy import Q_LEARNERS
+    from harness.rl import algos
     from harness.rl.train import task_larms
     from leaderboards.store import board_name
 
@@ -595,17 +581,17 @@ def conclude(prepared: Prepared, trained: list[dict], console) -> RunResult:
     larms, train_ids, held_ids = prepared.larms, prepared.train_ids, prepared.held_ids
     new_entries, models, embedder = prepared.new_entries, p.models, p.embedder
     taskset, per_task, gen = p.taskset, p.per_task, prepared.gen
-    trained = iter(trained)
+    runs_in_order = iter(trained)
     curves: dict[str, list] = {}
     by_arm: dict[str, tuple[str, list, list]] = {}  # arm -> (entry, runs, evaluations)
     for arm, entry, learner, group, group_cfgs in prepared.groups:
-        group_runs = [next(trained) for _ in group_cfgs]
+        group_runs = [next(runs_in_order) for _ in group_cfgs]
         with timer(f"evaluate {learner}/{parse_arm(arm)[0]}" + (f" on {group[0]}" if per_task
                                                                  else "")):
             splits = {"train": group, "held-out": [] if per_task else held_ids}
             part = evaluate_stage(taskset, group_runs, larms, b, {
                 split: ids for split, ids in splits.items() if split in p.splits}, embedder,
-                b.eval_epsilon if algo in Q_LEARNERS else 0.0)
+                b.eval_epsilon if algos.get(algo).q_learner else 0.0)
         _, runs, parts = by_arm.setdefault(arm, (entry, [], []))
         runs += group_runs
         parts.append(part)
@@ -620,8 +606,11 @@ def conclude(prepared: Prepared, trained: list[dict], console) -> RunResult:
     result.comparisons = compare_variants(evals_by_arm)
     if b.baselines and family.react_actions and _served(fm, models):
         with timer(f"react/{fm}"):  # the FM itself as the agent, on the same episodes
-            result.variants["react"] = react_stage(ts, fm, models, b, train_ids, held_ids,
-                                                   larms, store)
+            splits = {"train": train_ids, "held-out": held_ids}
+            evals, _, recorded = react_stage(ts, fm, models, {k: v for k, v in splits.items()
+                                                              if v}, larms, b.eval_seeds,
+                                             b.episodes, b.eval_max_steps, store)
+            result.variants["react"] = variant_result(recorded, [], evals)
     result.boards.append(board_name("policy", ts.name))
 
     with timer("plots"):
@@ -649,26 +638,67 @@ def _served(fm: str, models: Sequence[str]) -> bool:
     return get_model(fm, models).backend in ("vllm", "openai")
 
 
-def react_stage(ts, fm: str, models: Sequence[str], budget: Budget, train_ids, held_ids,
-                larms: str, store) -> VariantResult:
-    """ReAct with ``fm`` on the train and held-out tasks, recorded as ``react/<fm>``."""
-    from harness.eval.react import ReActStats, agent_digest, evaluate_react
+def react_stage(ts, fm: str, models: Sequence[str], splits: dict[str | None, Sequence[str]],
+                larms: str, seeds: Sequence[int], episodes: int, max_steps: int | None,
+                store=None) -> tuple[dict[str, Any], Any, Any]:
+    """The FM ``fm`` itself as the agent (ReAct) on each split's tasks (``{None: ()}``: the
+    set's default split, every task), recorded as ``react/<fm>`` on ``policy/<taskset>`` when
+    a ``store`` is given: the one place ReAct is evaluated and recorded, for ``harness run``
+    and ``harness evaluate --agent react``. Returns ({split: EvalResult}, the joined
+    ReActStats, the Recorded entry or None)."""
+    from harness.eval.react import ReActStats, evaluate_react
     from leaderboards.records import record_react
     from llm_serving.registry import get_model
 
     evals, stats = {}, ReActStats()
-    for split, ids in (("train", train_ids), ("held-out", held_ids)):
-        if ids:
-            evals[split], part = evaluate_react(fm, ts.name, split, larms, budget.eval_seeds,
-                                                budget.episodes, ids, budget.eval_max_steps,
-                                                models)
-            for key in ("prompt_tokens", "completion_tokens", "seconds", "steps"):
-                getattr(stats, key).extend(getattr(part, key))
-            stats.invalid += part.invalid
-    spec = get_model(fm, models)
-    recorded = record_react(store, ts, spec, evals, stats,
-                            agent_digest(spec.record(), ts.tasks[0].kind), larms)
-    return variant_result(recorded, [], evals)
+    for split, ids in splits.items():
+        ev, part = evaluate_react(fm, ts.name, split, larms, seeds, episodes, ids, max_steps,
+                                  models)
+        evals[ev.split] = ev
+        for key in ("prompt_tokens", "completion_tokens", "seconds", "steps"):
+            getattr(stats, key).extend(getattr(part, key))
+        stats.invalid += part.invalid
+    recorded = None if store is None else record_react(store, ts, get_model(fm, models), evals,
+                                                       stats, larms)
+    return evals, stats, recorded
+
+
+def submit_stage(policy: str, taskset_name: str, name: str, tracking_uri: str | None = None,
+                 larms: str = "reference", seeds: Sequence[int] = (0, 1, 2),
+                 episodes: int = 10, progress: bool = True, embedder: str | None = None,
+                 epsilon: float | None = None) -> tuple[str, bool, dict[str, Any]]:
+    """Evaluate a submitted policy folder with the harness and record it on
+    ``policy/<taskset>``, as the run's own policies are (:func:`evaluate_stage`,
+    :func:`record_stage`). The submitter's numbers are never read: only the spec and weights,
+    loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
+    the packaged one is loaded only when the board's keeper names it (``embedder``); a
+    Q-learner acts epsilon-greedily with ``epsilon`` (0: greedy; None: the epsilon its
+    training ended at). Returns (run id, created, {split: EvalResult})."""
+    from harness.eval.rollout import evaluate
+    from harness.rl.policy import read_policy
+    from leaderboards.records import record_policy
+    from leaderboards.store import BoardError, Store, board_name
+    from tasksets.registry import load_taskset
+
+    folder = policy
+    if os.path.isdir(os.path.join(policy, "policy")):
+        folder = os.path.join(policy, "policy")  # a `harness train` run folder
+    files = read_policy(folder)  # the folder, read once: everything below uses these bytes
+    files.state()  # refuse a hostile file before anything else
+    taskset = load_taskset(taskset_name)
+    store = Store(tracking_uri)
+    board = board_name("policy", taskset.name)
+    existing = store.find(board, digest=files.digest)
+    if existing is not None:
+        return existing.info.run_id, False, {}
+    if store.find(board, entry=name) is not None:
+        raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
+    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
+                         embedder_model=embedder, epsilon=epsilon)
+             for s in ("train", "held-out") if taskset.split(s)}
+    recorded = record_policy(store, taskset, name, evals, files.spec, files.digest,
+                             source="submission", fm=larms)
+    return recorded.run_id, recorded.created, evals
 
 
 def _joined(parts: list[dict[str, Any]]) -> dict[str, Any]:

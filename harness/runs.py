@@ -1,5 +1,13 @@
-"""Where runs land: the ``runs/`` folder, the one default MLflow store in it, and MLflow's
-artifacts beside a sqlite store.
+"""Where runs land: the ``runs/`` folder and its parts (one run's folder, training runs,
+LARM artifacts, sweeps), the one default MLflow store in it, and MLflow's artifacts beside a
+sqlite store. The commands' defaults come from here, so every one agrees on the layout:
+
+- ``runs/run/<taskset>/<fm>/<budget>/``: ``harness run`` (its LARMs, runs, plots, summary);
+- ``runs/train/<taskset>/<larms>/<algo...>/<variant>/seed<N>/``: ``harness train``
+  (:attr:`harness.rl.config.TrainConfig.run_dir` names the part under ``runs/train``);
+- ``runs/generation/<fm>/``: ``harness generate``'s LARM artifacts;
+- ``runs/sweep/<name>/``: a sweep whose trials go to a remote storage;
+- ``runs/mlflow.db`` and ``runs/mlartifacts/``: the store.
 
 Every command that records (``harness run``, ``train``, ``submit``, ``sweep``, the boards)
 opens the same store by default: ``$MLFLOW_TRACKING_URI`` where it is set, else
@@ -14,6 +22,18 @@ import os
 
 #: The folder commands write under when not told otherwise.
 DEFAULT_STORE = "runs"
+TRAIN_FOLDER = os.path.join(DEFAULT_STORE, "train")
+GENERATION_FOLDER = os.path.join(DEFAULT_STORE, "generation")
+
+
+def run_folder(taskset: str, fm: str, budget: str) -> str:
+    """``harness run``'s folder for one task set, FM and budget."""
+    return os.path.join(DEFAULT_STORE, "run", taskset, fm, budget)
+
+
+def sweep_folder(name: str) -> str:
+    """A sweep's local folder when its trials go to a remote storage."""
+    return os.path.join(DEFAULT_STORE, "sweep", name)
 
 
 def default_uri(store: str = DEFAULT_STORE) -> str:

@@ -1,9 +1,9 @@
-"""Turning evaluations and correctness verdicts into board entries; ``harness submit``."""
+"""Turning evaluations and correctness verdicts into board entries (``harness submit``'s
+stage, which evaluates and then records here, is :func:`harness.pipeline.submit_stage`)."""
 
 from __future__ import annotations
 
 import hashlib
-import os
 from typing import Any, Sequence
 
 from . import metrics as names
@@ -114,54 +114,18 @@ def record_correctness(store: Store, taskset, fm: str, family: str, size_b: floa
     return store.record(record, metrics, {}, scores, rename=rename)
 
 
-def submit(checkpoint: str, taskset_name: str, name: str, tracking_uri: str | None = None,
-           larms: str = "reference", seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
-           progress: bool = True, embedder: str | None = None, epsilon: float | None = None
-           ) -> tuple[str, bool, dict[str, Any]]:
-    """Evaluate a submitted policy folder with the harness and record it on
-    ``policy/<taskset>``. The submitter's numbers are never read: only the spec and weights,
-    loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
-    the packaged one is loaded only when the board's keeper names it (``embedder``); a DQN or
-    Rainbow policy acts epsilon-greedily with ``epsilon`` (0: greedy; None: the epsilon its
-    training ended at). Returns (run id,
-    created, {split: EvalResult})."""
-    from harness.eval.rollout import evaluate
-    from harness.rl.policy import read_policy
-    from tasksets.registry import load_taskset
-
-    folder = checkpoint
-    if os.path.isdir(os.path.join(checkpoint, "policy")):
-        folder = os.path.join(checkpoint, "policy")  # a `harness train` run folder
-    files = read_policy(folder)  # the folder, read once: everything below uses these bytes
-    files.state()  # refuse a hostile file before anything else
-    taskset = load_taskset(taskset_name)
-    store = Store(tracking_uri)
-    board = board_name("policy", taskset.name)
-    ident = files.digest
-    existing = store.find(board, digest=ident)
-    if existing is not None:
-        return existing.info.run_id, False, {}
-    if store.find(board, entry=name) is not None:
-        raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
-    splits = [s for s in ("train", "held-out") if taskset.split(s)]
-    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
-                         embedder_model=embedder, epsilon=epsilon) for s in splits}
-    recorded = record_policy(store, taskset, name, evals, files.spec, ident, source="submission",
-                             fm=larms)
-    return recorded.run_id, recorded.created, evals
-
-
 def record_react(store: Store, taskset, fm_spec, evals: dict[str, Any], stats,
-                 agent_digest: str, larms: str = "reference") -> Recorded:
+                 larms: str = "reference") -> Recorded:
     """The ReAct agent of ``fm_spec`` (a registered model) on ``policy/<taskset>`` as
     ``react/<fm>`` (``-2``, ... when that name holds another agent), with what it cost per
-    episode. ``agent_digest`` names the agent (model, prompt, grammar, settings): the same
-    agent again is the entry already there."""
-    from harness.eval.react import ReActSpec
+    episode. Its digest names the agent (model, prompt, grammar, settings): the same agent
+    again is the entry already there."""
+    from harness.eval.react import ReActSpec, agent_digest
 
     summary = {k: f"{v:.6g}" for k, v in stats.summary().items()}
     return record_policy(store, taskset, f"react/{fm_spec.name}", evals,
-                         ReActSpec(larms=larms, fm=fm_spec.name), agent_digest,
+                         ReActSpec(larms=larms, fm=fm_spec.name),
+                         agent_digest(fm_spec.record(), taskset.tasks[0].kind),
                          source="harness", fm=fm_spec.name, family=fm_spec.family,
                          size_b=fm_spec.params_b, rename=True,
                          extra={"agent": "react", **summary})

@@ -38,6 +38,28 @@ def test_ruff_finds_nothing():
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-1000:]
 
 
+def _mypy(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_the_type_check_passes_and_its_debt_list_holds_only_modules_that_fail(tmp_path):
+    """mypy over harness/ ([tool.mypy] in pyproject.toml) passes; each module on the debt list
+    still fails without it, so a module that has been typed must come off the list."""
+    import tomllib
+
+    proc = _mypy()
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-1000:]
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]
+    debt = {m for o in config["overrides"] for m in o["module"]}
+    bare = tmp_path / "mypy.ini"
+    bare.write_text("[mypy]\nignore_missing_imports = True\nno_site_packages = True\n")
+    proc = _mypy("--config-file", str(bare), *config["files"])
+    failing = {line.split(":", 1)[0].removesuffix(".py").replace("/", ".")
+               for line in proc.stdout.splitlines() if ": error:" in line}
+    assert proc.returncode == 1 and debt <= failing, sorted(debt - failing)
+
+
 def test_the_cli_reference_is_what_the_cli_says(tmp_path):
     """docs/cli.md is typer's own rendering of the app: regenerate it with
     ``typer harness.cli utils docs --name harness --output docs/cli.md``."""

@@ -17,7 +17,8 @@ from harness.cli import app
 from harness.eval.rollout import EvalError, EvalResult, evaluate
 from harness.rl.policy import (SPEC_FILE, Policy, PolicyError, PolicySpec, export_policy,
                                load_policy)
-from leaderboards.records import _epsilon, submit
+from harness.pipeline import submit_stage
+from leaderboards.records import _epsilon
 from leaderboards.store import BoardError, Store, ranked
 
 from test_leaderboards import TASKSET
@@ -95,7 +96,7 @@ def test_a_ppo_policy_or_a_react_agent_takes_no_epsilon(dqn, tmp_path):
 
 def test_a_submission_records_the_epsilon_it_was_evaluated_with(dqn, tmp_path):
     uri = f"sqlite:///{tmp_path}/m.db"
-    rid, created, evals = submit(dqn["policy"], dqn["taskset"], "untrained-dqn", uri,
+    rid, created, evals = submit_stage(dqn["policy"], dqn["taskset"], "untrained-dqn", uri,
                                  seeds=(0,), episodes=1, progress=False, epsilon=0.05)
     assert created and {ev.epsilon for ev in evals.values()} == {0.05}
     assert Store(uri).client.get_run(rid).data.tags["extra.eval_epsilon"] == "0.05"

@@ -238,11 +238,24 @@ def test_a_tile_code_out_of_range_is_a_message(kind, color):
     (("run", "--taskset", "xland-1"), "steps: -5\n", "steps: Input should be greater"),
     (("run", "--taskset", "xland-1"), "algo: a2c\n", "--algo a2c: XLand-MiniGrid trains with"),
     (("run", "--taskset", "xland-1"), "variant: [nonsense]\n", "nonsense"),
+    # train's --config holds its options, as run's and generate's do; its preset overrides
+    # have --hp-file
+    (("train", "--taskset", "minigrid-doorkey"), "algo: a2c\n",
+     "--algo a2c: use one of dqn, rainbow, ppo, sac"),
+    (("train", "--taskset", "minigrid-doorkey"), "lr: 0.001\n",
+     "lr: not an option of harness train"),
+    (("train",), "taskset: minigrid-doorkey\nsteps: 0\n", "steps: Input should be greater"),
+    (("train", "--taskset", "minigrid-doorkey", "--hp-file", "{config}"), "lr: -1\n",
+     "--hp: preset dqn: lr = -1.0 is out of bounds"),
 ])
 def test_a_bad_config_value_is_refused_before_anything_runs(tmp_path, command, text, words):
     config = tmp_path / "config.yaml"
     config.write_text(text)
-    res = invoke(*command, "--config", config, "--out", tmp_path / "out")
+    if "{config}" in command:  # the file is the command's own argument, not --config
+        command = tuple(str(config) if c == "{config}" else c for c in command)
+        res = invoke(*command, "--out", tmp_path / "out")
+    else:
+        res = invoke(*command, "--config", config, "--out", tmp_path / "out")
     assert res.exit_code == 2 and words in res.output, res.output
     assert len(res.output.strip().splitlines()) == 1, res.output
     assert not (tmp_path / "out").exists()

@@ -17,7 +17,8 @@ from typer.testing import CliRunner
 from harness.cli import app
 from harness.rl.policy import (SAFETENSORS, SPEC_FILE, PolicyError, PolicySpec, digest,
                                export_policy, load_policy, read_spec, read_weights)
-from leaderboards.records import record_correctness, submit
+from harness.pipeline import submit_stage
+from leaderboards.records import record_correctness
 from leaderboards.store import BoardError, Store, ranked, render
 from ports import free_port
 
@@ -123,7 +124,7 @@ def test_a_submission_naming_its_own_embedder_is_refused_before_anything_loads(t
     folder = _copy_policy(tiny, "own-embedder", spec)
     assert read_spec(str(folder)).embedder == str(evil)  # a name is only a name
     with pytest.raises(EvalError, match="pass --embedder"):
-        submit(str(folder), tiny["taskset"], "own-embedder", f"sqlite:///{tmp_path}/m.db",
+        submit_stage(str(folder), tiny["taskset"], "own-embedder", f"sqlite:///{tmp_path}/m.db",
                progress=False)
 
 
@@ -143,7 +144,7 @@ def test_a_hostile_pickle_checkpoint_is_refused_without_running(tiny, tmp_path):
     torch.save({"w": torch.zeros(2)}, tmp_path / "benign.pt")
     uri = f"sqlite:///{tmp_path}/m.db"
     with pytest.raises(PolicyError, match="refused"):
-        submit(str(folder), tiny["taskset"], "evil", uri, progress=False)
+        submit_stage(str(folder), tiny["taskset"], "evil", uri, progress=False)
     assert not marker.exists()
     assert Store(uri).entries("policy/doorkey-tiny") == []
     result = CliRunner().invoke(app, ["submit", str(folder), "--taskset", tiny["taskset"],
@@ -161,7 +162,7 @@ def test_a_truncated_safetensors_file_is_refused(tiny):
 
 def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tiny, tmp_path):
     uri = f"sqlite:///{tmp_path}/m.db"
-    rid, created, evals = submit(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
+    rid, created, evals = submit_stage(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
                                  seeds=(0, 1), episodes=2, progress=False)
     assert created and set(evals) == {"train", "held-out"}
     # one policy: its 2 evaluation seeds x the held-out task, one training seed's row
@@ -177,7 +178,7 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
     scores = store.scores(run)
     assert scores["held-out"]["tasks"] == ["doorkey-6x6"] and scores["held-out"]["seeds"] == [0, 1]
     # The same checkpoint again: the same entry, nothing new.
-    again, created2, _ = submit(tiny["policy"], tiny["taskset"], "another-name", uri,
+    again, created2, _ = submit_stage(tiny["policy"], tiny["taskset"], "another-name", uri,
                                 progress=False)
     assert (again, created2) == (rid, False)
     # Another checkpoint under a taken name: refused, and the entry is untouched.
@@ -185,7 +186,7 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
     spec = read_spec(str(other)).to_json()
     (other / SPEC_FILE).write_text(json.dumps({**spec, "seed": 9}))
     with pytest.raises(BoardError, match="taken"):
-        submit(str(other), tiny["taskset"], "untrained-ppo", uri, progress=False)
+        submit_stage(str(other), tiny["taskset"], "untrained-ppo", uri, progress=False)
     assert len(store.entries("policy/doorkey-tiny")) == 1
     # Ranked and rendered in every format.
     result = CliRunner().invoke(app, ["leaderboard", "show", "policy/doorkey-tiny",

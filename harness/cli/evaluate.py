@@ -11,6 +11,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from harness.runs import GENERATION_FOLDER
+
 from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, epsilon_option, eval_table,
                      logs_under_runs, out, seeds)
 
@@ -84,37 +86,30 @@ def evaluate_cmd(
 
 def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, models,
            tracking_uri, record):
-    from harness import families
-    from harness.eval.react import agent_digest, evaluate_react
-    from harness.eval.rollout import EvalResult
-    from leaderboards.records import record_react
+    from harness.pipeline import react_stage
     from leaderboards.store import Store
     from llm_serving.base import FMError
     from llm_serving.registry import get_model
     from tasksets.registry import load_taskset
 
-    ev, stats = evaluate_react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps,
-                               models)
+    ts = load_taskset(taskset)
+    if record:
+        try:
+            get_model(fm, models)  # a name that is no model: the option's error, first
+        except FMError as e:
+            raise UsageError(f"--fm {fm}: {e}") from None
+    evals, stats, rec = react_stage(ts, fm, models, {split: task}, larms, seeds_list, episodes,
+                                    max_steps, Store(tracking_uri) if record else None)
     cost = stats.summary()
     out.print(f"react/{escape(fm)}: {cost['tokens_per_episode']:,.0f} tokens and "
               f"{cost['seconds_per_episode']:.1f} s per episode "
               f"({cost['seconds_per_step']:.2f} s a step); "
               f"{cost['invalid_answers']:.0f} answers without a legal action", highlight=False)
-    if record:
-        ts = load_taskset(taskset)
-        try:
-            spec = get_model(fm, models)
-        except FMError as e:
-            raise UsageError(f"--fm {fm}: {e}") from None
-        digest = agent_digest(spec.record(), families.get(ts.tasks[0].family))
-        by_split = {s: EvalResult(ev.policy, ev.taskset, s, [r for r in ev.results
-                                                             if r.split == s])
-                    for s in dict.fromkeys(r.split for r in ev.results)}
-        rec = record_react(Store(tracking_uri), ts, spec, by_split, stats, digest, larms)
+    if rec is not None:
         out.print(f"{'recorded' if rec.created else 'already on the board:'} "
                   f"{escape(rec.entry)} on policy/{escape(ts.name)} (run {rec.run_id})",
                   highlight=False)
-    return ev
+    return next(iter(evals.values()))
 
 
 @app.command("correctness")
@@ -122,7 +117,7 @@ def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, mod
 def correctness_cmd(
     taskset: str = typer.Option(..., "--taskset"),
     fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
-    artifacts: Path = typer.Option(Path("runs/generation"), "--artifacts",
+    artifacts: Path = typer.Option(Path(GENERATION_FOLDER), "--artifacts",
                                    help="`harness generate`'s --out."),
     task: List[str] = typer.Option([], "--task", help="Only these tasks."),
     judge: Optional[str] = typer.Option(None, "--judge", help="A registered FM of another "
@@ -195,11 +190,11 @@ def submit_cmd(
     """Evaluate a policy with the harness and record it on `policy/<taskset>`. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
     one entry."""
-    from leaderboards.records import submit
+    from harness.pipeline import submit_stage
 
-    rid, created, evals = submit(str(checkpoint), taskset, name, tracking_uri, larms,
-                                 seeds(seeds_), episodes, embedder=embedder,
-                                 epsilon=epsilon_option(epsilon, greedy))
+    rid, created, evals = submit_stage(str(checkpoint), taskset, name, tracking_uri, larms,
+                                       seeds(seeds_), episodes, embedder=embedder,
+                                       epsilon=epsilon_option(epsilon, greedy))
     if not created:
         out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
                   highlight=False)

@@ -10,6 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from harness.generation.loop import GenerationConfig
+from harness.runs import GENERATION_FOLDER
 
 from .common import STYLE, UsageError, app, err, group, indent, out, with_config
 
@@ -74,7 +75,7 @@ def generate_cmd(
     repairs: int = typer.Option(_DEFAULT.repairs, "--repairs", min=0, help="Automatic-feedback "
                                 "retries per round (verifier and sandbox errors), before the "
                                 "critic."),
-    out_dir: Path = typer.Option(Path("runs/generation"), "--out", help="Artifact folder."),
+    out_dir: Path = typer.Option(Path(GENERATION_FOLDER), "--out", help="Artifact folder."),
     human: bool = typer.Option(False, "--human", help="Take the critic's place at this "
                                "terminal (runs in this process)."),
     split: Optional[str] = typer.Option(None, "--split", help="Only this split "

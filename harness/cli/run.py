@@ -62,7 +62,7 @@ def run_cmd(
 ) -> None:
     """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
     from harness.larm.embeddings import DEFAULT_MODEL
-    from harness.pipeline import PipelineError, run
+    from harness.pipeline import PipelineError, RunPlan, run
 
     opts = with_config(ctx, config, {
         "taskset": taskset, "fm": fm, "budget": budget, "out_dir": out_dir, "variant": variant,
@@ -73,16 +73,17 @@ def run_cmd(
         "harness run")
     if not opts["taskset"]:
         raise PipelineError("--taskset: give a task set (here or in --config)")
-    result = run(str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
-                 str(opts["out_dir"]) if opts["out_dir"] else None, opts["tracking_uri"],
-                 tuple(opts["variant"]) or None, opts["steps"], opts["algo"],
-                 tuple(opts["models"]), console=out, crm=opts["crm"], address=opts["address"],
-                 embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"],
-                 train_seeds=None if opts["train_seeds"] is None else
-                 seeds(str(opts["train_seeds"]), "--train-seeds"),
-                 generation_config=GenerationConfig(rounds=opts["rounds"],
-                                                    repairs=opts["repairs"]
-                                                    ).capped(opts["max_tokens"]))
+    plan = RunPlan.make(
+        str(opts["taskset"]), str(opts["fm"]), str(opts["budget"]),
+        out=str(opts["out_dir"]) if opts["out_dir"] else None,
+        tracking_uri=opts["tracking_uri"], variants=tuple(opts["variant"]) or None,
+        steps=opts["steps"], algo=opts["algo"], models=tuple(opts["models"]), crm=opts["crm"],
+        embedder=opts["embedder"] or DEFAULT_MODEL, per_task=opts["per_task"],
+        seeds=None if opts["train_seeds"] is None else
+        seeds(str(opts["train_seeds"]), "--train-seeds"),
+        generation_config=GenerationConfig(rounds=opts["rounds"], repairs=opts["repairs"]
+                                           ).capped(opts["max_tokens"]))
+    result = run(plan, console=out, address=opts["address"])
     print_summary(result)
 
 

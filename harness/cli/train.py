@@ -1,7 +1,8 @@
 """``harness train``: one embedding-conditioned policy over a task set's train split.
 
 Every option's default is :class:`~harness.rl.config.TrainConfig`'s, which also checks the
-values; ``--config`` takes preset overrides as YAML, ``--hp`` one at a time."""
+values. ``--config FILE.yaml`` holds this command's options, as it does for ``run`` and
+``generate``; preset overrides come from ``--hp-file FILE.yaml``, then ``--hp`` one at a time."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 
+from harness.rl import algos
 from harness.rl.config import TrainConfig
 
-from .common import CONFIG_CHARS, UsageError, app, out, read_text
+from .common import CONFIG_CHARS, UsageError, app, out, read_text, with_config
 
 _D = TrainConfig.__dataclass_fields__
 
@@ -23,18 +25,18 @@ def _default(name: str):
     return _D[name].default
 
 
-def overrides_of(config: Path | None, hp: List[str]) -> dict:
-    """Preset overrides from ``--config FILE.yaml`` then ``--hp NAME=VALUE`` (YAML values)."""
+def overrides_of(hp_file: Path | None, hp: List[str]) -> dict:
+    """Preset overrides from ``--hp-file FILE.yaml`` then ``--hp NAME=VALUE`` (YAML values)."""
     import yaml
 
     from harness import safe_yaml
 
     overrides: dict = {}
     try:
-        if config is not None:
-            loaded = safe_yaml.load(read_text(config, "YAML", CONFIG_CHARS)) or {}
+        if hp_file is not None:
+            loaded = safe_yaml.load(read_text(hp_file, "YAML", CONFIG_CHARS)) or {}
             if not isinstance(loaded, dict):
-                raise UsageError(f"{config}: expected a mapping of hyperparameters")
+                raise UsageError(f"{hp_file}: expected a mapping of hyperparameters")
             overrides.update(loaded)
         for item in hp:
             key, sep, value = item.partition("=")
@@ -42,19 +44,21 @@ def overrides_of(config: Path | None, hp: List[str]) -> dict:
                 raise UsageError(f"--hp {item}: expected NAME=VALUE")
             overrides[key.strip()] = safe_yaml.load(value)
     except yaml.YAMLError as e:
-        raise UsageError(f"{config if config is not None else '--hp'}: not valid YAML: "
+        raise UsageError(f"{hp_file if hp_file is not None else '--hp'}: not valid YAML: "
                          f"{e}") from None
     return overrides
 
 
 @app.command("train")
 def train_cmd(
-    taskset: str = typer.Option(..., "--taskset", help="A registered task set or a YAML file."),
+    ctx: typer.Context,
+    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
+                                          "YAML file (required, here or in --config)."),
     larms: str = typer.Option(_default("larms"), "--larms", help="'reference', 'paper' (the "
                               "paper's printed machines, as printed: `harness larm paper`), or "
                               "an FM's artifact folder from `harness generate` (`OUT/<fm>`)."),
-    algo: str = typer.Option(_default("algo"), "--algo", help="dqn | rainbow | ppo | sac (the "
-                             "paper's presets; sac is for Meta-World)."),
+    algo: str = typer.Option(_default("algo"), "--algo", help=" | ".join(algos.names())
+                             + " (the paper's presets; sac is for Meta-World)."),
     variant: str = typer.Option(_default("variant"), "--variant", help="full | no-rm-reward | "
                                 "no-embedding | baseline."),
     steps: int = typer.Option(_default("steps"), "--steps", min=1,
@@ -105,24 +109,35 @@ def train_cmd(
         _default("clip_baseline"), "--clip-baseline", help="A baseline description for "
         "CLIP's goal-baseline regularisation (Rocamonde et al. 2023)."),
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
-    config: Optional[Path] = typer.Option(None, "--config", help="YAML of preset overrides."),
+    hp_file: Optional[Path] = typer.Option(None, "--hp-file", help="A YAML mapping of preset "
+                                           "overrides (before --hp)."),
     tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
                                                help="MLflow store (default: "
                                                "$MLFLOW_TRACKING_URI, else runs/mlflow.db)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
+                                          "options (their names with - or _); the command "
+                                          "line's own options win."),
 ) -> None:
     """Train one embedding-conditioned policy over a task set's train split with RLlib."""
     from harness.rl.train import train
     from harness.runs import default_uri
 
-    cfg = TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant, steps=steps,
-                      seed=seed, tasks=list(task), num_env_runners=num_env_runners,
-                      num_envs_per_env_runner=num_envs, num_gpus=num_gpus, address=address,
-                      out=str(out_dir), checkpoint_every=checkpoint_every, resume=resume,
-                      fusion=fusion, overrides=overrides_of(config, hp),
-                      tracking_uri=tracking_uri or default_uri(), crm=crm, shaping=shaping,
-                      embedder=embedder, intrinsic=intrinsic, intrinsic_coef=intrinsic_coef,
-                      reward=reward,
-                      clip_model=clip_model, clip_baseline=clip_baseline)
+    o = with_config(ctx, config, {k: v for k, v in locals().items()
+                                  if k not in ("ctx", "config")}, "harness train")
+    if not o["taskset"]:
+        raise UsageError("--taskset: give a task set (here or in --config)")
+    cfg = TrainConfig(taskset=str(o["taskset"]), larms=o["larms"], algo=o["algo"],
+                      variant=o["variant"], steps=o["steps"], seed=o["seed"],
+                      tasks=list(o["task"]), num_env_runners=o["num_env_runners"],
+                      num_envs_per_env_runner=o["num_envs"], num_gpus=o["num_gpus"],
+                      address=o["address"], out=str(o["out_dir"]),
+                      checkpoint_every=o["checkpoint_every"], resume=o["resume"],
+                      fusion=o["fusion"],
+                      overrides=overrides_of(o["hp_file"] and Path(o["hp_file"]), o["hp"]),
+                      tracking_uri=o["tracking_uri"] or default_uri(), crm=o["crm"],
+                      shaping=o["shaping"], embedder=o["embedder"], intrinsic=o["intrinsic"],
+                      intrinsic_coef=o["intrinsic_coef"], reward=o["reward"],
+                      clip_model=o["clip_model"], clip_baseline=o["clip_baseline"])
     result = train(cfg)
     last = result["curve"][-1] if result["curve"] else {}
     steps = last.get("env_steps", 0)
