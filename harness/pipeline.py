@@ -287,12 +287,38 @@ def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any],
     from leaderboards.records import record_policy
 
     policies = [read_policy(r["policy"]) for r in runs]  # each folder read once
-    ident = _digest(*(p.digest for p in policies))
     training = [last for last in (_ends([r["curve"]], "success")[1] for r in runs)
                 if last is not None]
-    return record_policy(store, ts, entry, evals, policies[0].spec, ident,
+    members = {} if len(policies) == 1 else {
+        POLICY_DIGESTS: ",".join(p.digest for p in policies)}
+    return record_policy(store, ts, entry, evals, policies[0].spec, entry_digest(policies),
                          fm=info.name, family=info.family, size_b=info.params_b, rename=True,
-                         extra={"budget": budget_name}, training_success=training)
+                         extra={"budget": budget_name, **members}, training_success=training)
+
+
+#: The tag of an entry over several training seeds that lists each policy's digest, so that a
+#: submission of one of them is found there (one checkpoint, one entry).
+POLICY_DIGESTS = "policy_digests"
+
+
+def entry_digest(policies) -> str:
+    """A board entry's identity: its one policy's digest (the same as a ``harness submit`` of
+    that folder), or a digest over the digests of its training seeds' policies."""
+    if len(policies) == 1:
+        return policies[0].digest
+    return _digest(*(p.digest for p in policies))
+
+
+def entry_holding(store, board: str, digest: str):
+    """The entry whose policy, or one of whose training seeds' policies, has ``digest``."""
+    same = store.find(board, digest=digest)
+    if same is not None:
+        return same
+    for run in store.entries(board):
+        if digest in run.data.tags.get(f"extra.{POLICY_DIGESTS}", "").split(",") and \
+                run.info.status == "FINISHED":
+            return run
+    return None
 
 
 def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> VariantResult:
@@ -666,18 +692,21 @@ def react_stage(ts, fm: str, models: Sequence[str], splits: dict[str | None, Seq
 def submit_stage(policy: str, taskset_name: str, name: str, tracking_uri: str | None = None,
                  larms: str = "reference", seeds: Sequence[int] = (0, 1, 2),
                  episodes: int = 10, progress: bool = True, embedder: str | None = None,
-                 epsilon: float | None = None) -> tuple[str, bool, dict[str, Any]]:
+                 epsilon: float | None = None) -> tuple[Any, dict[str, Any]]:
     """Evaluate a submitted policy folder with the harness and record it on
     ``policy/<taskset>``, as the run's own policies are (:func:`evaluate_stage`,
     :func:`record_stage`). The submitter's numbers are never read: only the spec and weights,
     loaded without executing anything (see :mod:`harness.rl.policy`); an embedder other than
     the packaged one is loaded only when the board's keeper names it (``embedder``); a
     Q-learner acts epsilon-greedily with ``epsilon`` (0: greedy; None: the epsilon its
-    training ended at). Returns (run id, created, {split: EvalResult})."""
+    training ended at). A policy already on the board (as its own entry, or as one training
+    seed of a run's entry) is not evaluated again. Returns (the Recorded entry: the new one,
+    or with ``created`` False the one that holds this policy; {split: EvalResult}, empty when
+    nothing was evaluated)."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import read_policy
     from leaderboards.records import record_policy
-    from leaderboards.store import BoardError, Store, board_name
+    from leaderboards.store import BoardError, Recorded, Store, board_name
     from tasksets.registry import load_taskset
 
     folder = policy
@@ -688,17 +717,17 @@ def submit_stage(policy: str, taskset_name: str, name: str, tracking_uri: str | 
     taskset = load_taskset(taskset_name)
     store = Store(tracking_uri)
     board = board_name("policy", taskset.name)
-    existing = store.find(board, digest=files.digest)
+    existing = entry_holding(store, board, files.digest)
     if existing is not None:
-        return existing.info.run_id, False, {}
+        return Recorded(existing.info.run_id, False, existing.data.tags.get("entry", ""),
+                        dict(existing.data.metrics)), {}
     if store.find(board, entry=name) is not None:
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
     evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
                          embedder_model=embedder, epsilon=epsilon)
              for s in ("train", "held-out") if taskset.split(s)}
-    recorded = record_policy(store, taskset, name, evals, files.spec, files.digest,
-                             source="submission", fm=larms)
-    return recorded.run_id, recorded.created, evals
+    return record_policy(store, taskset, name, evals, files.spec, files.digest,
+                         source="submission", fm=larms), evals
 
 
 def _joined(parts: list[dict[str, Any]]) -> dict[str, Any]:

@@ -25,7 +25,7 @@ def test_check_sound_machine_exits_0():
 
 
 def test_check_with_gamma_warns_of_cycles_that_pay_under_it():
-    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--gamma", "0.99", "--json")
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--gamma", "0.99", "--json", "-")
     assert proc.returncode == 0  # a warning, not an error
     (found,) = [d for d in json.loads(proc.stdout)["files"][0]["diagnostics"]
                 if d["code"] == "discounted-positive-cycle"]
@@ -35,7 +35,7 @@ def test_check_with_gamma_warns_of_cycles_that_pay_under_it():
 
 
 def test_check_paper_machines_reports_errors_as_json():
-    proc = run("larm", "check", *sorted(map(str, PAPER.glob("*.rm"))), "--json")
+    proc = run("larm", "check", *sorted(map(str, PAPER.glob("*.rm"))), "--json", "-")
     assert proc.returncode == 1
     report = json.loads(proc.stdout)
     errors = {Path(f["path"]).stem: sorted({d["code"] for d in f["diagnostics"]
@@ -54,7 +54,7 @@ def test_check_paper_machines_reports_errors_as_json():
 def test_check_with_labels_and_env_probes_for_real():
     proc = run("larm", "check", str(PAPER / "key_corridor.rm"), "--labels",
                str(PAPER / "key_corridor_labels.py"), "--env", "MiniGrid-KeyCorridorS3R3-v0",
-               "--json")
+               "--json", "-")
     report = json.loads(proc.stdout)
     codes = {d["code"] for d in report["files"][0]["diagnostics"]}
     assert "labeling-function-without-event" in codes  # reached_goal
@@ -117,7 +117,7 @@ def test_help_reads_like_the_readme():
 def test_check_probes_metaworld_labels():
     proc = run("larm", "check", str(PAPER / "metaworld.rm"), "--labels",
                str(PAPER / "metaworld_labels.py"), "--env", "Meta-World/pick-place-v3",
-               "--samples", "4", "--json")
+               "--samples", "4", "--json", "-")
     diags = json.loads(proc.stdout)["files"][0]["diagnostics"]
     errors = [d["code"] for d in diags if d["severity"] == "error"]
     assert errors == ["positive-reward-cycle"]  # the paper's machine; the labels are fine
@@ -179,6 +179,51 @@ def test_every_commands_help_renders_its_text_whole_with_h_or_help():
                 assert placeholder in flat, (path, placeholder)
         seen += 1
     assert seen > 20  # every group and command, not only the top
+
+
+def _option_uses(root) -> dict[str, list[tuple[str, str, str]]]:
+    """Every option name -> (command, type, help) for each command that takes it."""
+    uses: dict[str, list[tuple[str, str, str]]] = {}
+    for path, command in _commands(root):
+        for p in command.params:
+            if p.param_type_name != "option" or getattr(command, "commands", None):
+                continue
+            kind = f"{p.bare_type()}{'[]' if p.multiple else ''}"
+            for name in p.opts:
+                uses.setdefault(name, []).append((" ".join(path), kind, p.help or ""))
+    return uses
+
+
+def test_one_option_name_means_one_thing_in_every_command():
+    """An option several commands take has one type and one help text
+    (harness.cli.common.HELP), except the few whose meaning is their command's own
+    (PER_COMMAND) and the board filters of `leaderboard chart`."""
+    import typer
+
+    from harness.cli import app
+    from harness.cli.common import CHART_FILTERS, HELP, PER_COMMAND
+
+    uses = _option_uses(typer.main.get_command(app))
+    shared = {name: u for name, u in uses.items() if len({c for c, _, _ in u}) > 1}
+    assert {"--tracking-uri", "--seeds", "--json", "--task", "--models"} <= set(shared)
+    for name, found in shared.items():
+        if name in PER_COMMAND:
+            continue
+        kept = [u for u in found if not (u[0] == "leaderboard chart" and name in CHART_FILTERS)]
+        assert len({(kind, text) for _, kind, text in kept}) == 1, (name, kept)
+        assert kept[0][2] == HELP[name], name
+    # evaluation seeds and training seeds are each one comma-separated string
+    assert {k for _, k, _ in uses["--seeds"]} == {"str"}
+    assert {k for _, k, _ in uses["--train-seeds"]} == {"str"}
+
+
+def test_json_writes_a_file_or_prints_with_a_dash(tmp_path):
+    target = tmp_path / "check.json"
+    proc = run("larm", "check", str(PAPER / "doorkey.rm"), "--json", str(target))
+    assert proc.returncode == 0 and json.loads(target.read_text())["ok"] is True
+    assert "doorkey.rm" in proc.stdout  # the report still shows when the JSON goes to a file
+    printed = run("larm", "check", str(PAPER / "doorkey.rm"), "--json", "-")
+    assert json.loads(printed.stdout) == json.loads(target.read_text())
 
 
 def test_version_prints_the_package_version():

@@ -96,8 +96,9 @@ def test_a_ppo_policy_or_a_react_agent_takes_no_epsilon(dqn, tmp_path):
 
 def test_a_submission_records_the_epsilon_it_was_evaluated_with(dqn, tmp_path):
     uri = f"sqlite:///{tmp_path}/m.db"
-    rid, created, evals = submit_stage(dqn["policy"], dqn["taskset"], "untrained-dqn", uri,
-                                 seeds=(0,), episodes=1, progress=False, epsilon=0.05)
+    rec, evals = submit_stage(dqn["policy"], dqn["taskset"], "untrained-dqn", uri,
+                              seeds=(0,), episodes=1, progress=False, epsilon=0.05)
+    rid, created = rec.run_id, rec.created
     assert created and {ev.epsilon for ev in evals.values()} == {0.05}
     assert Store(uri).client.get_run(rid).data.tags["extra.eval_epsilon"] == "0.05"
     cols, rows = ranked(Store(uri), "policy/doorkey-tiny")

@@ -115,7 +115,7 @@ def test_many_repeated_findings_are_collapsed(tmp_path):
     assert res.returncode == 0, res.stderr  # duplicates are warnings
     assert res.stdout.count("duplicate-transition") == 11  # ten shown, one count
     assert "... and 59,990 more [duplicate-transition]" in res.stdout
-    as_json, _ = run_process("larm", "check", "--json", path)
+    as_json, _ = run_process("larm", "check", "--json", "-", path)
     report = json.loads(as_json.stdout)["files"][0]
     assert len(report["diagnostics"]) <= 20 and report["omitted"] == {
         "duplicate-transition": 59_990}

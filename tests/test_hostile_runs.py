@@ -129,8 +129,8 @@ def test_resume_through_the_cli_refuses_a_checkpoint_outside_the_run(tmp_path):
     os.makedirs(cfg.run_dir)
     with open(os.path.join(cfg.run_dir, "state.json"), "w") as f:
         json.dump({"checkpoint": str(tmp_path)}, f)
-    res = invoke("train", "--taskset", "minigrid-doorkey", "--out", tmp_path, "--steps", 10,
-                 "--resume")
+    res = invoke("train", "--taskset", "minigrid-doorkey", "--algo", "dqn", "--out", tmp_path,
+                 "--steps", 10, "--resume")
     assert res.exit_code == 2 and "is outside" in res.output, res.output
     assert len(res.output.strip().splitlines()) == 1
 
@@ -145,8 +145,8 @@ def test_resume_through_the_cli_refuses_a_checkpoint_outside_the_run(tmp_path):
     ("gamma=2", "gamma = 2.0 is out of bounds"),
 ])
 def test_a_bad_hyperparameter_is_refused_before_anything_is_written(tmp_path, hp, words):
-    res = invoke("train", "--taskset", "minigrid-doorkey", "--out", tmp_path / "runs",
-                 "--steps", 10, "--hp", hp)
+    res = invoke("train", "--taskset", "minigrid-doorkey", "--algo", "dqn", "--out",
+                 tmp_path / "runs", "--steps", 10, "--hp", hp)
     assert res.exit_code == 2 and words in res.output, res.output
     assert not (tmp_path / "runs").exists()  # no empty run folder left behind
 
@@ -246,7 +246,10 @@ def test_a_tile_code_out_of_range_is_a_message(kind, color):
      "lr: not an option of harness train"),
     (("train",), "taskset: minigrid-doorkey\nsteps: 0\n", "steps: Input should be greater"),
     (("train", "--taskset", "minigrid-doorkey", "--hp-file", "{config}"), "lr: -1\n",
-     "--hp: preset dqn: lr = -1.0 is out of bounds"),
+     "lr = -1.0 is out of bounds"),
+    # with no --algo, a family's own default: PPO on XLand (its preset has no batch_size)
+    (("train", "--taskset", "xland-1", "--hp", "batch_size=3"), "",
+     "--hp: preset ppo: no hyperparameter 'batch_size'"),
 ])
 def test_a_bad_config_value_is_refused_before_anything_runs(tmp_path, command, text, words):
     config = tmp_path / "config.yaml"

@@ -160,10 +160,45 @@ def test_a_truncated_safetensors_file_is_refused(tiny):
         read_weights(str(folder))
 
 
+def test_one_checkpoint_is_one_entry_across_run_and_submit(tiny, tmp_path):
+    """A run's entry of one training seed has its policy's own digest, and a run's entry over
+    several seeds lists theirs: submitting any of those policies finds the entry, by name,
+    and evaluates nothing."""
+    from harness.pipeline import POLICY_DIGESTS, entry_digest
+    from harness.rl.policy import read_policy
+    from leaderboards.records import record_policy
+    from tasksets.registry import load_taskset
+
+    files = read_policy(tiny["policy"])
+    assert entry_digest([files]) == files.digest
+    other = _copy_policy(tiny, "seed9")
+    (other / SPEC_FILE).write_text(json.dumps({**files.spec.to_json(), "seed": 9}))
+    pair = [files, read_policy(str(other))]
+    assert entry_digest(pair) not in {p.digest for p in pair}
+    first, evals = submit_stage(tiny["policy"], tiny["taskset"], "probe",
+                                f"sqlite:///{tmp_path}/probe.db", seeds=(0,), episodes=1,
+                                progress=False)
+    uri = f"sqlite:///{tmp_path}/m.db"
+    store = Store(uri)
+    run_entry = record_policy(store, load_taskset(tiny["taskset"]), "reference/ppo/full", evals,
+                              files.spec, entry_digest(pair), extra={
+                                  POLICY_DIGESTS: ",".join(p.digest for p in pair)})
+    for policy in (tiny["policy"], str(other)):
+        rec, evaluated = submit_stage(policy, tiny["taskset"], "mine", uri, progress=False)
+        assert (rec.created, rec.entry, rec.run_id, evaluated) == (
+            False, "reference/ppo/full", run_entry.run_id, {})
+    assert len(store.entries("policy/doorkey-tiny")) == 1
+    result = CliRunner().invoke(app, ["submit", tiny["policy"], "--taskset", tiny["taskset"],
+                                      "--name", "mine", "--tracking-uri", uri])
+    assert result.exit_code == 0 and "already on policy/doorkey-tiny as 'reference/ppo/full'" \
+        in " ".join(result.output.split()), result.output
+
+
 def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tiny, tmp_path):
     uri = f"sqlite:///{tmp_path}/m.db"
-    rid, created, evals = submit_stage(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
-                                 seeds=(0, 1), episodes=2, progress=False)
+    rec, evals = submit_stage(tiny["policy"], tiny["taskset"], "untrained-ppo", uri,
+                              seeds=(0, 1), episodes=2, progress=False)
+    rid, created = rec.run_id, rec.created
     assert created and set(evals) == {"train", "held-out"}
     # one policy: its 2 evaluation seeds x the held-out task, one training seed's row
     assert evals["held-out"].evaluation_matrix("success").shape == (2, 1)
@@ -178,9 +213,10 @@ def test_a_submission_round_trip_is_evaluated_recorded_ranked_and_idempotent(tin
     scores = store.scores(run)
     assert scores["held-out"]["tasks"] == ["doorkey-6x6"] and scores["held-out"]["seeds"] == [0, 1]
     # The same checkpoint again: the same entry, nothing new.
-    again, created2, _ = submit_stage(tiny["policy"], tiny["taskset"], "another-name", uri,
-                                progress=False)
-    assert (again, created2) == (rid, False)
+    again, evaluated = submit_stage(tiny["policy"], tiny["taskset"], "another-name", uri,
+                                    progress=False)
+    assert (again.run_id, again.created, again.entry, evaluated) == (rid, False,
+                                                                     "untrained-ppo", {})
     # Another checkpoint under a taken name: refused, and the entry is untouched.
     other = _copy_policy(tiny, "other")
     spec = read_spec(str(other)).to_json()

@@ -6,6 +6,7 @@ found, 1 = errors found, 2 = unusable input. Any exception that is not a
 from __future__ import annotations
 
 import functools
+import json
 import os
 import time
 from pathlib import Path
@@ -175,11 +176,67 @@ def seeds(text: str, flag: str = "--seeds") -> list[int]:
 
 
 #: --epsilon's help, for every command that evaluates a policy.
-EPSILON_HELP = ("A DQN / Rainbow policy acts uniformly at random with this probability. "
-                "Default: the epsilon its training ended at (its preset's epsilon_end: 0.01 "
-                "for DQN, 0.05 for Rainbow), as the field evaluates Q-learners; --greedy "
-                "for 0.")
-GREEDY_HELP = "A DQN / Rainbow policy acts greedily (evaluation epsilon 0)."
+#: One help text per option that several commands take: the same name means the same thing
+#: everywhere (tests/test_cli.py walks every command and holds them to it). An option whose
+#: meaning is its command's own is in PER_COMMAND instead.
+HELP = {
+    "--address": "A Ray cluster's address (default: a local Ray).",
+    "--tracking-uri": "The MLflow store (default: runs/mlflow.db, or the store that MLflow's "
+                      "tracking URI variable names where it is set).",
+    "--models": "Extra model registry YAML files (repeat for several).",
+    "--task": "Only these task ids (repeat for several).",
+    "--taskset": "A registered task set or a YAML file.",
+    "--larms": "'reference', 'paper' (the paper's printed machines, as printed: `harness larm "
+               "paper`), or an FM's artifact folder from `harness generate` (`OUT/<fm>`).",
+    "--embedder": "phi of the instructions: the packaged MiniLM, a local model folder "
+                  "(sentence transformers), or a model in the local Hugging Face cache "
+                  "(nothing is downloaded; a policy's own is loaded only when named here).",
+    "--seeds": "Evaluation seeds, comma-separated.",
+    "--episodes": "Episodes per task and seed.",
+    "--json": "Also write the whole result as JSON to this file (`-`: print it instead).",
+    "--rounds": "Generator-critic rounds per phase, when an FM writes the LARMs.",
+    "--repairs": "Automatic-feedback retries per round (verifier and sandbox errors), when an "
+                 "FM writes the LARMs.",
+    "--max-tokens": "Cap every FM answer at this many tokens.",
+    "--steps": "Env steps to train for.",
+    "--crm": "Counterfactual experience: replay every transition in every LARM state (dqn / "
+             "rainbow / sac; variants full and no-rm-reward).",
+    "--algo": "dqn | rainbow | ppo | sac (default: the task set's family's).",
+    "--record": "Record the result on its board.",
+    "--gamma": "The training discount: also report cycles that sum to zero but pay under it.",
+    "--limit": "At most this many tasks.",
+    "--samples": "Env states to probe per task.",
+    "--png": "Also write the figure as PNG here.",
+    "--epsilon": "A DQN / Rainbow policy acts uniformly at random with this probability. "
+                 "Default: the epsilon its training ended at (its preset's epsilon_end: 0.01 "
+                 "for DQN, 0.05 for Rainbow), as the field evaluates Q-learners; --greedy "
+                 "for 0.",
+    "--greedy": "A DQN / Rainbow policy acts greedily (evaluation epsilon 0).",
+}
+#: Options whose meaning is their command's: what it writes (--out), its own options
+#: (--config), what its seed seeds, which split it reads or writes, and the arms and FMs of a
+#: command that takes one or several. Filters of `leaderboard chart` match a board's tags.
+PER_COMMAND = {"--out", "--config", "--seed", "--split", "--variant", "--fm", "--budget"}
+CHART_FILTERS = {"--fm", "--algo", "--budget"}
+
+
+def option(default, *names: str, **kwargs):
+    """A ``typer.Option`` with the shared help text of its name (:data:`HELP`)."""
+    return typer.Option(default, *names, help=HELP[names[0].split("/")[0]], **kwargs)
+
+
+def write_json(path: Path | None, data) -> None:
+    """``--json PATH``: the result as JSON in a file, or printed where PATH is ``-``."""
+    if path is None:
+        return
+    text = json.dumps(data, indent=1)
+    if str(path) == "-":
+        print(text)
+    else:
+        path.write_text(text)
+
+
+EPSILON_HELP, GREEDY_HELP = HELP["--epsilon"], HELP["--greedy"]
 
 
 def epsilon_option(epsilon: float | None, greedy: bool) -> float | None:

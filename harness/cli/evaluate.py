@@ -3,7 +3,6 @@ reference, and put a policy on the board."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import List, Optional
 
@@ -13,7 +12,7 @@ from rich.table import Table
 
 from harness.runs import GENERATION_FOLDER
 
-from .common import (EPSILON_HELP, GREEDY_HELP, UsageError, app, epsilon_option, eval_table,
+from .common import (UsageError, app, epsilon_option, eval_table, option, write_json,
                      logs_under_runs, out, seeds)
 
 
@@ -23,33 +22,27 @@ def evaluate_cmd(
     policy: Optional[Path] = typer.Argument(None, metavar="POLICY", help="A policy folder "
                                             "(`<run>/policy` from `harness train`) or a "
                                             "training run folder."),
-    taskset: Optional[str] = typer.Option(None, "--taskset", help="Default: the policy's."),
+    taskset: Optional[str] = option(None, "--taskset"),
     split: Optional[str] = typer.Option(None, "--split", help="train | held-out (zero-shot) | "
                                         "all (default: held-out where the task set has it, "
                                         "else train)."),
-    larms: Optional[str] = typer.Option(None, "--larms", help="'reference', 'paper' "
-                                        "or an FM's artifact folder (default: the policy's)."),
-    seeds_: str = typer.Option("0,1,2", "--seeds", help="Evaluation seeds, comma-separated."),
-    episodes: int = typer.Option(10, "--episodes", min=1, help="Episodes per task and seed."),
-    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address."),
-    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every episode here."),
-    embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's instruction "
-                                           "embedder, when it is not the packaged MiniLM: a "
-                                           "model is loaded only when named here."),
+    larms: Optional[str] = option(None, "--larms"),
+    seeds_: str = option("0,1,2", "--seeds"),
+    episodes: int = option(10, "--episodes", min=1),
+    task: List[str] = option([], "--task"),
+    address: Optional[str] = option(None, "--address"),
+    as_json: Optional[Path] = option(None, "--json"),
+    embedder: Optional[str] = option(None, "--embedder"),
     agent: str = typer.Option("policy", "--agent", help="policy (a trained policy folder) | "
                               "react (an FM acting from a text view: --fm, no policy)"),
     fm: Optional[str] = typer.Option(None, "--fm", help="The model of --agent react."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
                                             help="Cut every episode at this many steps."),
-    epsilon: Optional[float] = typer.Option(None, "--epsilon", min=0.0, max=1.0,
-                                            help=EPSILON_HELP),
-    greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
-    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="Where --agent "
-                                               "react is recorded (`policy/<taskset>`)."),
-    record: bool = typer.Option(True, "--record/--no-record", help="Record --agent react on "
-                                "the policy board as `react/<fm>`."),
+    epsilon: Optional[float] = option(None, "--epsilon", min=0.0, max=1.0),
+    greedy: bool = option(False, "--greedy"),
+    models: List[str] = option([], "--models"),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
+    record: bool = option(True, "--record/--no-record"),
 ) -> None:
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
     success, return, length and LARM progress, with the IQM of success and its 95% CI.
@@ -80,8 +73,7 @@ def evaluate_cmd(
               f"{ev.split}); "
               f"mean {ev.matrix('success').mean():.3f}"
               + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""), highlight=False)
-    if as_json:
-        as_json.write_text(json.dumps(ev.to_json(), indent=1))
+    write_json(as_json, ev.to_json())
 
 
 def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, models,
@@ -115,20 +107,19 @@ def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, mod
 @app.command("correctness")
 @logs_under_runs
 def correctness_cmd(
-    taskset: str = typer.Option(..., "--taskset"),
+    taskset: str = option(..., "--taskset"),
     fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
     artifacts: Path = typer.Option(Path(GENERATION_FOLDER), "--artifacts",
                                    help="`harness generate`'s --out."),
-    task: List[str] = typer.Option([], "--task", help="Only these tasks."),
+    task: List[str] = option([], "--task"),
     judge: Optional[str] = typer.Option(None, "--judge", help="A registered FM of another "
                                         "family: the LLM-as-judge, compared by Cohen's kappa."),
-    samples: int = typer.Option(48, "--samples", min=1, help="Random-walk states per task."),
+    samples: int = option(48, "--samples", min=1),
     solved: int = typer.Option(3, "--solved", min=0, help="Solved episodes per task."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
-    record: bool = typer.Option(True, "--record/--no-record",
-                                help="Record on the larm-correctness board."),
-    as_json: Optional[Path] = typer.Option(None, "--json", help="Write every verdict here."),
-    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
+    record: bool = option(True, "--record/--no-record"),
+    as_json: Optional[Path] = option(None, "--json"),
+    models: List[str] = option([], "--models"),
 ) -> None:
     """LARM correctness per FM against the reference LARMs: parses, verifies, structure
     (product construction, with a counterexample), labeling (on rollout states), fully
@@ -163,9 +154,7 @@ def correctness_cmd(
                 first = next(iter(v.reasons.items()), ("?", ""))
                 out.print(f"{escape(name)}/{escape(v.task_id)}: {first[0]}: "
                           f"{escape(first[1])}", highlight=False)
-    if as_json:
-        as_json.write_text(json.dumps({n: [v.to_json() for v in vs] for n, vs in
-                                       corr.verdicts.items()}, indent=1))
+    write_json(as_json, {n: [v.to_json() for v in vs] for n, vs in corr.verdicts.items()})
 
 
 @app.command("submit")
@@ -174,32 +163,36 @@ def submit_cmd(
     checkpoint: Path = typer.Argument(..., metavar="POLICY", help="A policy folder: "
                                       "policy.json and weights.safetensors (or weights.pt, "
                                       "tensors only)."),
-    taskset: str = typer.Option(..., "--taskset"),
+    taskset: str = option(..., "--taskset"),
     name: str = typer.Option(..., "--name", help="The entry's name on `policy/<taskset>`."),
-    larms: str = typer.Option("reference", "--larms", help="The LARMs it is evaluated with."),
-    seeds_: str = typer.Option("0,1,2", "--seeds"),
-    episodes: int = typer.Option(10, "--episodes", min=1),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
-    embedder: Optional[str] = typer.Option(None, "--embedder", help="The policy's embedder, "
-                                           "when not the packaged MiniLM (loaded only when "
-                                           "named here)."),
-    epsilon: Optional[float] = typer.Option(None, "--epsilon", min=0.0, max=1.0,
-                                            help=EPSILON_HELP),
-    greedy: bool = typer.Option(False, "--greedy", help=GREEDY_HELP),
+    larms: str = option("reference", "--larms"),
+    seeds_: str = option("0,1,2", "--seeds"),
+    episodes: int = option(10, "--episodes", min=1),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
+    embedder: Optional[str] = option(None, "--embedder"),
+    epsilon: Optional[float] = option(None, "--epsilon", min=0.0, max=1.0),
+    greedy: bool = option(False, "--greedy"),
 ) -> None:
     """Evaluate a policy with the harness and record it on `policy/<taskset>`. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
     one entry."""
     from harness.pipeline import submit_stage
 
-    rid, created, evals = submit_stage(str(checkpoint), taskset, name, tracking_uri, larms,
-                                       seeds(seeds_), episodes, embedder=embedder,
-                                       epsilon=epsilon_option(epsilon, greedy))
-    if not created:
-        out.print(f"already on the board as run {rid} (same checkpoint digest); nothing added",
-                  highlight=False)
+    from harness.eval.stats import estimate
+    from tasksets.registry import load_taskset
+
+    board = f"policy/{escape(load_taskset(taskset).name)}"  # a YAML path names its set
+    rec, evals = submit_stage(str(checkpoint), taskset, name, tracking_uri, larms,
+                              seeds(seeds_), episodes, embedder=embedder,
+                              epsilon=epsilon_option(epsilon, greedy))
+    if not rec.created:
+        out.print(f"already on {board} as {escape(repr(rec.entry))} (the same "
+                  f"policy digest; run {rec.run_id}); nothing added", highlight=False)
         return
     for ev in evals.values():
+        est = estimate(ev)
         out.print(eval_table(ev))
-    out.print(f"recorded {escape(repr(name))} on policy/{escape(taskset)}: run {rid}",
+        out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks of {ev.taskset}/"
+                  f"{ev.split})", highlight=False)
+    out.print(f"recorded {escape(repr(name))} on {board}: run {rec.run_id}",
               highlight=False)

@@ -12,7 +12,7 @@ from rich.table import Table
 from harness.generation.loop import GenerationConfig
 from harness.runs import GENERATION_FOLDER
 
-from .common import STYLE, UsageError, app, err, group, indent, out, with_config
+from .common import STYLE, UsageError, app, err, group, indent, option, out, with_config
 
 fms_app = group("The foundation-model registry (llm_serving/models.yaml and yours).")
 app.add_typer(fms_app, name="fms")
@@ -21,7 +21,7 @@ _DEFAULT = GenerationConfig()
 
 @fms_app.command("list")
 def fms_list(
-    models: List[Path] = typer.Option([], "--models", help="Extra registry YAML files."),
+    models: List[str] = option([], "--models"),
 ) -> None:
     """Every registered FM: backend, family, size, where its weights or server are."""
     from llm_serving.registry import load_registry
@@ -65,38 +65,32 @@ def _human_critic(review) -> str:
 @app.command("generate")
 def generate_cmd(
     ctx: typer.Context,
-    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
-                                          "YAML file (required, here or in --config)."),
+    taskset: Optional[str] = option(None, "--taskset"),
     fm: List[str] = typer.Option([], "--fm", help="An FM of the registry (`harness fms "
                                  "list`); repeat for several; 'reference' = the reference "
                                  "compiler (required, here or in --config)."),
-    rounds: int = typer.Option(_DEFAULT.rounds, "--rounds", min=1,
-                               help="Generator-critic rounds per phase."),
-    repairs: int = typer.Option(_DEFAULT.repairs, "--repairs", min=0, help="Automatic-feedback "
-                                "retries per round (verifier and sandbox errors), before the "
-                                "critic."),
+    rounds: int = option(_DEFAULT.rounds, "--rounds", min=1),
+    repairs: int = option(_DEFAULT.repairs, "--repairs", min=0),
     out_dir: Path = typer.Option(Path(GENERATION_FOLDER), "--out", help="Artifact folder."),
     human: bool = typer.Option(False, "--human", help="Take the critic's place at this "
                                "terminal (runs in this process)."),
     split: Optional[str] = typer.Option(None, "--split", help="Only this split "
                                         "(train / held-out)."),
-    task: List[str] = typer.Option([], "--task", help="Only these task ids."),
-    limit: Optional[int] = typer.Option(None, "--limit", min=1, help="At most this many tasks."),
+    task: List[str] = option([], "--task"),
+    limit: Optional[int] = option(None, "--limit", min=1),
     workers: int = typer.Option(1, "--workers", min=0, help="Ray actors (model replicas); 0 = "
                                 "in this process."),
     batch: int = typer.Option(4, "--batch", min=1, help="Tasks an actor runs in lockstep "
                               "(their requests reach the backend as one batch)."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address "
-                                          "(default: a local Ray)."),
+    address: Optional[str] = option(None, "--address"),
     seed: int = typer.Option(_DEFAULT.seed, "--seed", min=0, max=2**32 - 1,
                              help="The sampling seed of the FM and the probes."),
     temperature: float = typer.Option(_DEFAULT.temperature, "--temperature", min=0.0,
                                       max=10.0, help="Sampling temperature."),
     no_grammar: bool = typer.Option(not _DEFAULT.constrain, "--no-grammar",
                                     help="Do not constrain decoding."),
-    max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every "
-                                             "answer at this many tokens."),
-    models: List[Path] = typer.Option([], "--models", help="Extra registry YAML files."),
+    max_tokens: Optional[int] = option(None, "--max-tokens", min=16),
+    models: List[str] = option([], "--models"),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (their names with _, e.g. out_dir, "
                                           "max_tokens); the command line's own options win."),

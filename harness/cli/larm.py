@@ -3,14 +3,13 @@ paper's printed machines with their findings."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import STYLE, UsageError, app, err, group, out, read_text
+from .common import STYLE, UsageError, app, err, group, option, out, read_text, write_json
 
 larm_app = group("Check, summarise and draw LARM files (plaintext or JSON).")
 app.add_typer(larm_app, name="larm")
@@ -37,11 +36,9 @@ def larm_check(
                                           "labeling functions (checked against every FILE)."),
     env: str | None = typer.Option(None, "--env", help="Gymnasium env id; the labeling "
                                       "functions are also probed on states of it."),
-    samples: int = typer.Option(16, min=1, max=1000, help="How many env states to probe with "
-                                "--env."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead."),
-    gamma: float | None = typer.Option(None, "--gamma", help="The training discount: also "
-                                       "report cycles that sum to zero but pay under it."),
+    samples: int = option(16, "--samples", min=1, max=1000),
+    as_json: Path | None = option(None, "--json"),
+    gamma: float | None = option(None, "--gamma"),
 ) -> None:
     """Verify LARMs (and their labeling functions): print the diagnostics."""
     if gamma is not None and not 0 < gamma < 1:
@@ -75,12 +72,11 @@ def _check(files, labels, env, n_samples, as_json, gamma=None) -> int:
     failed = any(has_errors(r["diagnostics"]) for r in reports)
     for r in reports:  # each code's first ten findings, and a count of the rest
         r["shown"], r["omitted"] = collapse(r["diagnostics"])
-    if as_json:
-        print(json.dumps({"ok": not failed, "files": [
-            {"path": r["path"], "errors": sum(d.severity == "error" for d in r["diagnostics"]),
-             "diagnostics": [d.to_dict() for d in r["shown"]], "omitted": r["omitted"]}
-            for r in reports]}, indent=2))
-    else:
+    write_json(as_json, {"ok": not failed, "files": [
+        {"path": r["path"], "errors": sum(d.severity == "error" for d in r["diagnostics"]),
+         "diagnostics": [d.to_dict() for d in r["shown"]], "omitted": r["omitted"]}
+        for r in reports]})
+    if str(as_json) != "-":  # the report on the console, unless the JSON is printed there
         for r in reports:
             n_err = sum(d.severity == "error" for d in r["diagnostics"])
             head = "[bold red]FAIL[/]" if n_err else "[bold green]ok[/]"
@@ -105,7 +101,7 @@ def _print_finding(d, where: str | None) -> None:
 @larm_app.command("show")
 def larm_show(
     file: Path = typer.Argument(..., metavar="FILE", help="A LARM file."),
-    png: Path | None = typer.Option(None, "--png", help="Write the drawing as PNG here."),
+    png: Path | None = option(None, "--png"),
     dot: Path | None = typer.Option(None, "--dot", help="Write the drawing as DOT here."),
 ) -> None:
     """A readable summary of a LARM, and its drawing."""
@@ -148,8 +144,7 @@ def larm_show(
 
 @larm_app.command("paper")
 def larm_paper(
-    gamma: float | None = typer.Option(None, "--gamma", help="Also report cycles that pay "
-                                       "under this training discount."),
+    gamma: float | None = option(None, "--gamma"),
 ) -> None:
     """The paper's six printed machines (the `--larms paper` source): the tasks each is
     for, whether it can be trained on as printed, and the verifier's findings on it."""

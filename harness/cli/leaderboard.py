@@ -10,7 +10,7 @@ from rich.markup import escape
 
 from leaderboards.store import FORMATS
 
-from .common import UsageError, app, group, logs_under_runs, out
+from .common import UsageError, app, group, logs_under_runs, option, out
 
 leaderboard_app = group("The MLflow leaderboards: `larm-correctness/<taskset>`, "
                         "`policy/<taskset>`.")
@@ -25,8 +25,7 @@ def leaderboard_show(
     fmt: str = typer.Option("table", "--format", help="table (fits the terminal) | md | "
                             "html (a standalone page) | csv | json (numbers in columns of "
                             "their own)."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri",
-                                               help="Default: sqlite in runs/."),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
 ) -> None:
     """Rank a board's entries with their 95% intervals."""
     from leaderboards.store import Store, ranked, render
@@ -40,7 +39,7 @@ def leaderboard_show(
 
 @leaderboard_app.command("list")
 @logs_under_runs
-def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri")) -> None:
+def leaderboard_list(tracking_uri: Optional[str] = option(None, "--tracking-uri")) -> None:
     """The boards in the store, with their entry counts."""
     from leaderboards.store import Store
 
@@ -53,12 +52,14 @@ def leaderboard_list(tracking_uri: Optional[str] = typer.Option(None, "--trackin
 @leaderboard_app.command("chart")
 @logs_under_runs
 def leaderboard_chart(
-    png: Path = typer.Option(Path("success-vs-tasks.png"), "--png"),
+    png: Path = option(Path("success-vs-tasks.png"), "--png"),
     board: List[str] = typer.Option([], "--board", help="Policy boards (default: all)."),
-    fm: Optional[str] = typer.Option(None, "--fm"),
-    algo: Optional[str] = typer.Option(None, "--algo"),
-    budget: Optional[str] = typer.Option(None, "--budget", help="Entries of `harness run`."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    fm: Optional[str] = typer.Option(None, "--fm", help="Only the entries of this FM."),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Only the entries of this "
+                                       "algorithm."),
+    budget: Optional[str] = typer.Option(None, "--budget", help="Only the entries of "
+                                         "`harness run` with this budget."),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
 ) -> None:
     """The paper's bar chart: success (IQM, 95% CI) against the number of training tasks,
     one bar per variant, from the policy boards (e.g. xland-1, -3, -5, -10)."""

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from harness.generation.loop import GenerationConfig
 
-from .common import STARTED, app, out, seeds, with_config
+from .common import STARTED, app, option, out, seeds, with_config
 
 _GENERATION = GenerationConfig()
 
@@ -21,8 +21,7 @@ _GENERATION = GenerationConfig()
 @app.command("run")
 def run_cmd(
     ctx: typer.Context,
-    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
-                                          "YAML file (required, here or in --config)."),
+    taskset: Optional[str] = option(None, "--taskset"),
     fm: str = typer.Option("reference", "--fm", help="Who writes the LARMs: 'reference' (the "
                            "reference compiler) or a registered FM (harness fms list)."),
     budget: str = typer.Option("small", "--budget", help="smoke | small | paper"),
@@ -33,27 +32,19 @@ def run_cmd(
                                       "(arms: a variant, or one with a bonus: baseline+icm)."),
     per_task: bool = typer.Option(False, "--per-task", help="One policy per train task, each "
                                   "evaluated on its own task (the paper's MiniGrid protocol)."),
-    steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Override env steps."),
+    steps: Optional[int] = option(None, "--steps", min=1),
     train_seeds: Optional[str] = typer.Option(None, "--train-seeds", help="Training seeds, "
                                               "comma-separated (default: the budget's); a "
                                               "method's result needs several."),
-    algo: Optional[str] = typer.Option(None, "--algo", help="Override the budget's algorithm."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
-    models: List[str] = typer.Option([], "--models", help="Extra model registry files."),
-    crm: Optional[bool] = typer.Option(None, "--crm/--no-crm", help="Counterfactual experience "
-                                       "where it applies (dqn / rainbow / sac, variants with z_u); "
-                                       "default: the budget's."),
-    address: Optional[str] = typer.Option(None, "--address", help="A Ray cluster to run every "
-                                          "stage on (default: a local Ray)."),
-    embedder: Optional[str] = typer.Option(None, "--embedder", help="phi of the instructions "
-                                           "(harness train --embedder); default the packaged "
-                                           "MiniLM."),
-    rounds: int = typer.Option(_GENERATION.rounds, "--rounds", min=1, help="Generator-critic "
-                               "rounds per phase, when an FM writes the LARMs."),
-    repairs: int = typer.Option(_GENERATION.repairs, "--repairs", min=0, help="Automatic-"
-                                "feedback retries per round, when an FM writes the LARMs."),
-    max_tokens: Optional[int] = typer.Option(None, "--max-tokens", min=16, help="Cap every FM "
-                                             "answer at this many tokens."),
+    algo: Optional[str] = option(None, "--algo"),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
+    models: List[str] = option([], "--models"),
+    crm: Optional[bool] = option(None, "--crm/--no-crm"),
+    address: Optional[str] = option(None, "--address"),
+    embedder: Optional[str] = option(None, "--embedder"),
+    rounds: int = option(_GENERATION.rounds, "--rounds", min=1),
+    repairs: int = option(_GENERATION.repairs, "--repairs", min=0),
+    max_tokens: Optional[int] = option(None, "--max-tokens", min=16),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (taskset, fm, budget, out_dir, variant, "
                                           "steps, algo, tracking_uri, models, crm, address, "

@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import app, out
+from .common import app, option, out
 
 
 @app.command("sweep")
@@ -21,11 +21,8 @@ def sweep_cmd(
     storage: str = typer.Option("runs", "--storage", help="Where the trials and their "
                                 "checkpoints are kept: a folder every node reaches, or an "
                                 "s3:// or gs:// URI."),
-    address: Optional[str] = typer.Option(None, "--address", help="A Ray cluster to place "
-                                          "the trials on (default: a local Ray)."),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="The MLflow "
-                                               "store for runs and boards (default: "
-                                               "$MLFLOW_TRACKING_URI, else runs/mlflow.db)."),
+    address: Optional[str] = option(None, "--address"),
+    tracking_uri: Optional[str] = option(None, "--tracking-uri"),
 ) -> None:
     """Train, evaluate and record every run of a grid, spread over the cluster; the same
     command again resumes a stopped sweep and trains nothing that finished."""

@@ -8,7 +8,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import app, group, indent, out
+from .common import app, group, indent, option, out
 
 tasksets_app = group("List and inspect the registered task sets (tasksets/*.yaml).")
 app.add_typer(tasksets_app, name="tasksets")
@@ -71,19 +71,19 @@ def tasksets_list() -> None:
 def tasksets_show(
     name: str = typer.Argument(..., metavar="NAME", help="A registered task set (see "
                                "`harness tasksets list`) or a YAML file."),
-    task: str | None = typer.Option(None, "--task", help="Show only this task id."),
+    task: list[str] = option([], "--task"),
     larm: bool | None = typer.Option(None, "--larm/--no-larm", help="Also print the "
                                         "reference LARM and its labeling source (default: on "
                                         "with --task, off otherwise)."),
-    limit: int = typer.Option(20, "--limit", min=1, help="Show at most this many tasks."),
+    limit: int = option(20, "--limit", min=1),
 ) -> None:
     """A task set's description and its tasks: id, family, env, split and mission."""
     from harness.larm.text import write_larm
     from tasksets.registry import load_taskset
 
-    with_larm = task is not None if larm is None else larm
+    with_larm = bool(task) if larm is None else larm
     ts = load_taskset(name)
-    tasks = [ts.task(task)] if task is not None else list(ts.tasks)
+    tasks = [ts.task(t) for t in task] if task else list(ts.tasks)
     out.print(f"[bold]{escape(ts.name)}[/] [dim]({escape(ts.path)})[/]: {len(ts.tasks)} "
               f"task(s), {len(ts.split('train'))} train, {len(ts.split('held-out'))} "
               "held-out", highlight=False)

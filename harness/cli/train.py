@@ -13,10 +13,9 @@ from typing import List, Optional
 import typer
 from rich.markup import escape
 
-from harness.rl import algos
 from harness.rl.config import TrainConfig
 
-from .common import CONFIG_CHARS, UsageError, app, out, read_text, with_config
+from .common import CONFIG_CHARS, UsageError, app, option, out, read_text, with_config
 
 _D = TrainConfig.__dataclass_fields__
 
@@ -52,20 +51,15 @@ def overrides_of(hp_file: Path | None, hp: List[str]) -> dict:
 @app.command("train")
 def train_cmd(
     ctx: typer.Context,
-    taskset: Optional[str] = typer.Option(None, "--taskset", help="A registered task set or a "
-                                          "YAML file (required, here or in --config)."),
-    larms: str = typer.Option(_default("larms"), "--larms", help="'reference', 'paper' (the "
-                              "paper's printed machines, as printed: `harness larm paper`), or "
-                              "an FM's artifact folder from `harness generate` (`OUT/<fm>`)."),
-    algo: str = typer.Option(_default("algo"), "--algo", help=" | ".join(algos.names())
-                             + " (the paper's presets; sac is for Meta-World)."),
+    taskset: Optional[str] = option(None, "--taskset"),
+    larms: str = option(_default("larms"), "--larms"),
+    algo: Optional[str] = option(None, "--algo"),
     variant: str = typer.Option(_default("variant"), "--variant", help="full | no-rm-reward | "
                                 "no-embedding | baseline."),
-    steps: int = typer.Option(_default("steps"), "--steps", min=1,
-                              help="Env steps to train for."),
+    steps: int = option(_default("steps"), "--steps", min=1),
     seed: int = typer.Option(_default("seed"), "--seed", min=0, max=2**32 - 1,
                              help="The training seed (RLlib, torch, the envs)."),
-    task: List[str] = typer.Option([], "--task", help="Only these train tasks."),
+    task: List[str] = option([], "--task"),
     num_env_runners: Optional[int] = typer.Option(
         _default("num_env_runners"), "--num-env-runners", min=0,
         help="Remote env runners (default: 1 for dqn/rainbow on MiniGrid/BabyAI on 2+ "
@@ -74,8 +68,7 @@ def train_cmd(
                                            min=1, help="Envs per runner."),
     num_gpus: float = typer.Option(_default("num_gpus"), "--num-gpus", min=0,
                                    help="GPUs per learner."),
-    address: Optional[str] = typer.Option(_default("address"), "--address",
-                                          help="Ray cluster address."),
+    address: Optional[str] = option(_default("address"), "--address"),
     out_dir: Path = typer.Option(Path(_default("out")), "--out"),
     checkpoint_every: int = typer.Option(_default("checkpoint_every"), "--checkpoint-every",
                                          min=1, help="Iterations between checkpoints."),
@@ -83,16 +76,11 @@ def train_cmd(
                                 help="Continue from the last checkpoint."),
     fusion: str = typer.Option(_default("fusion"), "--fusion",
                                help="concat | film (z_u and the obs)."),
-    crm: bool = typer.Option(_default("crm"), "--crm", help="Counterfactual experience: "
-                             "replay every transition in every LARM state (dqn / rainbow / sac; "
-                             "variants full and no-rm-reward)."),
+    crm: bool = option(_default("crm"), "--crm"),
     shaping: str = typer.Option(_default("shaping"), "--shaping", help="none | potential: "
                                 "R_RM as potential-based shaping (Ng et al. 1999) at the "
                                 "preset's gamma, which keeps the env's optimal policies."),
-    embedder: str = typer.Option(_default("embedder"), "--embedder", help="phi of the "
-                                 "instructions: the packaged MiniLM, a local "
-                                 "sentence-transformers folder, or a model in the local "
-                                 "Hugging Face cache (nothing is downloaded)."),
+    embedder: str = option(_default("embedder"), "--embedder"),
     intrinsic: Optional[str] = typer.Option(
         _default("intrinsic"), "--intrinsic", help="none | icm | rnd | disagreement: an "
         "exploration bonus added to the reward (default: the preset's; SAC's table has rnd)."),
@@ -111,9 +99,7 @@ def train_cmd(
     hp: List[str] = typer.Option([], "--hp", help="Override a preset value: --hp lr=3e-4."),
     hp_file: Optional[Path] = typer.Option(None, "--hp-file", help="A YAML mapping of preset "
                                            "overrides (before --hp)."),
-    tracking_uri: Optional[str] = typer.Option(_default("tracking_uri"), "--tracking-uri",
-                                               help="MLflow store (default: "
-                                               "$MLFLOW_TRACKING_URI, else runs/mlflow.db)."),
+    tracking_uri: Optional[str] = option(_default("tracking_uri"), "--tracking-uri"),
     config: Optional[Path] = typer.Option(None, "--config", help="A YAML mapping of these "
                                           "options (their names with - or _); the command "
                                           "line's own options win."),
@@ -121,12 +107,14 @@ def train_cmd(
     """Train one embedding-conditioned policy over a task set's train split with RLlib."""
     from harness.rl.train import train
     from harness.runs import default_uri
+    from tasksets.registry import load_taskset
 
     o = with_config(ctx, config, {k: v for k, v in locals().items()
                                   if k not in ("ctx", "config")}, "harness train")
     if not o["taskset"]:
         raise UsageError("--taskset: give a task set (here or in --config)")
-    cfg = TrainConfig(taskset=str(o["taskset"]), larms=o["larms"], algo=o["algo"],
+    algo = o["algo"] or load_taskset(str(o["taskset"])).tasks[0].kind.default_algo
+    cfg = TrainConfig(taskset=str(o["taskset"]), larms=o["larms"], algo=algo,
                       variant=o["variant"], steps=o["steps"], seed=o["seed"],
                       tasks=list(o["task"]), num_env_runners=o["num_env_runners"],
                       num_envs_per_env_runner=o["num_envs"], num_gpus=o["num_gpus"],

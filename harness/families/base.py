@@ -142,6 +142,12 @@ class Family:
         LARM, labeling source) ``triples``, dealt in turn."""
         raise NotImplementedError
 
+    @property
+    def default_algo(self) -> str:
+        """What ``harness train`` trains with when not told: its default budget's algorithm
+        (``harness run --budget small``)."""
+        return self.budget_algo["small"]
+
     def preset(self, algo: str) -> str:
         """The preset ``--algo`` means on this family."""
         return self.presets.get(algo, algo)
