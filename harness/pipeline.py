@@ -166,17 +166,60 @@ class RunResult:
     seconds: dict[str, float] = field(default_factory=dict)
     # {"full > baseline": {split: P(X > Y) over training seeds, or a note why there is none}}
     comparisons: dict[str, dict[str, Any]] = field(default_factory=dict)
+    steps: int = 0  # env steps each run trained for
+    train_seeds: list[int] = field(default_factory=list)
+    provenance: dict[str, str | None] = field(default_factory=dict)  # harness version, git sha
 
     def to_json(self) -> dict[str, Any]:
-        out = {k: getattr(self, k) for k in ("taskset", "fm", "budget", "algo", "out",
-                                               "tracking_uri", "verified", "correctness",
-                                               "boards")}
+        out = {k: getattr(self, k) for k in ("taskset", "fm", "budget", "algo", "steps",
+                                               "train_seeds", "out", "tracking_uri",
+                                               "verified", "correctness", "boards",
+                                               "provenance")}
         out.update(variants={v: r.to_json() for v, r in self.variants.items()},
                    comparisons=self.comparisons, plots=self.plots)
         if self.stopped:
             out["stopped"] = self.stopped
         out["seconds"] = self.seconds
         return out
+
+
+    def to_markdown(self) -> str:
+        """``results.md``: the summary as tables to paste, with what produced them."""
+        from harness.eval.stats import comparison_text, interval_text, mean_sd_text, over_label
+
+        sha = self.provenance.get("harness_git_sha") or "unknown"
+        lines = [f"# {self.taskset}: LARMs from {self.fm}, {self.algo}, budget {self.budget}",
+                 "", f"{self.steps:,} env steps per run; training seeds "
+                 f"{', '.join(map(str, self.train_seeds))}; harness "
+                 f"{self.provenance.get('harness_version')} at git {sha}; LARMs "
+                 f"{self.verified} verified, fully correct "
+                 f"{self.correctness.get('fully_correct', 0):.2f}.", "",
+                 "| variant | split | evaluated success IQM [95% CI] | interval over | "
+                 "mean ± sd (train seeds) | env return | RM return | LARM states reached |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for variant, row in self.variants.items():
+            for split, r in row.splits.items():
+                e, progress = r.success, list(r.progress.values())
+                lines.append(f"| {variant} | {split} | {interval_text(e)} | "
+                             f"{over_label(e.get('over', ''), e.get('runs', 0))} | "
+                             f"{mean_sd_text(r.success_mean_sd)} | {r.return_env:.2f} | "
+                             f"{r.return_rm:.2f} | "
+                             f"{sum(progress) / len(progress) if progress else 0:.2f} |")
+        lines += ["", "Training episodes (the paper's statistic, not an evaluation):", "",
+                  "| variant | RM return, first -> last tenth | success, last tenth |",
+                  "|---|---|---|"]
+        for variant, row in self.variants.items():
+            (first, last), lived = row.train_return_rm, row.train_success[1]
+            lines.append(f"| {variant} | " + ("no episode ended" if first is None else
+                                              f"{first:.3f} -> {last:.3f}") + " | "
+                         + ("no episode ended" if lived is None else f"{lived:.3f}") + " |")
+        comparisons = [(pair, split, p) for pair, by_split in self.comparisons.items()
+                       for split, p in by_split.items()]
+        if comparisons:
+            lines += ["", "| P(X > Y) over training seeds | split | value |", "|---|---|---|"]
+            lines += [f"| {pair} | {split} | {comparison_text(p)} |"
+                      for pair, split, p in comparisons]
+        return "\n".join(lines) + "\n"
 
 
 def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=None,
@@ -539,6 +582,7 @@ class Prepared:
 def prepare(plan: RunPlan, console) -> Prepared:
     """Generation, verification and correctness (the ``larm-correctness`` board), then every
     training run's config; ``result.stopped`` says why nothing is to be trained."""
+    from harness.provenance import provenance
     from harness.runs import default_uri
     from leaderboards.store import Store, board_name
 
@@ -565,7 +609,8 @@ def prepare(plan: RunPlan, console) -> Prepared:
         ts.name, fm, budget, algo, plan.out, uri, f"{len(gen.verified)}/{len(ts.tasks)}",
         {c: sum(bool(getattr(v, c)) for v in verdicts) / len(verdicts)
          for c in ("parses", "verifies", "structure", "labeling", "fully_correct")},
-        [board_name("larm-correctness", ts.name)])
+        [board_name("larm-correctness", ts.name)], steps=plan.steps,
+        train_seeds=list(plan.seeds), provenance=provenance())
     groups = []  # (arm, entry, learner, tasks, its runs' configs)
     if not train_ids:
         result.stopped = f"no train task of {ts.name} has a verified LARM from {fm}"
@@ -788,6 +833,8 @@ def _finish(result: RunResult, timer: _Timer) -> RunResult:
                       "total": round(time.perf_counter() - timer.started, 1)}
     with open(os.path.join(result.out, "summary.json"), "w") as f:
         json.dump(result.to_json(), f, indent=1, default=str)
+    with open(os.path.join(result.out, "results.md"), "w") as f:
+        f.write(result.to_markdown())
     return result
 
 

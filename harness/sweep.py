@@ -316,7 +316,7 @@ def _plots(sweep: Sweep, table: dict) -> list[str]:
 
 
 def _markdown(table: dict) -> str:
-    from harness.eval.stats import over_label
+    from harness.eval.stats import comparison_text, interval_text, mean_sd_text, over_label
 
     lines = [f"# Sweep {table['sweep']}", "", f"`{table['command']}`", "",
              f"Grid: `{table['grid']}`; git "
@@ -329,18 +329,16 @@ def _markdown(table: dict) -> str:
         e, m = a["success_iqm"], a["success_mean_sd"]
         lived = a.get("training_episodes_success_last_tenth")
         lines.append(f"| {a['taskset']} | {a['algo']} | {hp_tag(a['hp']) or '-'} | "
-                     f"{a['arm']} | {a['split']} | {e['point']:.3f} [{e['low']:.3f}, "
-                     f"{e['high']:.3f}] | {over_label(e.get('over', ''), e.get('runs', 0))} | "
-                     + (f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-") + " | "
+                     f"{a['arm']} | {a['split']} | {interval_text(e)} | "
+                     f"{over_label(e.get('over', ''), e.get('runs', 0))} | "
+                     + mean_sd_text(m) + " | "
                      + ("-" if lived is None else f"{lived:.3f}") + " |")
     if table.get("comparisons"):
         lines += ["", "| task set | algo | setting | P(X > Y) | split | over training seeds |",
                   "|---|---|---|---|---|---|"]
         for c in table["comparisons"]:
-            said = c["note"] if "note" in c else \
-                f"{c['point']:.2f} [{c['low']:.2f}, {c['high']:.2f}]"
             lines.append(f"| {c['taskset']} | {c['algo']} | {hp_tag(c['hp']) or '-'} | "
-                         f"{c['pair']} | {c['split']} | {said} |")
+                         f"{c['pair']} | {c['split']} | {comparison_text(c)} |")
     lines += ["", "| trial | ran on (Ray nodes) | env steps | iterations | resumed from | "
               "wall s |", "|---|---|---|---|---|---|"]
     for t in table["trials"]:

@@ -208,12 +208,16 @@ class Store:
         """Claim ``entry`` on ``board`` for this process, atomically on sqlite and on a
         tracking server alike: the claim is an experiment whose name encodes (board, entry),
         and an experiment name is unique in MLflow, so of two processes creating it one
-        fails. A stale claim (older than STALE_CLAIM_S, no entry under the name) is released
-        once and claimed again."""
+        fails. The claim is deleted as soon as it is made: MLflow keeps a deleted experiment's
+        name, so the claim still holds, and `mlflow ui`'s experiment list (active ones) shows
+        only the boards. A stale claim (older than STALE_CLAIM_S, no entry under the name) is
+        released once and claimed again."""
         name = _claim_name(board, entry)
         for _ in range(2):
             try:
-                self.client.create_experiment(name, tags={"claim": board, "entry": entry})
+                claim = self.client.create_experiment(name, tags={"claim": board,
+                                                                  "entry": entry})
+                self.client.delete_experiment(claim)  # out of sight; the name stays taken
                 return True
             except Exception:  # noqa: BLE001 - RESOURCE_ALREADY_EXISTS, from any backend
                 held = self.client.get_experiment_by_name(name)
@@ -226,7 +230,10 @@ class Store:
         return False
 
     def _release(self, claim) -> None:
-        """Free a claim's name (MLflow keeps a deleted experiment's name, so rename first)."""
+        """Free a claim's name: MLflow keeps a deleted experiment's name and renames only an
+        active one, so restore it, rename it, and delete it again."""
+        if claim.lifecycle_stage == "deleted":
+            self.client.restore_experiment(claim.experiment_id)
         self.client.rename_experiment(claim.experiment_id, f"claims-released/{uuid.uuid4()}")
         self.client.delete_experiment(claim.experiment_id)
 

@@ -231,3 +231,29 @@ def test_version_prints_the_package_version():
 
     proc = run("--version")
     assert proc.returncode == 0 and proc.stdout.startswith(f"armfm-harness {__version__}")
+
+
+def test_fms_list_shows_every_model_path_and_url_whole_at_80_columns():
+    from typer.testing import CliRunner
+
+    from harness.cli import app
+    from llm_serving.registry import load_registry
+
+    shown = CliRunner().invoke(app, ["fms", "list"], env={"COLUMNS": "80"})
+    assert shown.exit_code == 0 and "…" not in shown.output, shown.output
+    flat = "".join(shown.output.split())
+    for spec in load_registry([]).values():
+        assert spec.name in flat and (spec.base_url or spec.model or "-") in flat, spec.name
+
+
+def test_larm_check_probes_as_many_states_as_asked_and_names_what_env_takes():
+    from harness import families
+    from harness.envs import UnsupportedEnvError
+
+    for n in (4, 16, 33):  # DoorKey 5x5 has a key and a door: fewer rare states than n // 4
+        assert len(families.get("minigrid").env_samples("MiniGrid-DoorKey-5x5-v0", n, 0)) == n
+    with pytest.raises(UnsupportedEnvError) as e:
+        families.for_env_id("XLand-MiniGrid-R1-9x9")
+    assert str(e.value).startswith("--env XLand-MiniGrid-R1-9x9: --env takes MiniGrid-*, ")
+    assert "XLand-MiniGrid, Craftax-Classic labeling functions are probed on their task " \
+           "sets' tasks" in str(e.value)

@@ -160,6 +160,30 @@ def test_a_truncated_safetensors_file_is_refused(tiny):
         read_weights(str(folder))
 
 
+def test_a_policy_finds_its_larms_beside_it_and_else_says_it_uses_the_reference(tiny, tmp_path):
+    """policy.json keeps an FM's artifact folder relative to the policy folder, so a run moves
+    with its LARMs; where they are gone, evaluation says so and uses the reference LARMs."""
+    from harness.eval.rollout import evaluate
+    from harness.rl.policy import larms_for_spec, spec_larms
+
+    run = tmp_path / "run"
+    larms, folder = run / "generation" / "fm", run / "train" / "seed0" / "policy"
+    assert larms_for_spec(str(larms), str(folder)) == "../../../generation/fm"
+    moved = tmp_path / "moved" / "train" / "seed0" / "policy"
+    assert spec_larms("../../../generation/fm", str(moved)) == str(
+        tmp_path / "moved" / "generation" / "fm")
+    assert larms_for_spec("reference", str(folder)) == "reference"
+    gone = _copy_policy(tiny, "gone-larms")
+    spec = json.loads((gone / SPEC_FILE).read_text())
+    (gone / SPEC_FILE).write_text(json.dumps({**spec, "larms": "../generation/fm"}))
+    notes: list[str] = []
+    ev = evaluate(str(gone), tiny["taskset"], "train", seeds=(0,), episodes=1, progress=False,
+                  on_note=notes.append)
+    assert len(ev.results) == 1 and len(notes) == 1, notes
+    assert f"{tiny['root'] / 'generation' / 'fm'} is not there" in notes[0]
+    assert "the task set's reference LARMs" in notes[0]
+
+
 def test_one_checkpoint_is_one_entry_across_run_and_submit(tiny, tmp_path):
     """A run's entry of one training seed has its policy's own digest, and a run's entry over
     several seeds lists theirs: submitting any of those policies finds the entry, by name,
@@ -506,3 +530,37 @@ def test_an_export_leaves_a_missing_figure_empty_and_never_writes_nan():
     assert data == [{"entry": "old", "IQM": None, "CI low": None, "CI high": 0.5},
                     {"entry": "new", "IQM": 0.25, "CI low": None, "CI high": None}]
     assert render(cols, rows, "csv").splitlines()[1] == "old,,,0.5"
+
+
+def test_name_claims_hold_out_of_sight_and_are_released_when_stale_or_failed(tmp_path,
+                                                                            monkeypatch):
+    """A claim on an entry name is an experiment deleted as soon as it is made: the name stays
+    taken (MLflow keeps deleted names) while `mlflow ui`'s list shows only the boards."""
+    from mlflow.entities import ViewType
+
+    import leaderboards.store as store_module
+    from leaderboards.store import Record
+
+    store = Store(f"sqlite:///{tmp_path}/m.db")
+
+    def record(entry, digest, **kw):
+        return store.record(Record(entry=entry, board="policy/xland-1", taskset="xland-1",
+                                   taskset_version="v1", digest=digest), {}, {}, {}, **kw)
+
+    record("mine", "d1")
+    shown = [e.name for e in store.client.search_experiments()]
+    every = [e.name for e in store.client.search_experiments(view_type=ViewType.ALL)]
+    assert shown == ["policy/xland-1"] or sorted(shown) == ["Default", "policy/xland-1"]
+    assert sum(n.startswith("claims/policy/xland-1/") for n in every) == 1
+    with pytest.raises(BoardError, match="the entry name 'mine' is taken"):
+        record("mine", "d2")  # the hidden claim and the entry both hold the name
+    # a claim whose process died (no entry under the name): held, then released once stale
+    assert store._claim("policy/xland-1", "orphan") and \
+        not store._claim("policy/xland-1", "orphan")
+    monkeypatch.setattr(store_module, "STALE_CLAIM_S", 0)
+    assert store._claim("policy/xland-1", "orphan")
+    # a record that fails part-way (an artifact that is not there) frees its name at once
+    with pytest.raises(Exception):
+        record("half", "d3", files={"x.txt": str(tmp_path / "missing.txt")})
+    monkeypatch.setattr(store_module, "STALE_CLAIM_S", 600)
+    assert record("half", "d3").created

@@ -2,6 +2,7 @@
 boards -> plots) on xland-1 with the smoke budget, and ``harness evaluate`` on a split."""
 
 import json
+import os
 
 import pytest
 from typer.testing import CliRunner
@@ -17,8 +18,15 @@ def smoke(tmp_path_factory):
     # Options from a --config file, the command line's own on top (its --budget wins).
     config = root / "run.yaml"
     config.write_text(f"taskset: xland-1\nbudget: paper\nout_dir: {root / 'out'}\n")
-    result = CliRunner().invoke(app, ["run", "--config", str(config), "--budget", "smoke",
-                                      "--tracking-uri", uri])
+    here = root / "cwd"  # the folder it is run from: nothing may land there (no ./mlruns)
+    here.mkdir()
+    before = os.getcwd()
+    os.chdir(here)
+    try:
+        result = CliRunner().invoke(app, ["run", "--config", str(config), "--budget", "smoke",
+                                          "--tracking-uri", uri])
+    finally:
+        os.chdir(before)
     return root, uri, result
 
 
@@ -27,6 +35,12 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
     assert result.exit_code == 0, result.output
     summary = json.loads((root / "out" / "summary.json").read_text())
     assert summary["verified"] == "1/1" and summary["correctness"]["fully_correct"] == 1.0
+    assert os.listdir(root / "cwd") == []  # everything under --out and the named store
+    # what produced it, and a paste-ready table of it
+    assert summary["steps"] > 0 and summary["train_seeds"] == [0]
+    assert summary["provenance"]["harness_git_sha"]
+    results = (root / "out" / "results.md").read_text()
+    assert "| full | train |" in results and f"{summary['steps']:,} env steps" in results
     row = summary["variants"]["full"]
     assert 0.0 <= row["train"]["success"]["point"] <= 1.0
     assert row["train"]["success"]["low"] <= row["train"]["success"]["point"]

@@ -48,3 +48,21 @@ def test_the_summary_fits_80_columns_and_says_what_its_intervals_are_over(seeds,
     else:
         assert "intervals over: 3 train seeds" in shown
         assert "0.422 ± 0.020" in shown and "P(full > baseline) on train: 0.90" in shown
+
+
+@pytest.mark.parametrize("seeds", [1, 3])
+def test_results_md_is_a_paste_ready_table_of_the_summary(seeds):
+    """results.md: one markdown row per variant and split, every column filled, with what
+    produced it (steps, seeds, git); P(X > Y) only where there are several seeds."""
+    result = _result(seeds)
+    result.steps, result.train_seeds = 4096, list(range(seeds))
+    result.provenance = {"harness_version": "0.1", "harness_git_sha": "abc123"}
+    text = result.to_markdown()
+    rows = [line for line in text.splitlines() if line.startswith(("| full |", "| baseline |"))]
+    assert len(rows) == 2 * 2 + 2  # variant x split, then the training-episodes table
+    header = next(line for line in text.splitlines() if line.startswith("| variant | split"))
+    assert all(row.count("|") == header.count("|") for row in rows[:4])
+    assert "| full | train | 0.422 [0.372, 0.472] |" in text
+    assert "4,096 env steps per run" in text and "git abc123" in text
+    assert ("P(X > Y)" in text) == (seeds > 1)
+    assert "nan" not in text and "| baseline | no episode ended | no episode ended |" in text

@@ -46,7 +46,9 @@ def evaluate_cmd(
 ) -> None:
     """Roll a policy out on a split (held-out = zero-shot), one Ray task per task and seed:
     success, return, length and LARM progress, with the IQM of success and its 95% CI.
-    `--agent react --fm F` evaluates the FM itself as the agent, on the same episodes."""
+    The task set and LARMs default to the policy's (an FM's LARMs are found beside its run;
+    where they are not, the set's reference LARMs, with a note). `--agent react --fm F`
+    evaluates the FM itself as the agent, on the same episodes."""
     from harness.eval.rollout import evaluate
     from harness.eval.stats import estimate
 
@@ -66,7 +68,8 @@ def evaluate_cmd(
         folder = policy / "policy" if (policy / "policy").is_dir() else policy
         ev = evaluate(str(folder), taskset, split, larms, seeds(seeds_), episodes, task,
                       max_steps=max_steps, address=address, embedder_model=embedder,
-                      epsilon=epsilon_option(epsilon, greedy))
+                      epsilon=epsilon_option(epsilon, greedy),
+                      on_note=lambda text: out.print(f"note: {escape(text)}", highlight=False))
     est = estimate(ev)
     out.print(eval_table(ev))
     out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks of {ev.taskset}/"

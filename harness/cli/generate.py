@@ -27,11 +27,17 @@ def fms_list(
     from llm_serving.registry import load_registry
 
     registry = load_registry([str(m) for m in models])
-    table = Table("name", "backend", "family", "params (B)", "model / server", "GPUs x TP")
+    from rich import box
+
+    table = Table(box=box.SIMPLE_HEAD)
+    # under each name its weights' path or its server's URL, whole, folded, never cut
+    table.add_column("name\n[dim]model / server[/]", overflow="fold")
+    for heading in ("backend", "family", "B params", "GPUs x TP"):
+        table.add_column(heading, no_wrap=True)
     for spec in registry.values():
         where = spec.base_url or spec.model or "-"
-        table.add_row(escape(spec.name), spec.backend, escape(spec.family),
-                      f"{spec.params_b:g}", escape(where),
+        table.add_row(f"{escape(spec.name)}\n[dim]{escape(where)}[/]", spec.backend,
+                      escape(spec.family), f"{spec.params_b:g}",
                       f"{spec.num_gpus:g} x {spec.tensor_parallel_size}"
                       if spec.backend == "vllm" else "-")
     out.print(table)

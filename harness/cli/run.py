@@ -82,7 +82,8 @@ def print_summary(s) -> None:
     """The run's table: per variant and split, the evaluated success IQM with its interval,
     returns, the LARM states reached, the training RM return's rise and the training
     episodes' success at the end (the paper's statistic, labelled apart)."""
-    from harness.eval.stats import EVALUATION, ONE_POLICY, over_label
+    from harness.eval.stats import (EVALUATION, ONE_POLICY, comparison_text, interval_text,
+                                    over_label)
 
     out.rule("[bold]summary")
     rows = [(variant, split, row.splits[split]) for variant, row in s.variants.items()
@@ -105,7 +106,7 @@ def print_summary(s) -> None:
         table.add_column(c, justify="right", min_width=6)  # the header wraps, not the value
     for variant, split, r in rows:
         e, m = r.success, r.success_mean_sd
-        cells = [variant, split, f"{e['point']:.3f} [{e['low']:.3f}, {e['high']:.3f}]"]
+        cells = [variant, split, interval_text(e)]
         if len(overs) > 1:
             cells.append(over_label(e.get("over", ""), e.get("runs", 0)))
         if spread:
@@ -130,8 +131,8 @@ def print_summary(s) -> None:
     for pair, by_split in s.comparisons.items():  # methods compared over training seeds
         for split, p in by_split.items():
             if "point" in p:
-                out.print(f"P({pair}) on {split}: {p['point']:.2f} [{p['low']:.2f}, "
-                          f"{p['high']:.2f}] over training seeds", highlight=False)
+                out.print(f"P({pair}) on {split}: {comparison_text(p)} over training seeds",
+                          highlight=False)
     if any(r.success.get("over") == EVALUATION for row in s.variants.values()
            for r in row.splits.values()):
         out.print(f"[yellow]{ONE_POLICY}[/]", highlight=False)
@@ -141,7 +142,8 @@ def print_summary(s) -> None:
               highlight=False)
     if s.stopped:
         out.print(f"[yellow]stopped: {escape(s.stopped)}[/]", highlight=False)
-    out.print(f"run folder: {escape(s.out)} (summary.json, generation/, train/, plots/)",
+    out.print(f"run folder: {escape(s.out)} (summary.json, results.md, generation/, train/, "
+              "plots/)",
               highlight=False)
     for p in s.plots:
         out.print(f"plot: {escape(p)}", highlight=False)

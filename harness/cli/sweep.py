@@ -73,7 +73,7 @@ def _print_plan(sweep, trials, cpus: int, hours: float) -> None:
 
 
 def _print_results(t: dict) -> None:
-    from harness.eval.stats import over_label
+    from harness.eval.stats import comparison_text, interval_text, mean_sd_text, over_label
 
     out.rule("[bold]results")
     table = Table(title=f"sweep {t['sweep']}")
@@ -83,13 +83,11 @@ def _print_results(t: dict) -> None:
     for a in t["arms"]:
         e, m = a["success_iqm"], a["success_mean_sd"]
         table.add_row(a["taskset"], a["algo"], a["arm"], a["split"],
-                      f"{e['point']:.3f} [{e['low']:.3f}, {e['high']:.3f}]",
-                      over_label(e.get("over", ""), e.get("runs", 0)),
-                      f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-")
+                      interval_text(e), over_label(e.get("over", ""), e.get("runs", 0)),
+                      mean_sd_text(m))
     out.print(table)
     for c in t.get("comparisons", []):
-        said = c["note"] if "note" in c else \
-            f"{c['point']:.2f} [{c['low']:.2f}, {c['high']:.2f}] over training seeds"
+        said = comparison_text(c) + ("" if "note" in c else " over training seeds")
         out.print(f"{c['taskset']} {c['algo']}: P({c['pair']}) on {c['split']}: "
                   f"{escape(said)}", highlight=False)
     nodes = sorted({n for tr in t["trials"] for n in tr["ran_on"] if n})

@@ -45,8 +45,11 @@ def minigrid_samples(env_id: str, n: int, seed: int) -> list[tuple]:
 
 
 def minigrid_walk(env, n: int, seed: int) -> list[tuple]:
-    walk = random_walk(env, n - n // 4, seed, lambda env, obs, info: (env.unwrapped,))
-    return walk + _minigrid_variants(walk, n // 4)
+    """``n`` labeling inputs: a random walk and, for up to a quarter of them, states it rarely
+    reaches; a grid with fewer such states gets more of the walk, so ``n`` are always given."""
+    walk = random_walk(env, n, seed, lambda env, obs, info: (env.unwrapped,))
+    variants = _minigrid_variants(walk, n // 4)
+    return walk[:n - len(variants)] + variants
 
 
 def _minigrid_variants(walk: list[tuple], n: int) -> list[tuple]:

@@ -10,6 +10,7 @@ episodes that reach each state.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Sequence
@@ -17,6 +18,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from harness.errors import HarnessError
+
+logger = logging.getLogger(__name__)
 
 SPLITS = ("train", "held-out", "all")
 #: Re-runs of a rollout whose worker or node was lost, before the evaluation gives up.
@@ -280,6 +283,29 @@ def _drain(pending) -> None:
             pass
 
 
+def _with_policy_larms(files, taskset: str, split: str | None, tasks: Sequence[str], note):
+    """:func:`split_pairs` with the LARMs the policy was trained with: an FM's artifact folder
+    is found relative to the policy folder (where training wrote it); where it is gone (the
+    run moved without it) or lacks a task of this set (another task set, zero-shot), the task
+    set's reference LARMs stand in, and ``note`` says so."""
+    from harness.rl.policy import spec_larms
+
+    larms = spec_larms(files.spec.larms, files.folder)
+    if larms in ("reference", "paper"):
+        return split_pairs(taskset, split, larms, tasks)
+    why = None if os.path.isdir(larms) else f"{larms} is not there"
+    if why is None:
+        try:
+            return split_pairs(taskset, split, larms, tasks)
+        except EvalError as e:
+            if "artifact" not in str(e):
+                raise
+            why = f"{larms} has no LARM for a task of {taskset} ({e})"
+    note(f"the policy's LARMs: {why}; evaluating with the task set's reference LARMs "
+         "(--larms names others)")
+    return split_pairs(taskset, split, "reference", tasks)
+
+
 def split_pairs(taskset: str, split: str | None, larms: str, tasks: Sequence[str] = ()):
     """(task set, split, [(split, TaskLARM)]) for ``split`` (``all``: train then held-out;
     None: the held-out split where the set has one, else train), only ``tasks`` where given;
@@ -315,7 +341,7 @@ def evaluate(policy_dir, taskset: str | None = None, split: str | None = None,
              larms: str | None = None, seeds: Sequence[int] = (0, 1, 2), episodes: int = 10,
              tasks: Sequence[str] = (), max_steps: int | None = None, address: str | None = None,
              progress: bool = True, embedder=None, embedder_model: str | None = None,
-             epsilon: float | None = None) -> EvalResult:
+             epsilon: float | None = None, on_note=None) -> EvalResult:
     """Evaluate the policy in ``policy_dir`` (``harness train``'s ``<run>/policy``, or its
     :class:`~harness.rl.policy.PolicyFiles` when the caller has read it already) on
     ``split`` of ``taskset`` (default: the one it was trained on; the split: its held-out
@@ -351,7 +377,11 @@ def evaluate(policy_dir, taskset: str | None = None, split: str | None = None,
     taskset = taskset or spec.taskset
     if not taskset:
         raise EvalError(f"{files.folder}: the policy names no task set; pass --taskset")
-    ts, split, pairs = split_pairs(taskset, split, larms or spec.larms, tasks)
+    if larms is not None:
+        ts, split, pairs = split_pairs(taskset, split, larms, tasks)
+    else:
+        ts, split, pairs = _with_policy_larms(files, taskset, split, tasks,
+                                              on_note or logger.warning)
     table = TableEmbedder.of([larm for _, (_, larm, _) in pairs],
                              embedder or SentenceTransformerEmbedder(spec.embedder))
     try:  # the driver checks the weights once (size, pickles, non-finite values), so a bad

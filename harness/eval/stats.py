@@ -80,6 +80,21 @@ def over_label(over: str, runs: int) -> str:
     return "train x eval seeds (old)"
 
 
+def interval_text(e: dict[str, Any]) -> str:
+    """A stored interval (``Estimate.to_json``) as a table cell: ``0.420 [0.310, 0.530]``."""
+    return f"{e['point']:.3f} [{e['low']:.3f}, {e['high']:.3f}]"
+
+
+def mean_sd_text(m: dict[str, Any] | None) -> str:
+    """A stored mean ± sd (``MeanSD.to_json``) as a table cell, ``-`` where there is none."""
+    return f"{m['mean']:.3f} ± {m['sd']:.3f} ({m['n']})" if m else "-"
+
+
+def comparison_text(p: dict[str, Any]) -> str:
+    """A stored P(X > Y) over training seeds as text, or the note saying why there is none."""
+    return p["note"] if "note" in p else f"{p['point']:.2f} [{p['low']:.2f}, {p['high']:.2f}]"
+
+
 @dataclass(frozen=True)
 class MeanSD:
     """Mean and sample standard deviation (ddof 1; 0 for one seed) over ``n`` seeds."""

@@ -198,8 +198,9 @@ def for_env_id(env_id: str) -> Family:
             return family
     known = ", ".join(f"{p}*" for f in _REGISTRY.values() for p in f.env_prefixes)
     others = ", ".join(f.title for f in _REGISTRY.values() if not f.env_prefixes)
-    raise UnsupportedEnvError(f"--env {env_id}: labeling probes support {known} ids ({others} "
-                              "comes with its task sets)")
+    raise UnsupportedEnvError(f"--env {env_id}: --env takes {known} ids; {others} labeling "
+                              "functions are probed on their task sets' tasks (`harness "
+                              "generate` and `harness correctness` do it)")
 
 
 def label_samples(env_id: str, n: int = 16, seed: int = 0) -> list[tuple]:

@@ -199,7 +199,8 @@ def _generate(taskset, fms, out, cfg, workers, address, batch_size, human, tasks
         manifest = {"taskset": taskset.name, "taskset_path": taskset.path, "fm": spec.record(),
                     "config": cfg.record(), "seed": cfg.seed,
                     "mode": "human" if human else "fm"}
-        with progress_bar(fm, len(todo_tasks), progress) as bar:
+        # no bar for an FM whose every task is already written (a re-run): not a "0/0"
+        with progress_bar(fm, len(todo_tasks), progress and bool(todo_tasks)) as bar:
 
             def on_done(result: GenerationResult) -> None:
                 write_result(out, fm, result, manifest)

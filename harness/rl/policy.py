@@ -158,6 +158,26 @@ def _rllib_spec(spec: PolicySpec, observation_space, action_space):
     return rl_spec
 
 
+#: The LARMs a spec may name that are not a folder.
+BUILT_IN_LARMS = ("reference", "paper")
+
+
+def larms_for_spec(larms: str, folder: str) -> str:
+    """What a policy written to ``folder`` records of the LARMs it was trained with: an FM's
+    artifact folder relative to ``folder``, so that the run can move with its LARMs."""
+    if larms in BUILT_IN_LARMS:
+        return larms
+    return os.path.relpath(os.path.abspath(larms), os.path.abspath(folder))
+
+
+def spec_larms(larms: str, folder: str) -> str:
+    """The LARMs a policy in ``folder`` names, as a path from here (an older policy's
+    absolute path as it is)."""
+    if larms in BUILT_IN_LARMS or os.path.isabs(larms):
+        return larms
+    return os.path.normpath(os.path.join(folder, larms))
+
+
 def export_policy(module, spec: PolicySpec, folder: str) -> str:
     """Write the acting part of ``module``'s weights (safetensors) and ``spec`` to
     ``folder``; returns it. ``module`` may be a learner's (with target nets) or an env

@@ -356,7 +356,7 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, on_checkpoint, triple
     from harness.progress import progress_bar
     from harness.provenance import provenance
 
-    from .policy import PolicySpec, export_policy
+    from .policy import PolicySpec, export_policy, larms_for_spec
     from .tracking import DRAIN_WAIT_S, MetricLog
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -456,14 +456,14 @@ def _train(cfg: TrainConfig, progress: bool, on_iteration, on_checkpoint, triple
                     os.replace(tmp, state_path)
                     if on_checkpoint:
                         on_checkpoint(run_dir)
+        policy_dir = os.path.join(run_dir, "policy")
         policy_dir = export_policy(trained_module(algo), PolicySpec(
             algo=cfg.algo, preset=taskset.tasks[0].kind.preset(cfg.algo),
-            variant=cfg.variant, fusion=cfg.fusion,
-            overrides=dict(cfg.overrides), taskset=taskset.name, larms=cfg.larms,
+            variant=cfg.variant, fusion=cfg.fusion, overrides=dict(cfg.overrides),
+            taskset=taskset.name, larms=larms_for_spec(cfg.larms, policy_dir),
             seed=cfg.seed, steps=int(steps), crm=cfg.crm, shaping=cfg.shaping,
             reward=cfg.reward,
-            embedder=embedder_id(cfg.embedder)),
-            os.path.join(run_dir, "policy"))
+            embedder=embedder_id(cfg.embedder)), policy_dir)
         if log.pending and progress:
             from rich.console import Console
 
