@@ -1,5 +1,5 @@
 """Turning evaluations and correctness verdicts into board entries (``harness submit``'s
-stage, which evaluates and then records here, is :func:`harness.pipeline.submit_stage`)."""
+stage, which evaluates and then records here, is :func:`harness.stages.submit_stage`)."""
 
 from __future__ import annotations
 

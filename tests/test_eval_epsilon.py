@@ -17,7 +17,7 @@ from harness.cli import app
 from harness.eval.rollout import EvalError, EvalResult, evaluate
 from harness.rl.policy import (SPEC_FILE, Policy, PolicyError, PolicySpec, export_policy,
                                load_policy)
-from harness.pipeline import submit_stage
+from harness.stages import submit_stage
 from leaderboards.records import _epsilon
 from leaderboards.store import BoardError, Store, ranked
 

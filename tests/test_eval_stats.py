@@ -112,7 +112,7 @@ def test_a_run_compares_its_variants_as_methods_only_over_training_seeds():
     """`harness run`'s comparisons (summary.json): P(full > baseline) over training seeds
     where both have two or more; with one seed each, a note that there is no method
     interval, and no number."""
-    from harness.pipeline import compare_variants
+    from harness.stages import compare_variants
 
     full = [{"a": 0.9, "b": 0.8}, {"a": 0.7, "b": 0.9}, {"a": 1.0, "b": 0.6}]
     base = [{"a": 0.1, "b": 0.2}, {"a": 0.0, "b": 0.3}, {"a": 0.2, "b": 0.1}]

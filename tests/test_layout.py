@@ -31,6 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("harness.rl",),
     ("harness.eval",),
     ("leaderboards",),
+    ("harness.stages",),
     ("harness.pipeline",),
     ("harness.sweep",),
     ("harness.cli",),

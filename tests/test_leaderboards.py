@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from harness.cli import app
 from harness.rl.policy import (SAFETENSORS, SPEC_FILE, PolicyError, PolicySpec, digest,
                                export_policy, load_policy, read_spec, read_weights)
-from harness.pipeline import submit_stage
+from harness.stages import submit_stage
 from leaderboards.records import record_correctness
 from leaderboards.store import BoardError, Store, ranked, render
 from ports import free_port
@@ -188,7 +188,7 @@ def test_one_checkpoint_is_one_entry_across_run_and_submit(tiny, tmp_path):
     """A run's entry of one training seed has its policy's own digest, and a run's entry over
     several seeds lists theirs: submitting any of those policies finds the entry, by name,
     and evaluates nothing."""
-    from harness.pipeline import POLICY_DIGESTS, entry_digest
+    from harness.stages import POLICY_DIGESTS, entry_digest
     from harness.rl.policy import read_policy
     from leaderboards.records import record_policy
     from tasksets.registry import load_taskset

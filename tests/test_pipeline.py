@@ -144,7 +144,7 @@ def test_harness_run_takes_the_fms_rounds_repairs_and_token_cap(tmp_path):
     import json as json_
 
     from harness.generation.loop import GenerationConfig
-    from harness.pipeline import generate_stage
+    from harness.stages import generate_stage
     from tasksets.registry import load_taskset
 
     answers = tmp_path / "answers.json"

@@ -7,7 +7,8 @@ import pytest
 from rich.console import Console
 
 from harness.cli import run as run_cli
-from harness.pipeline import RunResult, SplitResult, VariantResult
+from harness.pipeline import RunResult
+from harness.stages import SplitResult, VariantResult
 
 
 def _result(n: int) -> RunResult:

@@ -81,7 +81,7 @@ def evaluate_cmd(
 
 def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, models,
            tracking_uri, record):
-    from harness.pipeline import react_stage
+    from harness.stages import react_stage
     from leaderboards.store import Store
     from llm_serving.base import FMError
     from llm_serving.registry import get_model
@@ -127,7 +127,7 @@ def correctness_cmd(
     """LARM correctness per FM against the reference LARMs: parses, verifies, structure
     (product construction, with a counterexample), labeling (on rollout states), fully
     correct; optionally the LLM judge and its agreement with these verdicts."""
-    from harness.pipeline import correctness_stage
+    from harness.stages import correctness_stage
     from leaderboards.store import Store
     from tasksets.registry import load_taskset
 
@@ -179,7 +179,7 @@ def submit_cmd(
     """Evaluate a policy with the harness and record it on `policy/<taskset>`. Weights are
     read without running code; an entry is never overwritten; the same checkpoint twice is
     one entry."""
-    from harness.pipeline import submit_stage
+    from harness.stages import submit_stage
 
     from harness.eval.stats import estimate
     from tasksets.registry import load_taskset
