@@ -86,15 +86,29 @@ class VariantResult:
     train_success: tuple[float | None, float | None]
 
     def to_json(self) -> dict[str, Any]:
-        return {"entry": self.entry, "run_id": self.run_id, "train_seconds": self.train_seconds,
-                **{split: asdict(r) for split, r in self.splits.items()},
-                **{name: {"first_tenth": first, "last_tenth": last} for name, (first, last) in
-                   (("train_return_rm", self.train_return_rm),
-                    ("train_success", self.train_success))}}
+        return {
+            "entry": self.entry,
+            "run_id": self.run_id,
+            "train_seconds": self.train_seconds,
+            **{split: asdict(r) for split, r in self.splits.items()},
+            **{
+                name: {"first_tenth": first, "last_tenth": last}
+                for name, (first, last) in (
+                    ("train_return_rm", self.train_return_rm),
+                    ("train_success", self.train_success),
+                )
+            },
+        }
 
 
-def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=None,
-                   cfg: GenerationConfig = GenerationConfig()) -> Generated:
+def generate_stage(
+    ts,
+    fm: str,
+    out: str,
+    models: Sequence[str] = (),
+    console=None,
+    cfg: GenerationConfig = GenerationConfig(),
+) -> Generated:
     from harness.eval.correctness import fm_info
     from harness.generation.artifacts import ArtifactError, read_artifact
     from harness.generation.runner import generate
@@ -110,10 +124,18 @@ def generate_stage(ts, fm: str, out: str, models: Sequence[str] = (), console=No
     return Generated(out, fm_info(out, fm, [t.id for t in ts.tasks]), statuses)
 
 
-def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str] = (),
-                      samples: int = 48, solved: int = 3, judge: str | None = None,
-                      models: Sequence[str] = (), store=None, rename: bool = False
-                      ) -> Correctness:
+def correctness_stage(
+    ts,
+    fms: Sequence[str],
+    artifacts_out: str,
+    tasks: Sequence[str] = (),
+    samples: int = 48,
+    solved: int = 3,
+    judge: str | None = None,
+    models: Sequence[str] = (),
+    store=None,
+    rename: bool = False,
+) -> Correctness:
     """Verdicts of every FM's artifacts against the reference LARMs, the judge's agreement
     with them (``judge``: a registered FM of another family), and, with a ``store``, one
     ``larm-correctness/<taskset>`` entry per FM."""
@@ -125,14 +147,23 @@ def correctness_stage(ts, fms: Sequence[str], artifacts_out: str, tasks: Sequenc
     agreement: dict[str, dict | None] = {name: None for name in fms}
     if judge:
         agreement.update(judge_fms(ts, fms, artifacts_out, verdicts, judge, models))
-    infos = {name: fm_info(artifacts_out, name, [v.task_id for v in verdicts[name]])
-             for name in fms}
+    infos = {
+        name: fm_info(artifacts_out, name, [v.task_id for v in verdicts[name]]) for name in fms
+    }
     recorded = {}
     if store is not None:
         for name in fms:
-            recorded[name] = record_correctness(store, ts, name, infos[name].family,
-                                                infos[name].params_b, verdicts[name],
-                                                agreement[name], judge or "", rename=rename)
+            recorded[name] = record_correctness(
+                store,
+                ts,
+                name,
+                infos[name].family,
+                infos[name].params_b,
+                verdicts[name],
+                agreement[name],
+                judge or "",
+                rename=rename,
+            )
     return Correctness(ts, verdicts, infos, agreement, recorded)
 
 
@@ -144,18 +175,43 @@ def uses_crm(crm: bool, algo: str, variant: str) -> bool:
     return crm and algos.get(algo).replays and variant in CRM_VARIANTS
 
 
-def run_configs(taskset: str, larms: str, algo: str, variant: str, seeds: Sequence[int],
-                steps: int, hp: dict, out: str, tasks: Sequence[str], uri: str,
-                crm: bool = False, embedder: str = DEFAULT_MODEL,
-                intrinsic: str | None = None) -> list:
+def run_configs(
+    taskset: str,
+    larms: str,
+    algo: str,
+    variant: str,
+    seeds: Sequence[int],
+    steps: int,
+    hp: dict,
+    out: str,
+    tasks: Sequence[str],
+    uri: str,
+    crm: bool = False,
+    embedder: str = DEFAULT_MODEL,
+    intrinsic: str | None = None,
+) -> list:
     """One training run per training seed; a run with a state in its folder resumes."""
     from harness.rl.train import TrainConfig
 
-    return [TrainConfig(taskset=taskset, larms=larms, algo=algo, variant=variant,
-                        steps=steps, seed=seed, out=os.path.join(out, "train"),
-                        tasks=list(tasks), overrides=hp, tracking_uri=uri,
-                        checkpoint_every=CHECKPOINT_EVERY, crm=crm, embedder=embedder,
-                        intrinsic=intrinsic) for seed in seeds]
+    return [
+        TrainConfig(
+            taskset=taskset,
+            larms=larms,
+            algo=algo,
+            variant=variant,
+            steps=steps,
+            seed=seed,
+            out=os.path.join(out, "train"),
+            tasks=list(tasks),
+            overrides=hp,
+            tracking_uri=uri,
+            checkpoint_every=CHECKPOINT_EVERY,
+            crm=crm,
+            embedder=embedder,
+            intrinsic=intrinsic,
+        )
+        for seed in seeds
+    ]
 
 
 def train_stage(cfgs: Sequence[Any], storage: str, progress: bool = True) -> list[dict]:
@@ -166,34 +222,68 @@ def train_stage(cfgs: Sequence[Any], storage: str, progress: bool = True) -> lis
     return train_trials(cfgs, storage, progress=progress)
 
 
-def evaluate_stage(taskset: str, runs: list[dict], larms: str, budget: Budget,
-                   splits: dict[str, list[str]], embedder: str | None = None,
-                   epsilon: float | None = None) -> dict[str, Any]:
+def evaluate_stage(
+    taskset: str,
+    runs: list[dict],
+    larms: str,
+    budget: Budget,
+    splits: dict[str, list[str]],
+    embedder: str | None = None,
+    epsilon: float | None = None,
+) -> dict[str, Any]:
     """{split: EvalResult} over every training seed's policy (rows: train seed, eval seed);
     ``epsilon``: a Q-learner's evaluation epsilon (None: each policy's final one)."""
     from harness.eval.rollout import EvalResult, evaluate
 
-    return {split: EvalResult.merge([
-        evaluate(r["policy"], taskset, split, larms, budget.eval_seeds, budget.episodes,
-                 tasks=ids, max_steps=budget.eval_max_steps, embedder_model=embedder,
-                 epsilon=epsilon)
-        for r in runs]) for split, ids in splits.items() if ids}
+    return {
+        split: EvalResult.merge(
+            [
+                evaluate(
+                    r["policy"],
+                    taskset,
+                    split,
+                    larms,
+                    budget.eval_seeds,
+                    budget.episodes,
+                    tasks=ids,
+                    max_steps=budget.eval_max_steps,
+                    embedder_model=embedder,
+                    epsilon=epsilon,
+                )
+                for r in runs
+            ]
+        )
+        for split, ids in splits.items()
+        if ids
+    }
 
 
-def record_stage(store, ts, entry: str, runs: list[dict], evals: dict[str, Any], info,
-                 budget_name: str):
+def record_stage(
+    store, ts, entry: str, runs: list[dict], evals: dict[str, Any], info, budget_name: str
+):
     """The variant's ``policy/<taskset>`` entry (the same policies again: the entry there)."""
     from harness.rl.policy import read_policy
     from leaderboards.records import record_policy
 
     policies = [read_policy(r["policy"]) for r in runs]  # each folder read once
-    training = [last for last in (_ends([r["curve"]], "success")[1] for r in runs)
-                if last is not None]
-    members = {} if len(policies) == 1 else {
-        POLICY_DIGESTS: ",".join(p.digest for p in policies)}
-    return record_policy(store, ts, entry, evals, policies[0].spec, entry_digest(policies),
-                         fm=info.name, family=info.family, size_b=info.params_b, rename=True,
-                         extra={"budget": budget_name, **members}, training_success=training)
+    training = [
+        last for last in (_ends([r["curve"]], "success")[1] for r in runs) if last is not None
+    ]
+    members = {} if len(policies) == 1 else {POLICY_DIGESTS: ",".join(p.digest for p in policies)}
+    return record_policy(
+        store,
+        ts,
+        entry,
+        evals,
+        policies[0].spec,
+        entry_digest(policies),
+        fm=info.name,
+        family=info.family,
+        size_b=info.params_b,
+        rename=True,
+        extra={"budget": budget_name, **members},
+        training_success=training,
+    )
 
 
 #: The tag of an entry over several training seeds that lists each policy's digest, so that a
@@ -215,8 +305,10 @@ def entry_holding(store, board: str, digest: str):
     if same is not None:
         return same
     for run in store.entries(board):
-        if digest in run.data.tags.get(f"extra.{POLICY_DIGESTS}", "").split(",") and \
-                run.info.status == "FINISHED":
+        if (
+            digest in run.data.tags.get(f"extra.{POLICY_DIGESTS}", "").split(",")
+            and run.info.status == "FINISHED"
+        ):
             return run
     return None
 
@@ -233,13 +325,22 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
         # The entry's own interval: the bootstrap ran once, when it was recorded.
         point, low, high = names.success_interval(recorded.metrics, split)
         over, n = names.interval_over(recorded.metrics, split)
-        splits[split] = SplitResult(Estimate(point, low, high, over, n).to_json(),
-                                    float(np.mean(ev.matrix("return_env"))),
-                                    float(np.mean(ev.matrix("return_rm"))), _mean_progress(ev),
-                                    _achievements(ev),
-                                    mean_sd(ev.per_train_seed("success")).to_json())
-    return VariantResult(recorded.entry, recorded.run_id, sum(r["seconds"] for r in runs),
-                         splits, _ends(curves, "return_rm"), _ends(curves, "success"))
+        splits[split] = SplitResult(
+            Estimate(point, low, high, over, n).to_json(),
+            float(np.mean(ev.matrix("return_env"))),
+            float(np.mean(ev.matrix("return_rm"))),
+            _mean_progress(ev),
+            _achievements(ev),
+            mean_sd(ev.per_train_seed("success")).to_json(),
+        )
+    return VariantResult(
+        recorded.entry,
+        recorded.run_id,
+        sum(r["seconds"] for r in runs),
+        splits,
+        _ends(curves, "return_rm"),
+        _ends(curves, "success"),
+    )
 
 
 def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -247,8 +348,12 @@ def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[
     full variant against each other one; with fewer than two training seeds on either side,
     a ``note`` in its place: a comparison of methods needs independent training runs, and one
     policy each is not that (harness.eval.stats.method_comparison)."""
-    from harness.eval.stats import (TRAINING_SEEDS, StatsError, method_comparison,
-                                    probability_of_improvement)
+    from harness.eval.stats import (
+        TRAINING_SEEDS,
+        StatsError,
+        method_comparison,
+        probability_of_improvement,
+    )
 
     out: dict[str, dict[str, Any]] = {}
     full = evals_by_arm.get("full")
@@ -261,8 +366,11 @@ def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[
             if why is None:
                 try:
                     p = probability_of_improvement(x.matrix(), y.matrix())
-                    entry = {**p.to_json(), "over": TRAINING_SEEDS,
-                             "runs": [x.train_seeds, y.train_seeds]}
+                    entry = {
+                        **p.to_json(),
+                        "over": TRAINING_SEEDS,
+                        "runs": [x.train_seeds, y.train_seeds],
+                    }
                 except StatsError as e:  # the two were evaluated on different tasks
                     entry = {"note": str(e)}
             else:
@@ -271,9 +379,17 @@ def compare_variants(evals_by_arm: dict[str, dict[str, Any]]) -> dict[str, dict[
     return out
 
 
-def react_stage(ts, fm: str, models: Sequence[str], splits: dict[str | None, Sequence[str]],
-                larms: str, seeds: Sequence[int], episodes: int, max_steps: int | None,
-                store=None) -> tuple[dict[str, Any], Any, Any]:
+def react_stage(
+    ts,
+    fm: str,
+    models: Sequence[str],
+    splits: dict[str | None, Sequence[str]],
+    larms: str,
+    seeds: Sequence[int],
+    episodes: int,
+    max_steps: int | None,
+    store=None,
+) -> tuple[dict[str, Any], Any, Any]:
     """The FM ``fm`` itself as the agent (ReAct) on each split's tasks (``{None: ()}``: the
     set's default split, every task), recorded as ``react/<fm>`` on ``policy/<taskset>`` when
     a ``store`` is given: the one place ReAct is evaluated and recorded, for ``harness run``
@@ -285,21 +401,33 @@ def react_stage(ts, fm: str, models: Sequence[str], splits: dict[str | None, Seq
 
     evals, stats = {}, ReActStats()
     for split, ids in splits.items():
-        ev, part = evaluate_react(fm, ts.name, split, larms, seeds, episodes, ids, max_steps,
-                                  models)
+        ev, part = evaluate_react(
+            fm, ts.name, split, larms, seeds, episodes, ids, max_steps, models
+        )
         evals[ev.split] = ev
         for key in ("prompt_tokens", "completion_tokens", "seconds", "steps"):
             getattr(stats, key).extend(getattr(part, key))
         stats.invalid += part.invalid
-    recorded = None if store is None else record_react(store, ts, get_model(fm, models), evals,
-                                                       stats, larms)
+    recorded = (
+        None
+        if store is None
+        else record_react(store, ts, get_model(fm, models), evals, stats, larms)
+    )
     return evals, stats, recorded
 
 
-def submit_stage(policy: str, taskset_name: str, name: str, tracking_uri: str | None = None,
-                 larms: str = "reference", seeds: Sequence[int] = (0, 1, 2),
-                 episodes: int = 10, progress: bool = True, embedder: str | None = None,
-                 epsilon: float | None = None) -> tuple[Any, dict[str, Any]]:
+def submit_stage(
+    policy: str,
+    taskset_name: str,
+    name: str,
+    tracking_uri: str | None = None,
+    larms: str = "reference",
+    seeds: Sequence[int] = (0, 1, 2),
+    episodes: int = 10,
+    progress: bool = True,
+    embedder: str | None = None,
+    epsilon: float | None = None,
+) -> tuple[Any, dict[str, Any]]:
     """Evaluate a submitted policy folder with the harness and record it on
     ``policy/<taskset>``, as the run's own policies are (:func:`evaluate_stage`,
     :func:`record_stage`). The submitter's numbers are never read: only the spec and weights,
@@ -326,19 +454,45 @@ def submit_stage(policy: str, taskset_name: str, name: str, tracking_uri: str | 
     board = board_name("policy", taskset.name)
     existing = entry_holding(store, board, files.digest)
     if existing is not None:
-        return Recorded(existing.info.run_id, False, existing.data.tags.get("entry", ""),
-                        dict(existing.data.metrics)), {}
+        return Recorded(
+            existing.info.run_id,
+            False,
+            existing.data.tags.get("entry", ""),
+            dict(existing.data.metrics),
+        ), {}
     if store.find(board, entry=name) is not None:
         raise BoardError(f"{board}: the entry name {name!r} is taken; choose another --name")
-    evals = {s: evaluate(files, taskset_name, s, larms, seeds, episodes, progress=progress,
-                         embedder_model=embedder, epsilon=epsilon)
-             for s in ("train", "held-out") if taskset.split(s)}
-    return record_policy(store, taskset, name, evals, files.spec, files.digest,
-                         source="submission", fm=larms), evals
+    evals = {
+        s: evaluate(
+            files,
+            taskset_name,
+            s,
+            larms,
+            seeds,
+            episodes,
+            progress=progress,
+            embedder_model=embedder,
+            epsilon=epsilon,
+        )
+        for s in ("train", "held-out")
+        if taskset.split(s)
+    }
+    return record_policy(
+        store, taskset, name, evals, files.spec, files.digest, source="submission", fm=larms
+    ), evals
 
 
-def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, list],
-                larms: list, folder: str, embedder: str = DEFAULT_MODEL) -> list[str]:
+def plots_stage(
+    store,
+    ts,
+    fm: str,
+    algo: str,
+    budget: str,
+    curves: dict[str, list],
+    larms: list,
+    folder: str,
+    embedder: str = DEFAULT_MODEL,
+) -> list[str]:
     """Learning curves per metric, the paper's success-against-tasks bars (over every task
     set this store has run with this FM, algorithm and budget), the instructions' PCA."""
     from harness.eval import plots
@@ -346,16 +500,31 @@ def plots_stage(store, ts, fm: str, algo: str, budget: str, curves: dict[str, li
     from leaderboards.records import success_by_tasks
 
     os.makedirs(folder, exist_ok=True)
-    out = [plots.learning_curves(curves, os.path.join(folder, f"learning-{metric}.png"), metric,
-                                 f"{ts.name}, {algo}, LARMs from {fm}")
-           for metric in ("success", "return_rm", "return_env")]
+    out = [
+        plots.learning_curves(
+            curves,
+            os.path.join(folder, f"learning-{metric}.png"),
+            metric,
+            f"{ts.name}, {algo}, LARMs from {fm}",
+        )
+        for metric in ("success", "return_rm", "return_env")
+    ]
     by_tasks = success_by_tasks(store, fm=fm, algo=algo, **{"extra.budget": budget})
-    out.append(plots.success_vs_tasks(
-        by_tasks, os.path.join(folder, "success-vs-tasks.png"),
-        f"{fm}, {algo}, budget {budget}: success against training tasks"))
-    out.append(plots.embedding_pca(larms, SentenceTransformerEmbedder(embedder),
-                                   os.path.join(folder, "instruction-pca.png"),
-                                   f"{ts.name}: state instructions"))
+    out.append(
+        plots.success_vs_tasks(
+            by_tasks,
+            os.path.join(folder, "success-vs-tasks.png"),
+            f"{fm}, {algo}, budget {budget}: success against training tasks",
+        )
+    )
+    out.append(
+        plots.embedding_pca(
+            larms,
+            SentenceTransformerEmbedder(embedder),
+            os.path.join(folder, "instruction-pca.png"),
+            f"{ts.name}: state instructions",
+        )
+    )
     return out
 
 
@@ -364,8 +533,10 @@ def _mean_progress(ev) -> dict[str, float]:
     out = {}
     for task in ev.tasks:
         rs = [r for r in ev.results if r.task_id == task]
-        out[task] = float(sum(len(e) / len(r.states) for r in rs for e in r.reached)
-                          / max(1, sum(len(r.reached) for r in rs)))
+        out[task] = float(
+            sum(len(e) / len(r.states) for r in rs for e in r.reached)
+            / max(1, sum(len(r.reached) for r in rs))
+        )
     return out
 
 
@@ -393,5 +564,4 @@ def _ends(curves: list, metric: str) -> tuple[float | None, float | None]:
             k = max(1, len(ys) // 10)
             firsts.append(np.mean(ys[:k]))
             lasts.append(np.mean(ys[-k:]))
-    return (float(np.mean(firsts)) if firsts else None,
-            float(np.mean(lasts)) if lasts else None)
+    return (float(np.mean(firsts)) if firsts else None, float(np.mean(lasts)) if lasts else None)

@@ -38,6 +38,21 @@ def test_ruff_finds_nothing():
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-1000:]
 
 
+def test_ruff_format_holds_for_every_file_but_its_listed_debt():
+    """``ruff format --check`` passes on every Python file except those in
+    tests/format_debt.txt, and each of those still needs it (a formatted one comes off)."""
+    debt = [line for line in (ROOT / "tests" / "format_debt.txt").read_text().splitlines()
+            if line and not line.startswith("#")]
+    proc = subprocess.run([sys.executable, "-m", "ruff", "format", "--check", "--no-cache",
+                           "--output-format", "concise", str(ROOT)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    unformatted = {os.path.relpath(line.split(":", 1)[0], ROOT) if os.path.isabs(line) else
+                   line.split(":", 1)[0] for line in proc.stdout.splitlines()
+                   if "unformatted" in line}
+    assert sorted(unformatted - set(debt)) == [], "run ruff format on these"
+    assert sorted(set(debt) - unformatted) == [], "formatted now: take them off the debt list"
+
+
 def _mypy(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mypy", "--no-incremental", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)

@@ -33,14 +33,20 @@ CRM_MIX = {"crm_real": 0.0, "crm_consistent": False}
 #: or zero learning rate trains nothing (or ascends), a discount past 1 diverges, and a step
 #: count past 2**62 is no budget.
 COMMON_BOUNDS: dict[str, tuple[float, float]] = {
-    "lr": (1e-12, 10), "gamma": (0, 1), "total_timesteps": (1, 2**62),
-    "intrinsic_coef": (0, 1e6), "intrinsic_decay": (0, 0.999999),
+    "lr": (1e-12, 10),
+    "gamma": (0, 1),
+    "total_timesteps": (1, 2**62),
+    "intrinsic_coef": (0, 1e6),
+    "intrinsic_decay": (0, 0.999999),
 }
 #: Bounds of the replaying learners' keys (DQN, Rainbow, SAC): a buffer of 2**27 transitions
 #: is already tens of GB.
 REPLAY_BOUNDS: dict[str, tuple[float, float]] = {
-    "batch_size": (1, 1 << 16), "buffer_size": (1, 1 << 27), "learning_starts": (0, 2**62),
-    "tau": (0, 1), "crm_real": (0, 1),
+    "batch_size": (1, 1 << 16),
+    "buffer_size": (1, 1 << 27),
+    "learning_starts": (0, 2**62),
+    "tau": (0, 1),
+    "crm_real": (0, 1),
 }
 
 
@@ -145,8 +151,9 @@ def get(name: str) -> Algorithm:
     try:
         return _REGISTRY[name]
     except (KeyError, TypeError):
-        raise AlgorithmError(f"unknown algorithm {name!r}; use one of {', '.join(names())}") \
-            from None
+        raise AlgorithmError(
+            f"unknown algorithm {name!r}; use one of {', '.join(names())}"
+        ) from None
 
 
 def names() -> tuple[str, ...]:

@@ -13,9 +13,20 @@ from typing import Any, Mapping
 
 from .base import NO_INTRINSIC, Algorithm, PresetError, intrinsic, register
 
-_COMMON = {"max_grad_norm": 0.5, "gamma": 0.99, "gae_lambda": 0.95, "clip_vloss": True,
-           "norm_adv": True, "ent_coef": 0.01, "vf_coef": 0.5, "share_encoder": False,
-           "head_hidden": 0, "memory": 0, "latent": 256, **NO_INTRINSIC}
+_COMMON = {
+    "max_grad_norm": 0.5,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_vloss": True,
+    "norm_adv": True,
+    "ent_coef": 0.01,
+    "vf_coef": 0.5,
+    "share_encoder": False,
+    "head_hidden": 0,
+    "memory": 0,
+    "latent": 256,
+    **NO_INTRINSIC,
+}
 #: The module's shape: another value makes a module that never resumes this one's checkpoint,
 #: so another run folder (key -> the folder suffix's tag).
 SHAPE_TAGS = {"memory": "gru", "latent": "latent"}
@@ -32,13 +43,19 @@ class PPO(Algorithm):
     name, title = "ppo", "PPO"
     presets = {
         "ppo": {  # Table: PPO hyperparameters (the paper's Craftium runs)
-            "total_timesteps": 10_000_000, "num_envs": 4, "rollout_steps": 128,
-            "num_minibatches": 4, "update_epochs": 4, "lr": 5e-5, "anneal_lr": True,
+            "total_timesteps": 10_000_000,
+            "num_envs": 4,
+            "rollout_steps": 128,
+            "num_minibatches": 4,
+            "update_epochs": 4,
+            "lr": 5e-5,
+            "anneal_lr": True,
             "clip_coef": 0.1,
             # not the table's: torch's threads in the training step (one: runs side by side
             # and CI's two workers share 2 cores; --hp torch_threads=2 makes a lone Craftax
             # run 1.3x faster here, benchmarks/train_throughput.py --part craftax)
-            "torch_threads": 1, **_COMMON,
+            "torch_threads": 1,
+            **_COMMON,
         },
         # From xland-minigrid's own baseline (training/train_single_task.py: 8,192 envs x 16
         # steps, 1 epoch, 16 minibatches, lr 1e-3 annealed, clip 0.2, entropy 0.01, value
@@ -54,24 +71,45 @@ class PPO(Algorithm):
         # upstream's GRU has 1,024; it needs the lean PPO step, encoders.py). latent: width
         # of the encoder's fused features (what the GRU, or the heads without one, read).
         "ppo-xland": {
-            "total_timesteps": 10_000_000, "num_envs": 1024, "rollout_steps": 16,
-            "num_minibatches": 16, "update_epochs": 1, "lr": 1e-3, "anneal_lr": True,
-            "clip_coef": 0.2, "torch_threads": 2, **_COMMON,
+            "total_timesteps": 10_000_000,
+            "num_envs": 1024,
+            "rollout_steps": 16,
+            "num_minibatches": 16,
+            "update_epochs": 1,
+            "lr": 1e-3,
+            "anneal_lr": True,
+            "clip_coef": 0.2,
+            "torch_threads": 2,
+            **_COMMON,
         },
     }
-    bounds = {"num_envs": (1, 1 << 16), "rollout_steps": (1, 1 << 16),
-              "num_minibatches": (1, 1 << 12), "update_epochs": (1, 1000),
-              "torch_threads": (0, 512), "head_hidden": (0, 4096), "memory": (0, 4096),
-              "latent": (1, 4096), "gae_lambda": (0, 1), "clip_coef": (0, 100),
-              "max_grad_norm": (0, 1e9), "ent_coef": (0, 1e3), "vf_coef": (0, 1e3)}
+    bounds = {
+        "num_envs": (1, 1 << 16),
+        "rollout_steps": (1, 1 << 16),
+        "num_minibatches": (1, 1 << 12),
+        "update_epochs": (1, 1000),
+        "torch_threads": (0, 512),
+        "head_hidden": (0, 4096),
+        "memory": (0, 4096),
+        "latent": (1, 4096),
+        "gae_lambda": (0, 1),
+        "clip_coef": (0, 100),
+        "max_grad_norm": (0, 1e9),
+        "ent_coef": (0, 1e3),
+        "vf_coef": (0, 1e3),
+    }
     recurrent = True
     budget_hp = {
         # 8 envs (XLand: the next multiple of the task count) live 400+ steps each in a smoke
         # run's 4k, past a 9x9 episode's 243: episodes end, a curve shows
-        "smoke": {"ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
-                  "ppo-xland": {"num_envs": 8, "rollout_steps": 32, **_XLAND_MEMORY}},
-        "small": {"ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
-                  "ppo-xland": {"update_epochs": 2, **_XLAND_MEMORY}},
+        "smoke": {
+            "ppo": {"lr": 3e-4, "num_envs": 8, "rollout_steps": 32},
+            "ppo-xland": {"num_envs": 8, "rollout_steps": 32, **_XLAND_MEMORY},
+        },
+        "small": {
+            "ppo": {"lr": 3e-4, "num_envs": 16, "rollout_steps": 64},
+            "ppo-xland": {"update_epochs": 2, **_XLAND_MEMORY},
+        },
     }
 
     def rllib_config(self, preset: str, p: Mapping[str, Any], total: int):
@@ -79,24 +117,41 @@ class PPO(Algorithm):
 
         batch = p["num_envs"] * p["rollout_steps"]
         if p["num_minibatches"] > batch:
-            raise PresetError(f"preset {preset}: num_minibatches = {p['num_minibatches']} is "
-                              f"more than the batch (num_envs x rollout_steps = {batch})")
+            raise PresetError(
+                f"preset {preset}: num_minibatches = {p['num_minibatches']} is "
+                f"more than the batch (num_envs x rollout_steps = {batch})"
+            )
         lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
-        return (LeanPPOConfig().lean(torch_threads=p["torch_threads"], **intrinsic(p))
-                .env_runners(num_envs_per_env_runner=p["num_envs"],
-                             rollout_fragment_length=p["rollout_steps"])
-                .rl_module(model_config={
+        return (
+            LeanPPOConfig()
+            .lean(torch_threads=p["torch_threads"], **intrinsic(p))
+            .env_runners(
+                num_envs_per_env_runner=p["num_envs"], rollout_fragment_length=p["rollout_steps"]
+            )
+            .rl_module(
+                model_config={
                     "vf_share_layers": bool(p["share_encoder"]),
                     "head_fcnet_hiddens": [p["head_hidden"]] if p["head_hidden"] else [],
-                    "head_fcnet_activation": "tanh", "memory": p["memory"],
-                    "latent_dim": p["latent"]})
-                .training(lr=lr, gamma=p["gamma"], lambda_=p["gae_lambda"],
-                          clip_param=p["clip_coef"], entropy_coeff=p["ent_coef"],
-                          vf_loss_coeff=p["vf_coef"], grad_clip=p["max_grad_norm"],
-                          grad_clip_by="global_norm", num_epochs=p["update_epochs"],
-                          train_batch_size_per_learner=batch,
-                          minibatch_size=batch // p["num_minibatches"],
-                          vf_clip_param=10.0 if p["clip_vloss"] else float("inf")))
+                    "head_fcnet_activation": "tanh",
+                    "memory": p["memory"],
+                    "latent_dim": p["latent"],
+                }
+            )
+            .training(
+                lr=lr,
+                gamma=p["gamma"],
+                lambda_=p["gae_lambda"],
+                clip_param=p["clip_coef"],
+                entropy_coeff=p["ent_coef"],
+                vf_loss_coeff=p["vf_coef"],
+                grad_clip=p["max_grad_norm"],
+                grad_clip_by="global_norm",
+                num_epochs=p["update_epochs"],
+                train_batch_size_per_learner=batch,
+                minibatch_size=batch // p["num_minibatches"],
+                vf_clip_param=10.0 if p["clip_vloss"] else float("inf"),
+            )
+        )
 
     def catalog(self) -> type:
         from harness.rl.catalogs import ProductPPOCatalog
@@ -110,8 +165,10 @@ class PPO(Algorithm):
         minibatches = config.train_batch_size_per_learner // config.minibatch_size
         batch = num_envs * config.rollout_fragment_length
         if minibatches > batch:
-            return (f"--num-envs {num_envs}: a batch of {batch} steps cannot make "
-                    f"{minibatches} minibatches; give more envs or fewer minibatches")
+            return (
+                f"--num-envs {num_envs}: a batch of {batch} steps cannot make "
+                f"{minibatches} minibatches; give more envs or fewer minibatches"
+            )
         config.training(train_batch_size_per_learner=batch, minibatch_size=batch // minibatches)
         return None
 
