@@ -53,9 +53,46 @@ def init_ray(address: str | None = None, **kwargs: Any) -> None:
         return
     if address:
         check_reachable(address)
+    else:
+        own_ray_token()
     options = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
                    logging_level="ERROR")
     ray.init(address=address, **{**options, **kwargs})
+
+
+def own_ray_token() -> str | None:
+    """Ray's token authentication (on by default) has a local start write a token to
+    ``~/.ray/auth_token`` (or ``$RAY_AUTH_TOKEN_PATH``) and announce it from its C++ core. Where
+    none is there yet, write it here first, the way Ray would (256 random bits, readable by
+    this user only), and say in one line of the harness's own where it is and why; Ray then
+    finds it and says nothing. Returns the path written, or None."""
+    import secrets
+    import sys
+    from pathlib import Path
+
+    if os.environ.get("RAY_AUTH_TOKEN") or \
+            os.environ.get("RAY_AUTH_MODE", "").lower() == "disabled":
+        return None
+    try:
+        from ray._raylet import AuthenticationMode, get_authentication_mode
+
+        if get_authentication_mode() != AuthenticationMode.TOKEN:
+            return None
+    except (ImportError, AttributeError):  # a Ray without token authentication
+        return None
+    path = Path(os.environ.get("RAY_AUTH_TOKEN_PATH") or Path.home() / ".ray" / "auth_token")
+    if path.exists():
+        return None
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:  # another process made it a moment ago: theirs it is
+        return None
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(32))
+    print(f"harness: wrote Ray's authentication token to {path} (Ray asks for one to start a "
+          "local cluster; later runs reuse it)", file=sys.stderr)
+    return str(path)
 
 
 def usable_cores() -> list[int]:
