@@ -137,14 +137,14 @@ def test_evaluate_defaults_to_the_held_out_split_where_there_is_one_and_names_it
     run = CliRunner()
     base = ["evaluate", dqn["policy"], "--seeds", "0", "--episodes", "1", "--max-steps", "5"]
     held = run.invoke(app, base)
-    assert held.exit_code == 0 and "tasks of doorkey-tiny/held-out)" in held.output, held.output
+    assert held.exit_code == 0 and "1 task of doorkey-tiny/held-out)" in held.output, held.output
     # the same policy on a set with no held-out task: its train split, and --split held-out
     # is refused with the splits the set has
     train_only = tmp_path / "train-only.yaml"
     text = Path(dqn["taskset"]).read_text()
     train_only.write_text(text[:text.index("  - id: doorkey-6x6")])
     train = run.invoke(app, base + ["--taskset", str(train_only)])
-    assert train.exit_code == 0 and "tasks of doorkey-tiny/train)" in train.output, train.output
+    assert train.exit_code == 0 and "1 task of doorkey-tiny/train)" in train.output, train.output
     refused = run.invoke(app, base + ["--taskset", str(train_only), "--split", "held-out"])
     assert refused.exit_code == 2, refused.output
     assert "no held-out task; its splits: train (1 task)" in " ".join(refused.output.split())

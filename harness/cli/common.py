@@ -261,3 +261,13 @@ def eval_table(ev) -> Table:
                       f"{s['return_env']:.3f}", f"{s['return_rm']:.3f}", f"{s['length']:.0f}",
                       " ".join(f"{u}:{p:.2f}" for u, p in s["progress"].items()))
     return table
+
+
+def iqm_line(ev) -> str:
+    """An evaluation's one line: the success IQM, its interval, what it is over, and where."""
+    from harness.eval.stats import estimate
+
+    est, n = estimate(ev), len(ev.tasks)
+    return (f"success IQM {est} ({est.label}, {n} task{'s' * (n != 1)} of {ev.taskset}/"
+            f"{ev.split}); mean {ev.matrix('success').mean():.3f}"
+            + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""))

@@ -12,7 +12,7 @@ from rich.table import Table
 
 from harness.runs import GENERATION_FOLDER
 
-from .common import (UsageError, app, epsilon_option, eval_table, option, write_json,
+from .common import (UsageError, app, epsilon_option, eval_table, iqm_line, option, write_json,
                      logs_under_runs, out, seeds)
 
 
@@ -50,7 +50,6 @@ def evaluate_cmd(
     where they are not, the set's reference LARMs, with a note). `--agent react --fm F`
     evaluates the FM itself as the agent, on the same episodes."""
     from harness.eval.rollout import evaluate
-    from harness.eval.stats import estimate
 
     if agent == "react":
         if policy is not None or fm is None or taskset is None:
@@ -70,12 +69,8 @@ def evaluate_cmd(
                       max_steps=max_steps, address=address, embedder_model=embedder,
                       epsilon=epsilon_option(epsilon, greedy),
                       on_note=lambda text: out.print(f"note: {escape(text)}", highlight=False))
-    est = estimate(ev)
     out.print(eval_table(ev))
-    out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks of {ev.taskset}/"
-              f"{ev.split}); "
-              f"mean {ev.matrix('success').mean():.3f}"
-              + (f" (epsilon {ev.epsilon:g})" if ev.epsilon else ""), highlight=False)
+    out.print(iqm_line(ev), highlight=False)
     write_json(as_json, ev.to_json())
 
 
@@ -181,7 +176,6 @@ def submit_cmd(
     one entry."""
     from harness.stages import submit_stage
 
-    from harness.eval.stats import estimate
     from tasksets.registry import load_taskset
 
     board = f"policy/{escape(load_taskset(taskset).name)}"  # a YAML path names its set
@@ -193,9 +187,7 @@ def submit_cmd(
                   f"policy digest; run {rec.run_id}); nothing added", highlight=False)
         return
     for ev in evals.values():
-        est = estimate(ev)
         out.print(eval_table(ev))
-        out.print(f"success IQM {est} ({est.label}, {len(ev.tasks)} tasks of {ev.taskset}/"
-                  f"{ev.split})", highlight=False)
+        out.print(iqm_line(ev), highlight=False)
     out.print(f"recorded {escape(repr(name))} on {board}: run {rec.run_id}",
               highlight=False)
