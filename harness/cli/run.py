@@ -51,7 +51,9 @@ def run_cmd(
                                           "embedder, per_task, train_seeds, rounds, repairs, "
                                           "max_tokens); the command line's own options win."),
 ) -> None:
-    """generate -> verify -> train -> zero-shot evaluation -> leaderboards, in one command."""
+    """generate -> verify -> LARM correctness -> train -> zero-shot evaluation -> leaderboards,
+    plots and results.md, in one command. What an option leaves out (steps, training seeds,
+    variants, algorithm, CRM) is the budget's."""
     from harness.larm.embeddings import DEFAULT_MODEL
     from harness.pipeline import PipelineError, RunPlan, run
 
