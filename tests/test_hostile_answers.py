@@ -74,9 +74,12 @@ def test_a_reward_past_decimal_range_is_a_parse_error_and_no_larm_says_why(tmp_p
     # no-larm artifacts carry the codes that kept every answer out (they were once empty)
     assert [d["code"] for d in verification["diagnostics"]] == ["parse-error"]
     assert "at most 1E+9" in verification["diagnostics"][0]["message"]
-    # The re-run skips the written task instead of crashing on it again.
+    # The re-run skips the written task instead of crashing on it again: nothing is written,
+    # and no "0/0" bar stands for the nothing left to do.
+    written = os.stat(os.path.join(folder, "verification.json")).st_mtime_ns
     again, _ = generate(tmp_path, [huge, huge], "--workers", "0")
-    assert again.exit_code == 0 and "0/0" in again.output  # nothing left to do
+    assert again.exit_code == 0 and "0/0" not in again.output, again.output
+    assert os.stat(os.path.join(folder, "verification.json")).st_mtime_ns == written
 
 
 def test_a_state_named_like_a_section_is_written_as_json(tmp_path):
