@@ -98,3 +98,37 @@ def test_train_refuses_a_task_without_a_paper_machine_before_it_writes_anything(
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "no reward machine for task xland-medium-1" in proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_printed_machines_stand_on_the_correctness_board_as_gpt_4o(tmp_path):
+    """`harness correctness --fm paper` judges the printed machines and labeling functions as
+    any FM's artifacts are judged, on the tasks the paper prints one for, and records them on
+    the board: BlockedUnlockPickup's is fully correct; UnlockToUnlock's and KeyCorridor's fail
+    to verify (terminal dominance) and in structure and labeling."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from harness.cli import app
+    from leaderboards.store import Store
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    result = CliRunner().invoke(app, ["correctness", "--taskset", "minigrid-hard", "--fm",
+                                      "paper", "--artifacts", str(tmp_path / "none"),
+                                      "--samples", "16", "--tracking-uri", uri, "--json",
+                                      str(tmp_path / "v.json")])
+    assert result.exit_code == 0, result.output
+    verdicts = {v["task_id"]: v for v in json.loads((tmp_path / "v.json").read_text())["paper"]}
+    assert verdicts["blocked-unlock-pickup"]["fully_correct"] is True
+    for task in ("unlock-to-unlock", "key-corridor-s3r3"):
+        v = verdicts[task]
+        assert v["parses"] and not v["verifies"] and not v["fully_correct"], v
+        assert v["reasons"]["verifies"].startswith("terminal-dominance"), v
+    (entry,) = Store(uri).entries("larm-correctness/minigrid-hard")
+    assert entry.data.tags["family"] == "gpt-4o" and entry.data.tags["entry"] == "paper"
+    assert entry.data.metrics["tasks"] == 3.0
+    refused = CliRunner().invoke(app, ["correctness", "--taskset", "xland-1", "--fm", "paper",
+                                       "--no-record"])
+    assert refused.exit_code != 0
+    assert "--fm paper: the paper prints no reward machine for any task of xland-1" in \
+        refused.output

@@ -106,7 +106,9 @@ def _react(fm, taskset, split, larms, seeds_list, episodes, task, max_steps, mod
 @logs_under_runs
 def correctness_cmd(
     taskset: str = option(..., "--taskset"),
-    fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts)."),
+    fm: List[str] = typer.Option(..., "--fm", help="FM names (folders under --artifacts); "
+                                 "`paper`: the paper's printed machines, which GPT-4o wrote, "
+                                 "on the tasks it prints one for."),
     artifacts: Path = typer.Option(Path(GENERATION_FOLDER), "--artifacts",
                                    help="`harness generate`'s --out."),
     task: List[str] = option([], "--task"),
@@ -122,12 +124,13 @@ def correctness_cmd(
     """LARM correctness per FM against the reference LARMs: parses, verifies, structure
     (product construction, with a counterexample), labeling (on rollout states), fully
     correct; optionally the LLM judge and its agreement with these verdicts."""
+    from harness.eval.correctness import PAPER_FM
     from harness.stages import correctness_stage
     from leaderboards.store import Store
     from tasksets.registry import load_taskset
 
     ts = load_taskset(taskset)
-    if not artifacts.is_dir():
+    if set(fm) - {PAPER_FM} and not artifacts.is_dir():
         raise UsageError(f"--artifacts {artifacts}: no such folder")
     corr = correctness_stage(ts, fm, str(artifacts), task, samples, solved, judge, models,
                              Store(tracking_uri) if record else None)

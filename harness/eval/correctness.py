@@ -16,6 +16,10 @@ For one generated artifact (an FM's ``larm.rm`` and ``labeling.py`` for one task
    episodes (the solvers walk through every sub-goal) and random walks. FM functions run in
    the sandbox's probe child, under its time and memory limits.
 5. **fully correct**: all of the above.
+
+The FM name ``paper`` (``PAPER_FM``) is the paper's printed machines and labeling functions,
+which GPT-4o wrote: each task that one of them is for is judged as an FM's artifact would be,
+so the printed machines stand on the board beside the FMs that run here.
 """
 
 from __future__ import annotations
@@ -30,6 +34,11 @@ from harness.errors import HarnessError
 
 MAP_AGREEMENT = 0.9
 CHECKS = ("parses", "verifies", "structure", "labeling", "fully_correct")
+
+
+#: The FM name of the paper's printed machines (``tasksets.paper_machines``), and who wrote them.
+PAPER_FM = "paper"
+PAPER_FAMILY = "gpt-4o"
 
 
 class CorrectnessError(HarnessError, ValueError):
@@ -263,6 +272,8 @@ def fm_info(artifacts_out: str, fm: str, task_ids: Sequence[str]) -> FMInfo:
     import json
     import os
 
+    if fm == PAPER_FM:  # the paper does not say GPT-4o's size
+        return FMInfo(fm, PAPER_FAMILY, None)
     for task_id in task_ids:
         path = os.path.join(artifacts_out, fm, task_id, "manifest.json")
         try:
@@ -283,14 +294,17 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
     """Verdicts for every (FM, task) artifact under ``artifacts_out`` (``harness generate``'s
     ``--out``); the sampled states are drawn once per task and shared by all FMs. A task
     without a finished artifact is a verdict that fails at ``parses``, with the reason."""
+    from harness.generation.artifacts import ArtifactError
     from harness.progress import progress_bar
-
-    from harness.generation.artifacts import ArtifactError, read_artifact
 
     chosen = [t for t in taskset.tasks if not tasks or t.id in tasks]
     unknown = set(tasks) - {t.id for t in chosen}
     if unknown:
         raise CorrectnessError(f"--task {', '.join(sorted(unknown))}: not in {taskset.name}")
+    printed = paper_sources([t.id for t in chosen]) if PAPER_FM in fms else {}
+    if PAPER_FM in fms and not printed:
+        raise CorrectnessError(f"--fm {PAPER_FM}: the paper prints no reward machine for any "
+                               f"task of {taskset.name} chosen here")
     infos = {fm: fm_info(artifacts_out, fm, [t.id for t in chosen]) for fm in fms}
     out: dict[str, list[Verdict]] = {fm: [] for fm in fms}
     with progress_bar("correctness", len(chosen), progress) as bar:
@@ -298,17 +312,44 @@ def assess(taskset, fms: Sequence[str], artifacts_out: str, tasks: Sequence[str]
             samples = rollout_samples(task, n_random, solved)
             ref_values = reference_values(task, samples)
             for fm in fms:
+                if fm == PAPER_FM and task.id not in printed:
+                    continue  # judged only where the paper has a machine
                 try:
-                    art = read_artifact(artifacts_out, fm, task.id)
+                    larm, labeling_source = fm_artifact(artifacts_out, fm, task.id)
                 except ArtifactError as e:
                     v = Verdict(fm, infos[fm].family, task.id, samples=len(samples))
                     v.reasons["parses"] = str(e)
                     out[fm].append(v)
                     continue
-                out[fm].append(judge_artifact(fm, infos[fm].family, task, art.larm,
-                                              art.labeling_source, samples, ref_values))
+                out[fm].append(judge_artifact(fm, infos[fm].family, task, larm,
+                                              labeling_source, samples, ref_values))
             bar.advance()
     return out
+
+
+def fm_artifact(artifacts_out: str, fm: str, task_id: str) -> tuple[Any, str | None]:
+    """(machine or None, labeling source or None) that ``fm`` wrote for ``task_id``: its
+    artifact's under ``artifacts_out``, or for ``PAPER_FM`` the printed machine's. An
+    ``ArtifactError`` names what is missing."""
+    from harness.generation.artifacts import ArtifactError, read_artifact
+
+    if fm == PAPER_FM:
+        printed = paper_sources([task_id])
+        if task_id not in printed:
+            raise ArtifactError(f"the paper prints no reward machine for task {task_id}")
+        return printed[task_id]
+    art = read_artifact(artifacts_out, fm, task_id)
+    return art.larm, art.labeling_source
+
+
+def paper_sources(task_ids: Sequence[str]) -> dict[str, tuple[Any, str | None]]:
+    """task -> (machine, labeling source) of the paper's printed machine for it, as printed,
+    for those of ``task_ids`` one is for. Unlike ``--larms paper`` this keeps the machines
+    that cannot be trained on (Craftium's): a verdict says what is wrong with them."""
+    from tasksets.paper_machines import paper_machines
+
+    return {t: (m.larm, m.labeling_source) for m in paper_machines().values()
+            for t in m.tasks if t in task_ids}
 
 
 def rates(verdicts: Sequence[Verdict]) -> dict[str, dict[str, float]]:

@@ -138,11 +138,11 @@ def judge_fms(taskset, fms: Sequence[str], artifacts_out: str, verdicts: dict, j
     """The LLM-as-judge ``judge`` on every artifact of ``fms`` (``harness generate``'s
     ``--out``), and per FM its agreement with the execution ``verdicts``; the judge must be of
     another family than every FM it judges."""
-    from harness.generation.artifacts import ArtifactError, read_artifact
+    from harness.generation.artifacts import ArtifactError
     from harness.larm.text import write_larm
     from llm_serving.registry import get_model, make_backend
 
-    from .correctness import fm_info
+    from .correctness import fm_artifact, fm_info
 
     spec = get_model(judge, models)
     check_families(spec.family, [fm_info(artifacts_out, n, [t.id for t in taskset.tasks]).family
@@ -154,12 +154,12 @@ def judge_fms(taskset, fms: Sequence[str], artifacts_out: str, verdicts: dict, j
             items = []
             for v in verdicts[name]:
                 try:
-                    art = read_artifact(artifacts_out, name, v.task_id)
+                    larm, labeling_source = fm_artifact(artifacts_out, name, v.task_id)
                 except ArtifactError:
                     continue
-                if art.larm is not None:
-                    items.append((taskset.task(v.task_id), name, write_larm(art.larm),
-                                  art.labeling_source or ""))
+                if larm is not None:
+                    items.append((taskset.task(v.task_id), name, write_larm(larm),
+                                  labeling_source or ""))
             result[name] = agreement(verdicts[name], run_judge(backend, items))
         return result
     finally:
