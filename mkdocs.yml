@@ -26,6 +26,7 @@ nav:
   - CLI reference: cli.md
   - Benchmarks: benchmarks.md
   - Results:
+      - Every kept record: results.md
       - Training results: results/training.md
       - A small XLand sweep on 2 cores: results/xland-small-sweep-2-cores.md
   - Libraries, and why: libraries.md

@@ -129,6 +129,9 @@ def main() -> None:
                    help="LARM sources to compare: reference, paper (the paper's printed "
                    "machines, as printed), or artifact folders")
     p.add_argument("--out", default="runs/learning-check")
+    p.add_argument("--save", metavar="PATH.json",
+                   help="keep the figures as a record (command, commit, date, host, protocol) "
+                        "for docs/results/, and the plot beside it (PATH.png)")
     p.add_argument("--reuse", action="store_true", help="reuse finished runs found in --out")
     p.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                    help="preset overrides on top of this script's (as harness train --hp)")
@@ -247,7 +250,8 @@ def main() -> None:
                  f"{', '.join(map(str, args.seeds))}")
     os.makedirs(args.out, exist_ok=True)
     suffix = "-fusions" if len(args.fusions) > 1 else ""
-    png = os.path.join(args.out, f"{name}-{args.algo}{suffix}.png")
+    png = (os.path.splitext(args.save)[0] + ".png" if args.save  # kept beside its record
+           else os.path.join(args.out, f"{name}-{args.algo}{suffix}.png"))
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     summary = {f"{stat}_final_{metric}": {v: float(fn(s)) for v, s in finals[metric].items()}
@@ -267,14 +271,24 @@ def main() -> None:
                                   "mean": spread.mean, "sd": spread.sd, "per_seed": per_seed}
             print(f"{variant}: evaluated success IQM {est} ({est.label}), mean ± sd over "
                   f"training seeds {spread}", flush=True)
-    print(json.dumps({"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
-                      "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
-                      "overrides": overrides, "final": finals, **summary,
-                      "evaluated": evaluated,
-                      "eval_epsilon": eval_epsilons.pop() if len(eval_epsilons) == 1 else None,
-                      "run_seconds": seconds,
-                      f"steps_to_success_{SUCCESS_BAR}": reached,
-                      "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
+    eval_epsilon = eval_epsilons.pop() if len(eval_epsilons) == 1 else None
+    out = {"benchmark": "learning_check", "taskset": args.taskset, "task": args.task,
+           "algo": args.algo, "steps": args.steps, "seeds": args.seeds, "larms": args.larms,
+           "overrides": overrides, "final": finals, **summary, "evaluated": evaluated,
+           "eval_epsilon": eval_epsilon, "run_seconds": seconds,
+           f"steps_to_success_{SUCCESS_BAR}": reached,
+           "wall_s": round(time.perf_counter() - start, 1), "plot": png}
+    from record import save
+
+    save(args.save, what=f"learning check on {name}: {', '.join(dict.fromkeys(reached))}",
+         protocol=(f"{args.algo}, {args.steps} env steps a run, training seeds "
+                   f"{', '.join(map(str, args.seeds))}; final = mean over the last tenth of "
+                   f"iterations; evaluated on the train split, eval seeds 0, 1, 2 x "
+                   f"{args.eval_episodes} episodes a task"
+                   + ("" if eval_epsilon is None else f", epsilon {eval_epsilon:g}")
+                   + "; IQM over (training seed, task), its interval over training seeds"),
+         result=out)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -132,10 +132,14 @@ def test_learning_check_benchmark_plots_and_prints_json_last(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/learning_check.py"),
                            "--task", "doorkey-5x5", "--steps", "512", "--seeds", "0",
                            "--variants", "full", "--out", str(tmp_path), "--eval-episodes",
-                           "2"],
+                           "2", "--save", str(tmp_path / "kept.json")],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
+    kept = json.loads((tmp_path / "kept.json").read_text())  # the record for docs/results
+    assert kept["result"] == result and kept["git_sha"] and "--steps 512" in kept["command"]
+    assert "training seeds 0" in kept["protocol"] and "2 episodes" in kept["protocol"]
+    assert result["plot"] == str(tmp_path / "kept.png")  # the plot beside its record
     assert set(result["final"]["success"]) == {"full"}
     assert len(result["final"]["return_env"]["full"]) == 1
     evaluated = result["evaluated"]["full"]  # the trained policy, rolled out: 3 seeds x 2

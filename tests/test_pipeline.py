@@ -201,7 +201,9 @@ def test_harness_correctness_over_generated_artifacts(smoke, tmp_path):
 @pytest.mark.timeout(1800)  # the suite's 600 s is for one test of the fast selection
 def test_harness_run_xland_10_default_learns(tmp_path):
     """The README's main command with its defaults (12-17 minutes on 2 cores): full's
-    evaluated success interval lies above baseline's, and its RM return climbs."""
+    evaluated success interval lies above baseline's, its IQM is at least the README's 0.3
+    (it read 0.42 there: one training seed, so a seed's spread is allowed for), and its RM
+    return climbs."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     result = CliRunner().invoke(app, ["run", "--taskset", "xland-10", "--out",
                                       str(tmp_path / "out"), "--tracking-uri", uri])
@@ -211,7 +213,7 @@ def test_harness_run_xland_10_default_learns(tmp_path):
     rise = full["train_return_rm"]
     assert rise["last_tenth"] > 1.5 * rise["first_tenth"]  # the RM return climbs
     assert full["train"]["success"]["low"] > baseline["train"]["success"]["high"]
-    assert full["train"]["success"]["point"] >= 0.1
+    assert full["train"]["success"]["point"] >= 0.3
     reached = {v: sum(r["train"]["progress"].values()) for v, r in (("full", full),
                                                                    ("baseline", baseline))}
     assert reached["full"] > reached["baseline"]  # z_u and R_RM take it further along
