@@ -153,6 +153,29 @@ def render_run_summary(rec: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def render_run_tasks(rec: dict) -> str:
+    """A ``harness run`` summary per task (``NAME.json#tasks``): each variant's success on each
+    task, per training seed and as mean ± sd over them, and the share of LARM states reached."""
+    rows = [
+        "| variant | split | task | success (per training seed) | mean ± sd | LARM states "
+        "reached |",
+        "|---|---|---|---|---|---|",
+    ]
+    for variant, v in rec["variants"].items():
+        for split in ("train", "held-out"):
+            r = v.get(split) or {}
+            progress = r.get("progress") or {}
+            for task, per_seed in (r.get("task_success") or {}).items():
+                rows.append(
+                    f"| {variant} | {split} | {task} | "
+                    f"{', '.join(_num(x) for x in per_seed)} | {_mean_sd(per_seed)} | "
+                    f"{_num(progress.get(task))} |"
+                )
+    if len(rows) == 2:
+        raise ReportError("no per-task success ('task_success') in this summary")
+    return "\n".join(rows) + "\n"
+
+
 def kind(rec: Any) -> str | None:
     if not isinstance(rec, dict):
         return None
@@ -167,9 +190,11 @@ def kind(rec: Any) -> str | None:
     return None
 
 
-RENDERERS: dict[str, Callable[[dict], str]] = {
-    "learning_check": render_learning_check,
-    "run_summary": render_run_summary,
+#: (kind of record, view) -> its table; a region names a view as ``NAME.json#view``.
+RENDERERS: dict[tuple[str, str], Callable[[dict], str]] = {
+    ("learning_check", ""): render_learning_check,
+    ("run_summary", ""): render_run_summary,
+    ("run_summary", "tasks"): render_run_tasks,
 }
 
 
@@ -185,18 +210,24 @@ def load(path: str, root: str = ROOT) -> Any:
 
 
 def render(path: str, root: str = ROOT) -> str:
-    """The table of the kept record at ``path`` (relative to the repository)."""
+    """The table of the kept record at ``path`` (relative to the repository; ``#view`` after
+    it picks one of the record's tables)."""
+    path, _, view = path.partition("#")
     rec = load(path, root)
     k = kind(rec)
-    if k is None:
+    if (k, view) not in RENDERERS:
+        known = ", ".join(f"{a}#{b}" if b else a for a, b in RENDERERS)
         raise ReportError(
-            f"{path}: no table is rendered from this kind of record (known: {', '.join(RENDERERS)})"
+            f"{path}: no table is rendered from this kind of record"
+            f"{f' as {view!r}' if view else ''} (known: {known})"
         )
     body = rec["result"] if "result" in rec and kind(rec["result"]) else rec
     try:
-        return RENDERERS[k](body)
+        return RENDERERS[k, view](body)
     except (KeyError, TypeError, IndexError) as e:
         raise ReportError(f"{path}: a {k} record without {e!r}") from e
+    except ReportError as e:
+        raise ReportError(f"{path}: {e}") from e
 
 
 # ---------------------------------------------------------------- the catalogue

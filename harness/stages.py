@@ -72,6 +72,8 @@ class SplitResult:
     achievements: dict[str, dict[str, float]] = field(default_factory=dict)
     # success over training seeds, as the paper prints it: mean, sd, n
     success_mean_sd: dict[str, float] = field(default_factory=dict)
+    # task -> each training seed's success on it (its policy's mean over eval seeds, episodes)
+    task_success: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -332,6 +334,7 @@ def variant_result(recorded, runs: list[dict], evals: dict[str, Any]) -> Variant
             _mean_progress(ev),
             _achievements(ev),
             mean_sd(ev.per_train_seed("success")).to_json(),
+            {t: column.tolist() for t, column in zip(ev.tasks, ev.matrix("success").T)},
         )
     return VariantResult(
         recorded.entry,

@@ -127,65 +127,46 @@ def generate_benchmark(level: str, n: int, seed: int) -> list[Ruleset]:
     return [generate_ruleset(rng, SETTINGS[level]) for _ in range(n)]
 
 
-def _subtree(ruleset: Ruleset, product: Tile) -> tuple[list[Rule], list[Tile]]:
-    """The rules that make ``product`` from placed tiles, and those placed tiles."""
-    producer = {r.product: r for r in ruleset.rules}
-    rules: list[Rule] = []
-    leaves: list[Tile] = []
-
-    def visit(tile: Tile) -> None:
-        if tile in producer:
-            for src in producer[tile].inputs:
-                visit(src)
-            rules.append(producer[tile])
-        else:
-            leaves.append(tile)
-
-    visit(product)
-    return rules, leaves
+#: The zero-shot set's train skills: one production each and a goal that puts the product
+#: next to a placed tile; held out, every pair of products put next to each other, in both
+#: orders. The productions are ``hold`` rules (picking the tile up turns it into the product):
+#: XLand checks a tile_near goal where a tile is put down, so a product that a ``near`` rule
+#: makes in place beside its partner would satisfy the machine's relation but not the env's.
+ZEROSHOT_TRAIN = 4
 
 
-def generate_zeroshot(seed: int = 0, n_heldout: int = 24) -> tuple[list[Ruleset], list[str]]:
-    """Train tasks A and B (medium chains, disjoint tiles) and ``n_heldout`` held-out tasks
-    composed from them; the first held-out one is task C. Returns rulesets and splits.
-
-    A held-out task's production steps all occur in A or B (the sub-trees that make its goal
-    tiles, copied); its goal is a goal kind of the training distribution applied to products
-    of A and B, never one of A's or B's goals. Task C's goal relates a product of A to a
-    product of B, so it needs skills from both.
-    """
-    from harness.envs.xland_rules import production_chain
-
+def generate_zeroshot(seed: int = 0, n_train: int = ZEROSHOT_TRAIN
+                      ) -> tuple[list[Ruleset], list[str], list[tuple[int, ...]]]:
+    """Train tasks T1..Tn, each a skill: make its product P_i (pick up its tile), then put P_i next
+    to a placed tile X_i (``tile_near``, the one relation every task asks for). Held out, for
+    every ordered pair (i, j) of train tasks, one task: make P_i and P_j from their rules and
+    put them next to each other, ``tile_near(P_i, P_j)``. So a held-out task needs exactly two
+    train skills' productions and the train goals' relation, in a pairing no train task has and,
+    as (j, i), the other order of its instructions; the two X tiles stay in the room as
+    distractors. Tiles are disjoint across the train tasks. Returns the rulesets, their splits
+    and, per ruleset, the train tasks (indices) whose skills it composes."""
     rng = np.random.default_rng(seed)
     tiles = _Tiles(rng)
-    chain_only = Settings(chain_depth=2, prune_prob=0.0, max_distractor_rules=1,
-                          distractor_objects=1)
-    a, b = (generate_ruleset(rng, chain_only, tiles) for _ in range(2))
-    made = {name: [p for p, _ in production_chain(t)] for name, t in (("A", a), ("B", b))}
-    extras = [t for r in (a, b) for t in r.init_tiles
-              if not any(t in x.inputs for x in (*a.rules, *b.rules))]
-    source = {p: t for t in (a, b) for p, _ in production_chain(t)}
-    candidates = []
-    for kind, direction in _GOAL_KINDS:
-        if kind == "tile_near":
-            pairs = [(p, q) for p in made["A"] for q in made["B"]] + \
-                    [(q, p) for p in made["A"] for q in made["B"]]
-            candidates += [Goal(kind, pair, direction) for pair in pairs]
-        else:
-            candidates += [Goal(kind, (p,), direction) for p in made["A"] + made["B"]]
-    candidates = [g for g in candidates if g not in (a.goal, b.goal)]
-    order = rng.permutation(len(candidates))
-    c_first = sorted(order, key=lambda i: candidates[i].kind != "tile_near")  # C: A with B
-    held = []
-    for i in c_first[:1] + [i for i in order if i != c_first[0]][:n_heldout - 1]:
-        goal = candidates[i]
-        rules, leaves = [], []
-        for t in goal.tiles:
-            r, lv = _subtree(source[t], t)
-            rules += r
-            leaves += lv
-        held.append(Ruleset(goal, tuple(rules), tuple(leaves + extras)))
-    return [a, b, *held], ["train", "train"] + ["held-out"] * len(held)
+    skills = []  # (rule, partner X_i, distractor)
+    for _ in range(n_train):
+        rule = Rule("hold", (tiles.draw(),), tiles.draw())
+        skills.append((rule, tiles.draw(), tiles.draw()))
+    rulesets, splits, needs = [], [], []
+    for i, (rule, partner, distractor) in enumerate(skills):
+        rulesets.append(Ruleset(Goal("tile_near", (rule.product, partner)), (rule,),
+                                (rule.inputs[0], partner, distractor)))
+        splits.append("train")
+        needs.append((i,))
+    for i, (rule_i, partner_i, _) in enumerate(skills):
+        for j, (rule_j, partner_j, _) in enumerate(skills):
+            if i == j:
+                continue
+            rulesets.append(Ruleset(Goal("tile_near", (rule_i.product, rule_j.product)),
+                                    (rule_i, rule_j),
+                                    (rule_i.inputs[0], rule_j.inputs[0], partner_i, partner_j)))
+            splits.append("held-out")
+            needs.append((i, j))
+    return rulesets, splits, needs
 
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -207,9 +188,10 @@ def main() -> None:
         write_benchmark(generate_benchmark(level, n, seed), path)
         print(f"{path}: {n} {level} rulesets, seed {seed}, {os.path.getsize(path)} bytes")
     name, seed = ZEROSHOT
-    rulesets, splits = generate_zeroshot(seed)
+    rulesets, splits, _ = generate_zeroshot(seed)
     write_benchmark(rulesets, shipped_path(name))
-    print(f"{shipped_path(name)}: zero-shot A, B + {len(rulesets) - 2} held-out, seed {seed}")
+    print(f"{shipped_path(name)}: zero-shot, {splits.count('train')} train skills + "
+          f"{splits.count('held-out')} held-out pairings, seed {seed}")
 
 
 if __name__ == "__main__":

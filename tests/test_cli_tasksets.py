@@ -23,7 +23,7 @@ def test_list_shows_every_set_and_the_paper_sets_status(tmp_path):
     rows = {line.split("│")[1].strip(): [c.strip() for c in line.split("│")[2:-1]]
             for line in proc.stdout.splitlines() if line.startswith("│")}
     assert rows["xland-10"][:3] == ["xland", "10", "0"]
-    assert rows["xland-zeroshot"][:2] == ["xland", "2"] and int(rows["xland-zeroshot"][2]) >= 20
+    assert rows["xland-zeroshot"][:3] == ["xland", "4", "12"]
     assert rows["minigrid-doorkey"][0] == "minigrid"
     assert rows["minigrid-doorkey"][3].startswith("MiniGrid DoorKey at four sizes")
     assert rows["xland-10-paper"][1:3] == ["-", "-"]

@@ -51,6 +51,10 @@ def test_harness_run_smoke_goes_through_every_stage(smoke):
     # One training seed: mean ± sd over it is its mean, sd 0, n 1.
     assert row["train"]["success_mean_sd"]["n"] == 1 and row["train"]["success_mean_sd"]["sd"] == 0
     assert 0.0 <= row["train"]["success_mean_sd"]["mean"] <= 1.0
+    # per task, one success per training seed, whose mean over tasks is the seed's mean
+    per_task = row["train"]["task_success"]
+    assert set(per_task) == {"xland-medium-1"} and len(per_task["xland-medium-1"]) == 1
+    assert per_task["xland-medium-1"][0] == row["train"]["success_mean_sd"]["mean"]
     # one training seed: no mean ± sd column (its sd is 0 by definition); one line says
     # what every row's interval is over, and the training episodes have their own table
     assert "mean ± sd" not in result.output

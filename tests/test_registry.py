@@ -73,17 +73,30 @@ def test_xland_sets_are_nested_in_order():
     assert len(set(chain[-1])) == 10
 
 
-def test_xland_zeroshot_held_out_tasks_compose_train_rules_with_new_goals():
+def test_xland_zeroshot_held_out_tasks_pair_two_train_skills_in_both_orders():
+    """Each held-out task makes the products of exactly two train tasks with their own rules
+    and puts them next to each other (the relation every train goal asks for): every ordered
+    pair of train skills once, and never a train task's goal."""
+    from harness.envs.xland_rules import Goal
+
+    tile_near = Goal("tile_near", ()).encode()[0]
     ts = load_taskset("xland-zeroshot")
     train, held = ts.split("train"), ts.split("held-out")
-    assert len(train) == 2 and len(held) >= 20
-    train_rules = {tuple(r) for t in train for r in t.spec["rules"]}
-    train_goals = [t.spec["goal"] for t in train]
+    assert len(train) == 4 and len(held) == 4 * 3
+    skill = {}  # the one rule of a train task -> its index
+    for i, t in enumerate(train):
+        (rule,) = t.spec["rules"]
+        assert t.spec["goal"][0] == tile_near, t.id
+        skill[json.dumps(rule)] = i
+    pairs = []
     for t in held:
-        assert t.spec["rules"], t.id
-        assert {tuple(r) for r in t.spec["rules"]} <= train_rules, t.id
-        assert t.spec["goal"] not in train_goals, t.id
-    assert len({json.dumps(t.spec["goal"]) for t in held}) == len(held)
+        rules = [skill[json.dumps(r)] for r in t.spec["rules"]]  # a KeyError: not a skill
+        assert len(rules) == 2 and rules[0] != rules[1], t.id
+        goal = t.spec["goal"]
+        assert goal[0] == tile_near and goal not in [u.spec["goal"] for u in train], t.id
+        assert t.id == f"zeroshot-T{rules[0] + 1}xT{rules[1] + 1}"
+        pairs.append(tuple(rules))
+    assert sorted(pairs) == [(i, j) for i in range(4) for j in range(4) if i != j]
 
 
 def test_xland_1000_has_1000_distinct_tasks():

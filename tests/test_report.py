@@ -119,3 +119,36 @@ def test_a_record_that_cannot_be_rendered_names_its_file(docs):
     found = report.problems(str(root))
     assert found[0].startswith("docs/tiny.md: docs/results/tiny.json: not JSON"), found
     assert found[-1].startswith("docs/results.md: docs/results/tiny.json: not JSON"), found
+
+
+def test_a_run_summary_renders_per_variant_and_per_task(docs):
+    root, page = docs
+    split = {
+        "success": {"point": 0.5, "low": 0.4, "high": 0.6, "over": "training-seeds", "runs": 2},
+        "success_mean_sd": {"mean": 0.5, "sd": 0.1, "n": 2},
+        "return_env": 0.4,
+        "return_rm": 0.9,
+        "progress": {"T1": 0.75},
+        "task_success": {"T1": [0.25, 0.75]},
+    }
+    summary = {
+        "budget": "small",
+        "variants": {"full": {"train": split, "train_seconds": 9, "train_return_rm": {}}},
+    }
+    (root / "docs" / "results" / "run.json").write_text(json.dumps(summary))
+    page.write_text(
+        "<!-- data: docs/results/run.json -->\n<!-- /data -->\n\n"
+        "<!-- data: docs/results/run.json#tasks -->\n<!-- /data -->\n"
+    )
+    report.write(str(root))
+    text = page.read_text()
+    assert (
+        "| full | train | 0.500 [0.400, 0.600] | 2 training seeds | 0.500 ± 0.100 (n=2) |" in text
+    )
+    assert "| full | train | T1 | 0.25, 0.75 | 0.50 ± 0.35 | 0.75 |" in text
+    page.write_text("<!-- data: docs/results/run.json#nope -->\n<!-- /data -->\n")
+    found = report.problems(str(root))
+    assert found[0].startswith(
+        "docs/tiny.md: docs/results/run.json: no table is rendered "
+        "from this kind of record as 'nope'"
+    ), found
