@@ -43,15 +43,18 @@ def default_uri(store: str = DEFAULT_STORE) -> str:
 
 
 def artifact_location(uri: str, experiment: str) -> str | None:
-    """Where a new experiment's artifacts go: beside a sqlite store's database; a tracking
-    server decides for itself (None).
+    """Where a new experiment's artifacts go: beside a sqlite store's database (a relative
+    database path is sqlite's, from the working folder; MLflow takes only absolute file URIs);
+    a tracking server decides for itself (None).
 
     >>> artifact_location("sqlite:////data/runs/mlflow.db", "policy/xland-1")
     'file:///data/runs/mlartifacts/policy_xland-1'
+    >>> artifact_location("sqlite:///runs/x.db", "b") == f"file://{os.getcwd()}/runs/mlartifacts/b"
+    True
     >>> artifact_location("http://mlflow:5000", "policy/xland-1") is None
     True
     """
     if not uri.startswith("sqlite:///"):
         return None
-    folder = os.path.dirname(uri[len("sqlite:///"):])
+    folder = os.path.abspath(os.path.dirname(uri[len("sqlite:///"):]))
     return "file://" + os.path.join(folder, "mlartifacts", experiment.replace("/", "_"))
