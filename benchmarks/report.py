@@ -236,8 +236,13 @@ def render(path: str, root: str = ROOT) -> str:
 def _provenance(rec: Any, key: str) -> str:
     if not isinstance(rec, dict):
         return "not recorded"
-    measured = rec.get("measured") if isinstance(rec.get("measured"), dict) else {}
-    value = rec.get(key, measured.get(key))
+    # a benchmark's record keeps these at the top; a harness run summary in "provenance"
+    # (git_sha as harness_git_sha); an older hand-kept one in "measured"
+    value = rec.get(key)
+    for nested in ("provenance", "measured"):
+        inner = rec.get(nested) if isinstance(rec.get(nested), dict) else {}
+        if value is None:
+            value = inner.get(key, inner.get(f"harness_{key}"))
     if key == "host" and value is None:
         value = rec.get("machine", rec.get("host_cores", rec.get("cpus")))
     if value is None:

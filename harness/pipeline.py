@@ -101,7 +101,8 @@ class RunResult:
     comparisons: dict[str, dict[str, Any]] = field(default_factory=dict)
     steps: int = 0  # env steps each run trained for
     train_seeds: list[int] = field(default_factory=list)
-    provenance: dict[str, str | None] = field(default_factory=dict)  # harness version, git sha
+    # harness version, git sha, command, date, host, protocol (harness.provenance)
+    provenance: dict[str, str | None] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         out = {k: getattr(self, k) for k in ("taskset", "fm", "budget", "algo", "steps",
@@ -335,7 +336,7 @@ class Prepared:
 def prepare(plan: RunPlan, console) -> Prepared:
     """Generation, verification and correctness (the ``larm-correctness`` board), then every
     training run's config; ``result.stopped`` says why nothing is to be trained."""
-    from harness.provenance import provenance
+    from harness.provenance import invocation, provenance
     from harness.runs import default_uri
     from leaderboards.store import Store, board_name
 
@@ -363,7 +364,12 @@ def prepare(plan: RunPlan, console) -> Prepared:
         {c: sum(bool(getattr(v, c)) for v in verdicts) / len(verdicts)
          for c in ("parses", "verifies", "structure", "labeling", "fully_correct")},
         [board_name("larm-correctness", ts.name)], steps=plan.steps,
-        train_seeds=list(plan.seeds), provenance=provenance())
+        train_seeds=list(plan.seeds),
+        provenance={**provenance(), **invocation(),
+                    "protocol": f"{plan.steps:,} env steps a run, training seeds "
+                    f"{', '.join(map(str, plan.seeds))}; each policy evaluated on eval seeds "
+                    f"{', '.join(map(str, b.eval_seeds))} x {b.episodes} "
+                    "episodes a task"})
     groups = []  # (arm, entry, learner, tasks, its runs' configs)
     if not train_ids:
         result.stopped = f"no train task of {ts.name} has a verified LARM from {fm}"

@@ -26,3 +26,18 @@ def git_sha() -> str | None:
 
 def provenance() -> dict[str, str | None]:
     return {"harness_version": __version__, "harness_git_sha": git_sha()}
+
+
+def invocation() -> dict[str, str]:
+    """How this process was asked for its result: the command line, the UTC time and the
+    host's cores, so a summary kept in ``docs/results/`` carries its own record."""
+    import datetime
+    import shlex
+    import sys
+
+    from harness.cluster import usable_cores
+
+    argv = [os.path.basename(sys.argv[0]) or "python", *sys.argv[1:]]
+    return {"command": " ".join(shlex.quote(a) for a in argv),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "host": f"{len(usable_cores())} usable cores of {os.cpu_count()}"}
