@@ -17,7 +17,7 @@ A table in the README or the docs is one of three kinds, and ``--check`` fails o
 - **not a measurement** (a list of error codes, options, layouts): marked
   ``<!-- not a measurement -->`` just before it.
 
-Every ``*.json`` the documents name must exist in ``docs/results/``.
+Every ``docs/results/NAME.json`` the documents name by its path must exist.
 """
 
 from __future__ import annotations
