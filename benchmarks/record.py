@@ -8,7 +8,6 @@ in the docs is typed by hand.
 
 from __future__ import annotations
 
-import datetime
 import json
 import os
 import shlex
@@ -19,14 +18,13 @@ sys.path.insert(0, ROOT)
 
 
 def record(what: str, protocol: str, result) -> dict:
-    from harness.cluster import usable_cores
-    from harness.provenance import git_sha
+    from harness.provenance import git_sha, invocation
 
     script = os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)
+    made = invocation()  # the date and host, as a harness run summary records them
     return {"what": what,
             "command": " ".join(["python", script, *map(shlex.quote, sys.argv[1:])]),
-            "git_sha": git_sha(), "date": datetime.date.today().isoformat(),
-            "host": f"{len(usable_cores())} usable cores of {os.cpu_count()}",
+            "git_sha": git_sha(), "date": made["date"], "host": made["host"],
             "protocol": protocol, "result": result}
 
 
