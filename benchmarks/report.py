@@ -424,6 +424,11 @@ def main() -> None:
             for problem in found:
                 print(problem)
             print(f"report: {len(found)} problem{'s' * (len(found) != 1)}")
+            print(
+                json.dumps(
+                    {"benchmark": "report", "pages": len(pages(args.root)), "problems": len(found)}
+                )
+            )  # the last line, as every benchmark's
             sys.exit(1 if found else 0)
         for page in write(args.root):
             print(f"wrote {page}")

@@ -24,7 +24,9 @@ def test_the_docs_agree_with_their_kept_records():
         timeout=120,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-1000:]
-    assert proc.stdout.strip().endswith("report: 0 problems")
+    *_, said, last = proc.stdout.strip().splitlines()
+    assert said == "report: 0 problems"
+    assert json.loads(last)["problems"] == 0 and json.loads(last)["pages"] > 10
 
 
 def _learning_check(over=None):
