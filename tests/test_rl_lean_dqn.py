@@ -244,34 +244,43 @@ def test_with_a_remote_learner_rllibs_own_step_runs(local_ray, tmp_path):
 
 
 #: A short budget for the tiny XLand task: learning from 2,000 steps, a faster learning rate
-#: and target update than the tables' 5M-step runs, epsilon down to its end over 30% of the run.
+#: and target update than the tables' 5M- and 10M-step runs, epsilon down to its end over 30% of
+#: the run.
 SHORT_RUN = {"learning_starts": 2000, "lr": 1e-3, "target_update_freq": 500,
              "exploration_fraction": 0.3, "buffer_size": 100_000}
+#: Plain DQN also ends exploration at Mnih et al.'s evaluation epsilon, 0.05 (its table's 0.01
+#: leaves a frozen policy's useless loops nearly unbroken), and takes double Q, without which it
+#: learned nothing here in 20k steps (0.02 evaluated); it is slower to learn than Rainbow.
+DQN_SHORT_RUN = {**SHORT_RUN, "epsilon_end": 0.05, "double_q": True}
 
 
-def test_a_short_rainbow_run_learns_a_tiny_xland_task(local_ray, tmp_path):
-    """The short real Q-learning run CI keeps: Rainbow on xland-trivial-3 (pick up one of three
-    objects) for 20k env steps with the lean step, in one process; the trained policy, rolled
-    out as ``harness evaluate`` does (at the epsilon its training ended at), solves it far more
-    often than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at 30k, when
-    this was written). Plain DQN (one-step targets, uniform replay) learned neither this task
-    nor doorkey-5x5 in 30k steps at three settings, so it has no such test yet."""
-    algo = "rainbow"
+@pytest.mark.parametrize("algo, steps, overrides, margin", [
+    ("rainbow", 20_000, SHORT_RUN, 0.3),
+    ("dqn", 30_000, DQN_SHORT_RUN, 0.2),
+])
+def test_a_short_q_learning_run_learns_a_tiny_xland_task(local_ray, tmp_path, algo, steps,
+                                                          overrides, margin):
+    """The short real Q-learning runs CI keeps: Rainbow, then plain DQN, on xland-trivial-3
+    (pick up one of three objects) with the lean step, in one process; the trained policy,
+    rolled out as ``harness evaluate`` does (at the epsilon its training ended at), solves it
+    far more often than the same module untrained. When this was written: Rainbow 0.62 against
+    0.10 at 20k steps (0.68 at 30k); DQN 0.40 against 0.04 at 30k steps, at two learning rates
+    and target periods (0.20 at 20k)."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import PolicySpec, export_policy
     from harness.rl.train import train, trained_module
 
-    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=20_000,
-                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=SHORT_RUN)
+    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=steps,
+                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=overrides)
     untrained, _ = build_algorithm(cfg)
     assert untrained._lean and untrained._shared  # the lean step, acting with the learner's
     folder = export_policy(trained_module(untrained),
                            PolicySpec(algo=algo, preset=algo, taskset="xland-trivial-3",
-                                      overrides=SHORT_RUN),
+                                      overrides=overrides),
                            str(tmp_path / "untrained"))
     untrained.stop()
     trained = train(cfg, progress=False)["policy"]
     success = {name: evaluate(path, split="train", seeds=(0,), episodes=32,
                               progress=False).matrix("success").mean()
                for name, path in (("untrained", folder), ("trained", trained))}
-    assert success["trained"] >= success["untrained"] + 0.3, success
+    assert success["trained"] >= success["untrained"] + margin, success
