@@ -1,7 +1,8 @@
 """Where Rainbow's learner update on xland-10 spends its time, and the bound it sets.
 
     python benchmarks/rainbow_profile.py [--updates 300] [--batch 32] [--train-freq 4]
-                                         [--env-steps 20000]
+                                         [--env-steps 20000] [--repeats 3]
+                                         [--save PATH.json]
 
 One process, one torch thread, the ``rainbow`` preset's module (51 atoms, dueling, double Q)
 on xland-10's product observations. Timed in the same process on the same batch:
@@ -165,8 +166,111 @@ def train_rate(env_steps: int, starts: int = 2_000) -> float:
     return rate
 
 
+def cleanrl_rate(env_steps: int, starts: int = 2_000, seed: int = 0) -> float:
+    """A CleanRL-style Rainbow loop (``c51.py`` with Rainbow's n-step 3, prioritized replay,
+    dueling heads and double Q) on the same compiled xland-10 vector env (80 sub-envs stepped
+    4 times, then 80 updates of 32: the table's ratio), the same RLlib module and the same Adam,
+    with none of RLlib's runner, connectors, replay buffer or Learner: env steps/s from
+    learning start on. The replay keeps steps as [time, sub-env] arrays and forms n-step
+    windows when it samples them (gymnasium's next-step autoreset: the step after an episode's
+    end is a reset, never a transition's start)."""
+    import numpy as np
+    import torch
+    from ray.rllib.algorithms.dqn.dqn_learner import (ATOMS, QF_LOGITS, QF_TARGET_NEXT_PROBS)
+    from ray.rllib.core import DEFAULT_MODULE_ID
+    from ray.rllib.core.columns import Columns
+
+    from harness.rl.algos.dqn import VECTOR_REPLAY_ENVS, VECTOR_REPLAY_STEPS
+    from harness.rl.lean_replay import SumTree
+    from harness.rl.presets import preset
+
+    p = preset("rainbow")
+    n_envs, n, gamma, batch = VECTOR_REPLAY_ENVS, p["n_step"], p["gamma"], p["batch_size"]
+    algo = build(n_envs)
+    module = algo.learner_group._learner.module[DEFAULT_MODULE_ID]
+    env = algo.env_runner.env
+    opt = torch.optim.Adam([w for name, w in module.named_parameters() if "_target" not in name],
+                           lr=p["lr"])  # CleanRL's: torch's default implementation
+    rows = (starts + env_steps) // n_envs + 2 * VECTOR_REPLAY_STEPS + n
+    obs, _ = env.reset(seed=seed)
+    store = {k: np.zeros((rows, *v.shape), v.dtype) for k, v in obs.items()}
+    act = np.zeros((rows, n_envs), np.int64)
+    rew, done, term = (np.zeros((rows, n_envs), np.float32) for _ in range(3))
+    tree, max_priority = SumTree(rows * n_envs), 1.0
+    rng = np.random.default_rng(seed)
+    support = torch.linspace(p["v_min"], p["v_max"], p["atoms"])
+    dz = (p["v_max"] - p["v_min"]) / (p["atoms"] - 1)
+    t, t_learn, since_target = 0, None, 0
+    while t * n_envs < starts + env_steps:
+        for _ in range(VECTOR_REPLAY_STEPS):
+            eps = max(p["epsilon_end"], 1 - t * n_envs / (p["exploration_fraction"] * 5e6))
+            with torch.no_grad():
+                greedy = module.forward_inference(
+                    {Columns.OBS: {k: torch.from_numpy(v) for k, v in obs.items()}}
+                )[Columns.ACTIONS].numpy()
+            action = np.where(rng.random(n_envs) < eps, rng.integers(env.single_action_space.n,
+                                                                     size=n_envs), greedy)
+            for k, v in obs.items():
+                store[k][t] = v
+            obs, r, te, tr, _ = env.step(action)
+            act[t], rew[t], term[t], done[t] = action, r, te, te | tr
+            if t >= n:  # the window starting at t - n is complete; a reset step starts none
+                start = t - n
+                valid = done[start - 1] == 0 if start else np.ones(n_envs, bool)
+                tree.update(start * n_envs + np.arange(n_envs), valid * max_priority)
+            t += 1
+        if t * n_envs < starts:
+            continue
+        if t_learn is None:
+            t_learn, at_learn = time.perf_counter(), t * n_envs
+        beta = p["per_beta0"] + (1 - p["per_beta0"]) * min(1.0, t * n_envs / 5e6)
+        for _ in range(VECTOR_REPLAY_STEPS * n_envs * 8 // batch):  # the table's 8 per step
+            flat = tree.sample(batch, rng)
+            ts, es = flat // n_envs, flat % n_envs
+            window = ts[:, None] + np.arange(n)
+            alive = np.cumprod(np.concatenate([np.ones((batch, 1)), 1 - done[window[:, :-1],
+                                                                           es[:, None]]], 1), 1)
+            steps = alive.sum(1).astype(np.int64)
+            ret = (rew[window, es[:, None]] * alive * gamma ** np.arange(n)).sum(1)
+            end = ts + steps
+            discount = gamma ** steps * (1 - term[end - 1, es])
+            prob = tree.tree[flat + tree.size] / tree.total
+            weights = (len(prob) * prob) ** -beta
+            fwd = module.forward_train({
+                Columns.OBS: {k: torch.from_numpy(v[ts, es]) for k, v in store.items()},
+                Columns.NEXT_OBS: {k: torch.from_numpy(v[end, es]) for k, v in store.items()}})
+            with torch.no_grad():  # c51.py's projection of the target distribution
+                next_probs = fwd[QF_TARGET_NEXT_PROBS][np.arange(batch), fwd[
+                    "qf_next_preds"].argmax(-1)]
+                tz = (torch.from_numpy(ret).float()[:, None] + torch.from_numpy(
+                    discount).float()[:, None] * support).clamp(p["v_min"], p["v_max"])
+                b = (tz - p["v_min"]) / dz
+                low, high = b.floor().long(), b.ceil().long()
+                target = torch.zeros_like(next_probs)
+                target.scatter_add_(1, low, next_probs * (high.float() - b + (low == high)))
+                target.scatter_add_(1, high, next_probs * (b - low.float()))
+            logits = fwd[QF_LOGITS][np.arange(batch), act[ts, es]]
+            td = -(target * torch.log_softmax(logits, -1)).sum(-1)
+            loss = (torch.from_numpy(weights / weights.max()).float() * td).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            priority = (td.detach().numpy() + 1e-6) ** p["per_alpha"]
+            tree.update(flat, priority)
+            max_priority = max(max_priority, float(priority.max()))
+        since_target += VECTOR_REPLAY_STEPS * n_envs
+        if since_target >= p["target_update_freq"]:
+            since_target = 0
+            for main, target_net in module.get_target_network_pairs():
+                target_net.load_state_dict(main.state_dict())
+    assert fwd[ATOMS].shape[-1] == p["atoms"]  # the module is the preset's distribution
+    rate = (t * n_envs - at_learn) / (time.perf_counter() - t_learn)
+    algo.stop()
+    return rate
+
+
 def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
-            env_steps: int = 0) -> dict:
+            env_steps: int = 0, repeats: int = 1) -> dict:
     """Every figure of the module docstring, as one dict (``benchmarks/train_throughput.py
     --part rainbow`` takes it too)."""
     from harness.provenance import provenance
@@ -183,9 +287,17 @@ def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
     for k, v in out.items():
         if isinstance(v, float):
             print(f"{k}: {v:.3f}", flush=True)
-    if env_steps:
-        out["rainbow_xland_steps_per_s"] = train_rate(env_steps)
+    if env_steps:  # the run and the loop interleaved, so that host drift hits both
+        pairs = [(train_rate(env_steps), cleanrl_rate(env_steps)) for _ in range(repeats)]
+        runs, loops = zip(*pairs)
+        out["rainbow_xland_steps_per_s"] = statistics.median(runs)
         out["rainbow_xland_vs_bound"] = out["rainbow_xland_steps_per_s"] / out["bound_steps_per_s"]
+        out["rainbow_cleanrl_steps_per_s"] = statistics.median(loops)
+        ratios = [r / c for r, c in pairs]
+        out["rainbow_vs_cleanrl"] = statistics.median(ratios)
+        out["rainbow_vs_cleanrl_spread"] = {"median": out["rainbow_vs_cleanrl"],
+                                             "min": min(ratios), "max": max(ratios),
+                                             "pairs": len(ratios)}
     return out
 
 
@@ -195,8 +307,27 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--train-freq", type=int, default=4)
     p.add_argument("--env-steps", type=int, default=0)
+    p.add_argument("--repeats", type=int, default=1,
+                   help="pairs of (run, loop) with --env-steps; medians are reported")
+    p.add_argument("--save", metavar="PATH", help="also keep the result as a record (command, "
+                   "sha, date, host, protocol) at PATH, a docs/results/*.json")
     args = p.parse_args()
-    print(json.dumps(profile(args.updates, args.batch, args.train_freq, args.env_steps)))
+    out = profile(args.updates, args.batch, args.train_freq, args.env_steps, args.repeats)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from record import save
+
+    save(args.save, what="Rainbow (the rainbow preset: 51 atoms, dueling, double Q, n-step 3, "
+         "PER) on xland-10: the bare learner update timed alone, its parts, the bound the "
+         "table's ratio allows, and a real run's rate against it and against a CleanRL-style "
+         "loop on the same env and module",
+         protocol=f"median of {args.updates} timed calls after 10 warm-up calls, one torch "
+         "thread, one process; env step = the compiled xland-10 vector env with every LARM at "
+         "256 envs, per env step; bound = 1 / (bare update / train_freq + env step); run = "
+         "harness train --algo rainbow with its defaults (one process, 80 sub-envs x 4 steps a "
+         f"training step), env steps/s from learning start (2,000) over {args.env_steps} "
+         f"steps; loop = cleanrl_rate on the same steps; {args.repeats} interleaved pairs "
+         "(run, loop), medians", result=out)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ the table's 512:
 
 With ``--env-steps N`` it also trains ``harness train --algo sac --intrinsic none`` for N env
 steps past 1,000 of warm-up and reports ``sac_metaworld_steps_per_s`` and
-``sac_metaworld_vs_bound``. The last line is one JSON object.
+``sac_metaworld_vs_bound``, then the same steps of the CleanRL-style loop below
+(``cleanrl_rate``), ``sac_cleanrl_steps_per_s`` and ``sac_vs_cleanrl``. The last line is one
+JSON object.
 """
 
 from __future__ import annotations
@@ -97,6 +99,96 @@ def env_step_us(algo, steps: int = 300) -> float:
     return 1e6 * (time.perf_counter() - t) / steps
 
 
+def cleanrl_rate(env_steps: int, starts: int = 1_000, seed: int = 0) -> float:
+    """CleanRL's ``sac_continuous_action.py`` loop on the same Meta-World product env and the
+    same RLlib SAC module (a policy, twin critics and their targets over the product encoder):
+    a numpy replay, one update of the table's 512 per env step, the policy and the temperature
+    on every ``policy_frequency``-th update, a Polyak target update after each, CleanRL's
+    default Adam; none of RLlib's runner, connectors, replay buffer or Learner. Env steps/s
+    from ``starts`` on (the step after an episode's end is gymnasium's reset step, which
+    starts no transition)."""
+    import numpy as np
+    import torch
+    from ray.rllib.algorithms.sac.sac_learner import QF_PREDS, QF_TWIN_PREDS
+    from ray.rllib.core import DEFAULT_MODULE_ID
+    from ray.rllib.core.columns import Columns
+
+    from harness.rl.presets import preset
+
+    p = preset("sac")
+    algo, _ = build()
+    module = algo.learner_group._learner.module[DEFAULT_MODULE_ID]
+    env = algo.env_runner.env
+    nets = {"critic": (module.qf_encoder, module.qf, module.qf_twin_encoder, module.qf_twin),
+            "actor": (module.pi_encoder, module.pi)}
+    opts = {k: torch.optim.Adam([w for n in v for w in n.parameters()], lr=p["lr"])
+            for k, v in nets.items()}
+    log_alpha = torch.zeros(1, requires_grad=True)
+    alpha_opt = torch.optim.Adam([log_alpha], lr=p["lr"])
+    target_entropy = -float(np.prod(env.single_action_space.shape))
+    dist = module.get_train_action_dist_cls()
+    cap = starts + env_steps + 1
+    obs, _ = env.reset(seed=seed)
+    store = {k: np.zeros((cap, *v.shape[1:]), v.dtype) for k, v in obs.items()}
+    nxt = {k: np.zeros_like(v) for k, v in store.items()}
+    act = np.zeros((cap, *env.single_action_space.shape), np.float32)
+    rew, term = np.zeros(cap, np.float32), np.zeros(cap, np.float32)
+    rng = np.random.default_rng(seed)
+    size, reset_step, t_learn, updates = 0, False, None, 0
+    for t in range(starts + env_steps):
+        if t == starts:
+            t_learn = time.perf_counter()
+        with torch.no_grad():
+            logits = module.forward_exploration(
+                {Columns.OBS: {k: torch.as_tensor(v) for k, v in obs.items()}}
+            )[Columns.ACTION_DIST_INPUTS]
+            action = dist.from_logits(logits).sample().numpy().clip(-1, 1)
+        new, r, te, tr, _ = env.step(action)
+        if not reset_step:
+            for k in store:
+                store[k][size], nxt[k][size] = obs[k][0], new[k][0]
+            act[size], rew[size], term[size] = action[0], r[0], te[0]
+            size += 1
+        reset_step, obs = bool(te[0] or tr[0]), new
+        if t < starts:
+            continue
+        i = rng.integers(size, size=p["batch_size"])
+        fwd = module.forward_train({
+            Columns.OBS: {k: torch.from_numpy(v[i]) for k, v in store.items()},
+            Columns.NEXT_OBS: {k: torch.from_numpy(v[i]) for k, v in nxt.items()},
+            Columns.ACTIONS: torch.from_numpy(act[i])})
+        alpha = log_alpha.exp().detach()
+        with torch.no_grad():
+            y = torch.from_numpy(rew[i]) + p["gamma"] * (1 - torch.from_numpy(term[i])) * (
+                fwd["q_target_next"] - alpha * fwd["logp_next_resampled"])
+        # RLlib's critic loss is Huber's where CleanRL's is the squared error: the same cost,
+        # and the loop keeps the harness's objective
+        loss = (torch.nn.functional.huber_loss(fwd[QF_PREDS], y)
+                + torch.nn.functional.huber_loss(fwd[QF_TWIN_PREDS], y))
+        step_policy = updates % p["policy_frequency"] == 0
+        if step_policy:  # q_curr reads the critics without their gradients (RLlib's module)
+            loss = loss + (alpha * fwd["logp_resampled"] - fwd["q_curr"]).mean()
+        for opt in opts.values():
+            opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opts["critic"].step()
+        if step_policy:
+            opts["actor"].step()
+            alpha_loss = (-log_alpha.exp() * (fwd["logp_resampled"].detach()
+                                              + target_entropy)).mean()
+            alpha_opt.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            alpha_opt.step()
+        updates += 1
+        with torch.no_grad():
+            for main, target in module.get_target_network_pairs():
+                for w, tw in zip(main.parameters(), target.parameters()):
+                    tw.lerp_(w, p["tau"])
+    rate = env_steps / (time.perf_counter() - t_learn)
+    algo.stop()
+    return rate
+
+
 def profile(updates: int = 20, env_steps: int = 0) -> dict:
     """Every figure of the module docstring, as one dict (``benchmarks/train_throughput.py
     --part sac`` takes the bound from it)."""
@@ -111,12 +203,14 @@ def profile(updates: int = 20, env_steps: int = 0) -> dict:
     for k, v in out.items():
         if isinstance(v, float):
             print(f"{k}: {v:.3f}", flush=True)
-    if env_steps:
+    if env_steps:  # the run, then the CleanRL-style loop on the same steps
         from train_throughput import LEARNING_STARTS, harness_sac
 
         out["sac_metaworld_steps_per_s"] = harness_sac(LEARNING_STARTS + env_steps)
         out["sac_metaworld_vs_bound"] = (out["sac_metaworld_steps_per_s"]
                                          / out["bound_steps_per_s"])
+        out["sac_cleanrl_steps_per_s"] = cleanrl_rate(env_steps, starts=LEARNING_STARTS)
+        out["sac_vs_cleanrl"] = out["sac_metaworld_steps_per_s"] / out["sac_cleanrl_steps_per_s"]
     return out
 
 

@@ -29,14 +29,16 @@ Memory part: the same PPO on xland-10 at the ``small`` budget's 2 epochs with a 
 paired per repeat. Key: ``ppo_memory_ratio`` (recurrent over feed-forward), with its spread.
 
 SAC part: ``harness train --algo sac`` on one Meta-World task with the lean step against RLlib's
-own SAC step (``--sac-steps``, 1,000 of them before learning), interleaved; key
-``sac_lean_ratio``; then the bound the table's update allows (``benchmarks/sac_profile.py``,
-timed in the same command): ``sac_metaworld_steps_per_s`` (the lean step's) and
-``sac_metaworld_vs_bound``.
+own SAC step and against the CleanRL-style loop of ``benchmarks/sac_profile.py`` (the same env,
+module and updates in plain PyTorch; ``--sac-steps``, 1,000 of them before learning),
+interleaved; keys ``sac_lean_ratio`` and ``sac_vs_cleanrl``; then the bound the table's
+update allows (``benchmarks/sac_profile.py``, timed in the same command):
+``sac_metaworld_steps_per_s`` (the lean step's) and ``sac_metaworld_vs_bound``.
 
 Rainbow part: ``benchmarks/rainbow_profile.py`` in this command (the bare update of xland-10's
-Rainbow, the bound it sets, and ``--rainbow-steps`` of a real run): ``rainbow_xland_steps_per_s``
-and ``rainbow_xland_vs_bound``.
+Rainbow, the bound it sets, and ``--rainbow-steps`` of a real run, interleaved with its
+CleanRL-style loop ``--repeats`` times): ``rainbow_xland_steps_per_s``,
+``rainbow_xland_vs_bound`` and ``rainbow_vs_cleanrl``.
 
 Craftax part: ``harness train --algo ppo`` on craftax-diamond (the paper's PPO table: 4 epochs
 of 4 minibatches; torch on ``--craftax-threads``, default 2, where the preset keeps 1) at
@@ -340,18 +342,24 @@ def main() -> None:
         for name, runs in pairs.items():
             out[f"intrinsic_{name}_dqn_ratio"] = statistics.median(b / p for b, p in runs)
             out[f"intrinsic_{name}_dqn_ratio_spread"] = spread(b / p for b, p in runs)
-    if "sac" in args.part:  # the lean step against RLlib's own SAC step
+    if "sac" in args.part:  # the lean step against RLlib's own SAC step and a CleanRL loop
+        from sac_profile import cleanrl_rate as sac_cleanrl
+
         pairs = []
         for r in range(args.repeats):
             lean = harness_sac(args.sac_steps, lean=True)
             rllib = harness_sac(args.sac_steps, lean=False)
-            pairs.append((lean, rllib))
-            print(f"repeat {r} SAC: lean step {lean:.1f} steps/s, RLlib's {rllib:.1f}",
-                  flush=True)
-        out["sac_lean_steps_per_s"] = statistics.median(a for a, _ in pairs)
-        out["sac_rllib_steps_per_s"] = statistics.median(b for _, b in pairs)
-        out["sac_lean_ratio"] = statistics.median(a / b for a, b in pairs)
-        out["sac_lean_ratio_spread"] = spread(a / b for a, b in pairs)
+            loop = sac_cleanrl(args.sac_steps - LEARNING_STARTS, starts=LEARNING_STARTS)
+            pairs.append((lean, rllib, loop))
+            print(f"repeat {r} SAC: lean step {lean:.1f} steps/s, RLlib's {rllib:.1f}, "
+                  f"CleanRL-style loop {loop:.1f}", flush=True)
+        out["sac_lean_steps_per_s"] = statistics.median(a for a, _, _ in pairs)
+        out["sac_rllib_steps_per_s"] = statistics.median(b for _, b, _ in pairs)
+        out["sac_cleanrl_steps_per_s"] = statistics.median(c for _, _, c in pairs)
+        out["sac_lean_ratio"] = statistics.median(a / b for a, b, _ in pairs)
+        out["sac_lean_ratio_spread"] = spread(a / b for a, b, _ in pairs)
+        out["sac_vs_cleanrl"] = statistics.median(a / c for a, _, c in pairs)
+        out["sac_vs_cleanrl_spread"] = spread(a / c for a, _, c in pairs)
         # the bound the table's update allows, timed in this command (benchmarks/sac_profile.py)
         from sac_profile import profile as sac_profile
 
@@ -362,10 +370,12 @@ def main() -> None:
     if "rainbow" in args.part:  # Rainbow on xland-10 against its bound (rainbow_profile.py)
         from rainbow_profile import profile as rainbow_profile
 
-        res = rainbow_profile(updates=300, env_steps=args.rainbow_steps)
+        res = rainbow_profile(updates=300, env_steps=args.rainbow_steps, repeats=args.repeats)
         out["rainbow_bound_steps_per_s"] = res["bound_steps_per_s"]
-        out["rainbow_xland_steps_per_s"] = res["rainbow_xland_steps_per_s"]
-        out["rainbow_xland_vs_bound"] = res["rainbow_xland_vs_bound"]
+        for key in ("rainbow_xland_steps_per_s", "rainbow_xland_vs_bound",
+                    "rainbow_cleanrl_steps_per_s", "rainbow_vs_cleanrl",
+                    "rainbow_vs_cleanrl_spread"):
+            out[key] = res[key]
     if "craftax" in args.part:
         out |= craftax_ppo(args.craftax_envs, args.craftax_rollout, args.craftax_iterations,
                            args.craftax_threads)

@@ -314,10 +314,11 @@ def test_ppo_profile_puts_the_iteration_in_buckets_that_fit_its_wall_time():
     assert result["lean"]["episode bookkeeping"] == 0 < result["rllib"]["episode bookkeeping"]
 
 
-@pytest.mark.slow  # builds Rainbow on xland-10 and compiles its env (about 1 min)
+@pytest.mark.slow  # builds Rainbow on xland-10, compiles its env, runs it and its loop (2 min)
 def test_rainbow_profile_times_the_bare_update_and_the_bound_it_sets():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/rainbow_profile.py"),
-                           "--updates", "20"], capture_output=True, text=True, timeout=600)
+                           "--updates", "20", "--env-steps", "640"], capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert 0 < result["forward_train_ms"] < result["forward_loss_backward_step_ms"], result
@@ -325,12 +326,16 @@ def test_rainbow_profile_times_the_bare_update_and_the_bound_it_sets():
     bound = 1 / (result["forward_loss_backward_step_ms"] / 4000 + result["env_step_us"] / 1e6)
     assert result["bound_steps_per_s"] == pytest.approx(bound), result
     assert result["harness_git_sha"] is not None or "harness_version" in result
+    # the run against the CleanRL-style loop on the same env and module
+    assert result["rainbow_vs_cleanrl"] == pytest.approx(
+        result["rainbow_xland_steps_per_s"] / result["rainbow_cleanrl_steps_per_s"]), result
 
 
-@pytest.mark.slow  # builds SAC on Meta-World and times 3 pairs of its 512-batch update (1 min)
-def test_sac_profile_times_the_update_pairs_and_the_bound_they_set():
+@pytest.mark.slow  # builds SAC on Meta-World, times 3 pairs of its 512-batch update, runs it
+def test_sac_profile_times_the_update_pairs_and_the_bound_they_set():  # and its loop (2 min)
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/sac_profile.py"),
-                           "--updates", "3"], capture_output=True, text=True, timeout=600)
+                           "--updates", "3", "--env-steps", "8"], capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     # the table's delay: a critics-only update costs less than one that steps the policy too
@@ -339,6 +344,8 @@ def test_sac_profile_times_the_update_pairs_and_the_bound_they_set():
         512, 2, 1.0)
     bound = 1 / (result["update_ms"] / 1000 + result["env_step_us"] / 1e6)
     assert result["bound_steps_per_s"] == pytest.approx(bound), result
+    assert result["sac_vs_cleanrl"] == pytest.approx(
+        result["sac_metaworld_steps_per_s"] / result["sac_cleanrl_steps_per_s"]), result
 
 
 def test_gpu_check_script_parses_and_names_every_gpu_path():

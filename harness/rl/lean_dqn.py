@@ -30,8 +30,9 @@ logger = logging.getLogger(__name__)
 
 class LeanDQNTorchLearner(DQNTorchLearner):
     """RLlib's DQN learner with its per-update costs made flat: one fused finiteness check of
-    all gradients (RLlib checks each parameter twice: 1.3 ms an update here), Adam's
-    multi-tensor (foreach) step, and the loss of :meth:`compute_loss_for_module`. An update
+    all gradients (RLlib checks each parameter twice: 1.3 ms an update here), Adam's fused
+    step (0.20 ms on Rainbow's xland-10 module here, against 0.52 for its multi-tensor step and
+    0.59 for the default one), and the loss of :meth:`compute_loss_for_module`. An update
     whose gradients are not finite is skipped."""
 
     def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
@@ -83,7 +84,7 @@ class LeanDQNTorchLearner(DQNTorchLearner):
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
         params = self.get_parameters(self._module[module_id])
         self.register_optimizer(module_id=module_id,
-                                optimizer=torch.optim.Adam(params, foreach=True),
+                                optimizer=torch.optim.Adam(params, fused=True),
                                 params=params, lr_or_lr_schedule=config.lr)
 
     def apply_gradients(self, gradients_dict) -> None:
