@@ -52,6 +52,28 @@ class LeanSAC(LeanReplayStep, SAC):
 
 
 class LeanSACTorchLearner(SACTorchLearner):
+    def configure_optimizers_for_module(self, module_id, config=None) -> None:
+        """RLlib's four optimizers (critic, twin critic, policy, temperature: its names, order,
+        eps and learning rates), each Adam stepped fused: a step of all the table's module's
+        1.7M parameters took 1.0 ms here against 3.5 for torch's default step, which RLlib's
+        own optimizers take."""
+        import torch
+
+        module = self._module[module_id]
+        groups = [("qf", (module.qf_encoder, module.qf), config.critic_lr)]
+        if config.twin_q:
+            groups.append(("qf_twin", (module.qf_twin_encoder, module.qf_twin), config.critic_lr))
+        groups.append(("policy", (module.pi_encoder, module.pi), config.actor_lr))
+        for name, nets, lr in groups:
+            params = [p for net in nets for p in self.get_parameters(net)]
+            self.register_optimizer(module_id=module_id, optimizer_name=name,
+                                    optimizer=torch.optim.Adam(params, eps=1e-7, fused=True),
+                                    params=params, lr_or_lr_schedule=lr)
+        temperature = self.curr_log_alpha[module_id]
+        self.register_optimizer(module_id=module_id, optimizer_name="alpha",
+                                optimizer=torch.optim.Adam([temperature], eps=1e-7, fused=True),
+                                params=[temperature], lr_or_lr_schedule=config.alpha_lr)
+
     def build(self) -> None:
         super().build()
         self.critic_updates = 0
