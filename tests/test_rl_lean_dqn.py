@@ -248,24 +248,19 @@ def test_with_a_remote_learner_rllibs_own_step_runs(local_ray, tmp_path):
 #: the run.
 SHORT_RUN = {"learning_starts": 2000, "lr": 1e-3, "target_update_freq": 500,
              "exploration_fraction": 0.3, "buffer_size": 100_000}
-#: Plain DQN also ends exploration at Mnih et al.'s evaluation epsilon, 0.05 (its table's 0.01
-#: leaves a frozen policy's useless loops nearly unbroken), and takes double Q, without which it
-#: learned nothing here in 20k steps (0.02 evaluated); it is slower to learn than Rainbow.
-DQN_SHORT_RUN = {**SHORT_RUN, "epsilon_end": 0.05, "double_q": True}
-
-
+#: Plain DQN has no case: at 30k steps (SHORT_RUN with double Q and a final epsilon of 0.05)
+#: its evaluated success on this task was 0.40, 0.40, 0.21, 0.08 and 0.33 against 0.04-0.05
+#: untrained, over seeds and over Adam's fused and multi-tensor steps, so no margin holds.
 @pytest.mark.parametrize("algo, steps, overrides, margin", [
     ("rainbow", 20_000, SHORT_RUN, 0.3),
-    ("dqn", 30_000, DQN_SHORT_RUN, 0.2),
 ])
 def test_a_short_q_learning_run_learns_a_tiny_xland_task(local_ray, tmp_path, algo, steps,
                                                           overrides, margin):
-    """The short real Q-learning runs CI keeps: Rainbow, then plain DQN, on xland-trivial-3
-    (pick up one of three objects) with the lean step, in one process; the trained policy,
-    rolled out as ``harness evaluate`` does (at the epsilon its training ended at), solves it
-    far more often than the same module untrained. When this was written: Rainbow 0.62 against
-    0.10 at 20k steps (0.68 at 30k); DQN 0.40 against 0.04 at 30k steps, at two learning rates
-    and target periods (0.20 at 20k)."""
+    """The short real Q-learning run CI keeps: Rainbow on xland-trivial-3 (pick up one of
+    three objects) with the lean step, in one process; the trained policy, rolled out as
+    ``harness evaluate`` does (at the epsilon its training ended at), solves it far more often
+    than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at 30k, when this was
+    written)."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import PolicySpec, export_policy
     from harness.rl.train import train, trained_module
