@@ -35,6 +35,7 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # record, train_throughput
 
 
 def timed(fn, n: int) -> float:
@@ -169,14 +170,16 @@ def train_rate(env_steps: int, starts: int = 2_000) -> float:
 def cleanrl_rate(env_steps: int, starts: int = 2_000, seed: int = 0) -> float:
     """A CleanRL-style Rainbow loop (``c51.py`` with Rainbow's n-step 3, prioritized replay,
     dueling heads and double Q) on the same compiled xland-10 vector env (80 sub-envs stepped
-    4 times, then 80 updates of 32: the table's ratio), the same RLlib module and the same Adam,
-    with none of RLlib's runner, connectors, replay buffer or Learner: env steps/s from
-    learning start on. The replay keeps steps as [time, sub-env] arrays and forms n-step
+    4 times, then 80 updates of 32: the table's ratio) and the same RLlib module, stepping
+    CleanRL's default Adam (the harness's learner steps it fused), with none of RLlib's
+    runner, connectors, replay buffer or Learner: env steps/s from learning start on. The
+    replay keeps steps as [time, sub-env] arrays and forms n-step
     windows when it samples them (gymnasium's next-step autoreset: the step after an episode's
     end is a reset, never a transition's start)."""
     import numpy as np
     import torch
-    from ray.rllib.algorithms.dqn.dqn_learner import (ATOMS, QF_LOGITS, QF_TARGET_NEXT_PROBS)
+    from ray.rllib.algorithms.dqn.dqn_learner import (ATOMS, QF_LOGITS, QF_NEXT_PREDS,
+                                                      QF_TARGET_NEXT_PROBS)
     from ray.rllib.core import DEFAULT_MODULE_ID
     from ray.rllib.core.columns import Columns
 
@@ -200,10 +203,11 @@ def cleanrl_rate(env_steps: int, starts: int = 2_000, seed: int = 0) -> float:
     rng = np.random.default_rng(seed)
     support = torch.linspace(p["v_min"], p["v_max"], p["atoms"])
     dz = (p["v_max"] - p["v_min"]) / (p["atoms"] - 1)
+    total = p["total_timesteps"]  # the schedules run over the table's whole run
     t, t_learn, since_target = 0, None, 0
     while t * n_envs < starts + env_steps:
         for _ in range(VECTOR_REPLAY_STEPS):
-            eps = max(p["epsilon_end"], 1 - t * n_envs / (p["exploration_fraction"] * 5e6))
+            eps = max(p["epsilon_end"], 1 - t * n_envs / (p["exploration_fraction"] * total))
             with torch.no_grad():
                 greedy = module.forward_inference(
                     {Columns.OBS: {k: torch.from_numpy(v) for k, v in obs.items()}}
@@ -223,7 +227,7 @@ def cleanrl_rate(env_steps: int, starts: int = 2_000, seed: int = 0) -> float:
             continue
         if t_learn is None:
             t_learn, at_learn = time.perf_counter(), t * n_envs
-        beta = p["per_beta0"] + (1 - p["per_beta0"]) * min(1.0, t * n_envs / 5e6)
+        beta = p["per_beta0"] + (1 - p["per_beta0"]) * min(1.0, t * n_envs / total)
         for _ in range(VECTOR_REPLAY_STEPS * n_envs * 8 // batch):  # the table's 8 per step
             flat = tree.sample(batch, rng)
             ts, es = flat // n_envs, flat % n_envs
@@ -240,8 +244,8 @@ def cleanrl_rate(env_steps: int, starts: int = 2_000, seed: int = 0) -> float:
                 Columns.OBS: {k: torch.from_numpy(v[ts, es]) for k, v in store.items()},
                 Columns.NEXT_OBS: {k: torch.from_numpy(v[end, es]) for k, v in store.items()}})
             with torch.no_grad():  # c51.py's projection of the target distribution
-                next_probs = fwd[QF_TARGET_NEXT_PROBS][np.arange(batch), fwd[
-                    "qf_next_preds"].argmax(-1)]
+                best = fwd[QF_NEXT_PREDS].argmax(-1)  # double Q: the online net's choice
+                next_probs = fwd[QF_TARGET_NEXT_PROBS][np.arange(batch), best]
                 tz = (torch.from_numpy(ret).float()[:, None] + torch.from_numpy(
                     discount).float()[:, None] * support).clamp(p["v_min"], p["v_max"])
                 b = (tz - p["v_min"]) / dz
@@ -288,6 +292,8 @@ def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
         if isinstance(v, float):
             print(f"{k}: {v:.3f}", flush=True)
     if env_steps:  # the run and the loop interleaved, so that host drift hits both
+        from train_throughput import spread
+
         pairs = [(train_rate(env_steps), cleanrl_rate(env_steps)) for _ in range(repeats)]
         runs, loops = zip(*pairs)
         out["rainbow_xland_steps_per_s"] = statistics.median(runs)
@@ -295,9 +301,7 @@ def profile(updates: int = 300, batch: int = 32, train_freq: int = 4,
         out["rainbow_cleanrl_steps_per_s"] = statistics.median(loops)
         ratios = [r / c for r, c in pairs]
         out["rainbow_vs_cleanrl"] = statistics.median(ratios)
-        out["rainbow_vs_cleanrl_spread"] = {"median": out["rainbow_vs_cleanrl"],
-                                             "min": min(ratios), "max": max(ratios),
-                                             "pairs": len(ratios)}
+        out["rainbow_vs_cleanrl_spread"] = spread(ratios)
     return out
 
 
@@ -313,7 +317,6 @@ def main() -> None:
                    "sha, date, host, protocol) at PATH, a docs/results/*.json")
     args = p.parse_args()
     out = profile(args.updates, args.batch, args.train_freq, args.env_steps, args.repeats)
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from record import save
 
     save(args.save, what="Rainbow (the rainbow preset: 51 atoms, dueling, double Q, n-step 3, "

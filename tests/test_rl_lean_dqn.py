@@ -244,38 +244,36 @@ def test_with_a_remote_learner_rllibs_own_step_runs(local_ray, tmp_path):
 
 
 #: A short budget for the tiny XLand task: learning from 2,000 steps, a faster learning rate
-#: and target update than the tables' 5M- and 10M-step runs, epsilon down to its end over 30% of
-#: the run.
+#: and target update than the tables' 5M-step runs, epsilon down to its end over 30% of the run.
 SHORT_RUN = {"learning_starts": 2000, "lr": 1e-3, "target_update_freq": 500,
              "exploration_fraction": 0.3, "buffer_size": 100_000}
-#: Plain DQN has no case: at 30k steps (SHORT_RUN with double Q and a final epsilon of 0.05)
-#: its evaluated success on this task was 0.40, 0.40, 0.21, 0.08 and 0.33 against 0.04-0.05
-#: untrained, over seeds and over Adam's fused and multi-tensor steps, so no margin holds.
-@pytest.mark.parametrize("algo, steps, overrides, margin", [
-    ("rainbow", 20_000, SHORT_RUN, 0.3),
-])
-def test_a_short_q_learning_run_learns_a_tiny_xland_task(local_ray, tmp_path, algo, steps,
-                                                          overrides, margin):
+
+
+# Plain DQN has no such test: at 30k steps (SHORT_RUN with double Q and a final epsilon of 0.05)
+# its evaluated success on this task was 0.40, 0.40, 0.21, 0.08 and 0.33 against 0.04-0.05
+# untrained, over seeds and over Adam's fused and multi-tensor steps, so no margin holds.
+def test_a_short_rainbow_run_learns_a_tiny_xland_task(local_ray, tmp_path):
     """The short real Q-learning run CI keeps: Rainbow on xland-trivial-3 (pick up one of
-    three objects) with the lean step, in one process; the trained policy, rolled out as
-    ``harness evaluate`` does (at the epsilon its training ended at), solves it far more often
-    than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at 30k, when this was
-    written)."""
+    three objects) for 20k env steps with the lean step, in one process; the trained policy,
+    rolled out as ``harness evaluate`` does (at the epsilon its training ended at), solves it
+    far more often than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at
+    30k, when this was written)."""
+    algo = "rainbow"
     from harness.eval.rollout import evaluate
     from harness.rl.policy import PolicySpec, export_policy
     from harness.rl.train import train, trained_module
 
-    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=steps,
-                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=overrides)
+    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=20_000,
+                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=SHORT_RUN)
     untrained, _ = build_algorithm(cfg)
     assert untrained._lean and untrained._shared  # the lean step, acting with the learner's
     folder = export_policy(trained_module(untrained),
                            PolicySpec(algo=algo, preset=algo, taskset="xland-trivial-3",
-                                      overrides=overrides),
+                                      overrides=SHORT_RUN),
                            str(tmp_path / "untrained"))
     untrained.stop()
     trained = train(cfg, progress=False)["policy"]
     success = {name: evaluate(path, split="train", seeds=(0,), episodes=32,
                               progress=False).matrix("success").mean()
                for name, path in (("untrained", folder), ("trained", trained))}
-    assert success["trained"] >= success["untrained"] + margin, success
+    assert success["trained"] >= success["untrained"] + 0.3, success
