@@ -249,27 +249,36 @@ SHORT_RUN = {"learning_starts": 2000, "lr": 1e-3, "target_update_freq": 500,
              "exploration_fraction": 0.3, "buffer_size": 100_000}
 
 
-# Plain DQN has no such test: at 30k steps (SHORT_RUN with double Q and a final epsilon of 0.05)
-# its evaluated success on this task was 0.40, 0.40, 0.21, 0.08 and 0.33 against 0.04-0.05
-# untrained, over seeds and over Adam's fused and multi-tensor steps, so no margin holds.
-def test_a_short_rainbow_run_learns_a_tiny_xland_task(local_ray, tmp_path):
-    """The short real Q-learning run CI keeps: Rainbow on xland-trivial-3 (pick up one of
-    three objects) for 20k env steps with the lean step, in one process; the trained policy,
-    rolled out as ``harness evaluate`` does (at the epsilon its training ended at), solves it
-    far more often than the same module untrained (0.62 against 0.10 at 20k steps, 0.68 at
-    30k, when this was written)."""
-    algo = "rainbow"
+#: Plain DQN's short run adds double Q, Mnih et al.'s evaluation epsilon of 0.05 as its final
+#: one, and three-step targets. With one-step targets its 30k-step run evaluated 0.40, 0.40,
+#: 0.21, 0.08 and 0.33 over seeds and Adam's steps (against 0.04 untrained). The task's one
+#: reward is met only a few times in the first 9k steps of exploration, and a one-step target
+#: carries it back one step per target sync, so the outcome hung on how early it was met. With
+#: three steps, seeds 0 and 1 evaluated 0.60 and 0.54 at 20k steps, and seeds 0, 1 and 2
+#: 0.58, 0.71 and 0.70 at 30k (0.03-0.05 untrained).
+DQN_SHORT_RUN = {**SHORT_RUN, "epsilon_end": 0.05, "double_q": True, "n_step": 3}
+
+
+@pytest.mark.parametrize("algo, overrides, steps", [("rainbow", SHORT_RUN, 20_000),
+                                                    ("dqn", DQN_SHORT_RUN, 20_000)])
+def test_a_short_q_learning_run_learns_a_tiny_xland_task(local_ray, tmp_path, algo, overrides,
+                                                         steps):
+    """The short real Q-learning runs CI keeps, on xland-trivial-3 (pick up one of three
+    objects) with the lean step, in one process, for 20k env steps.
+    Each trained policy, rolled out as ``harness evaluate`` does (at the epsilon its training
+    ended at), solves it far more often than the same module untrained (Rainbow 0.62 against
+    0.10 at 20k steps, 0.68 at 30k, when this was written; DQN's figures are above)."""
     from harness.eval.rollout import evaluate
     from harness.rl.policy import PolicySpec, export_policy
     from harness.rl.train import train, trained_module
 
-    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=20_000,
-                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=SHORT_RUN)
+    cfg = TrainConfig(taskset="xland-trivial-3", algo=algo, variant="full", steps=steps,
+                      seed=0, out=str(tmp_path), checkpoint_every=10**6, overrides=overrides)
     untrained, _ = build_algorithm(cfg)
     assert untrained._lean and untrained._shared  # the lean step, acting with the learner's
     folder = export_policy(trained_module(untrained),
                            PolicySpec(algo=algo, preset=algo, taskset="xland-trivial-3",
-                                      overrides=SHORT_RUN),
+                                      overrides=overrides),
                            str(tmp_path / "untrained"))
     untrained.stop()
     trained = train(cfg, progress=False)["policy"]

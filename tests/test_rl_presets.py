@@ -16,6 +16,7 @@ def test_dqn_preset_reaches_rllib_with_the_papers_update_ratio():
     assert cfg.target_network_update_freq == 2_500 and cfg.tau == 1.0
     assert cfg.epsilon == [[0, 1.0], [350_000, 0.01]]  # exploration fraction 0.35
     assert cfg.double_q is False and cfg.dueling is False and cfg.num_atoms == 1
+    assert cfg.n_step == 1  # one-step targets; the table sets none
     assert cfg.replay_buffer_config["capacity"] == 1_000_000
     assert cfg.grad_clip is None  # the table clips nothing (RLlib's default would clip at 40)
     # The lean step samples 8 steps from each of 8 envs, then makes 16 updates: the same ratio.
@@ -74,8 +75,8 @@ def test_sac_preset():
 def test_overrides_are_typed_and_unknown_keys_are_errors():
     assert preset("dqn", {"lr": "3e-4", "learning_starts": "1000"})["learning_starts"] == 1000
     assert rllib_config("dqn", overrides={"lr": 3e-4}).lr == 3e-4
-    with pytest.raises(PresetError, match="preset dqn: no hyperparameter 'n_step'"):
-        preset("dqn", {"n_step": 3})
+    with pytest.raises(PresetError, match="preset dqn: no hyperparameter 'atoms'"):
+        preset("dqn", {"atoms": 51})
     with pytest.raises(PresetError, match="preset ppo: lr must be a finite number, not 'abc'"):
         preset("ppo", {"lr": "abc"})
     # NaN, infinities, negative rates and fractions of steps are refused by name, not raised

@@ -41,6 +41,7 @@ class DQN(Algorithm):
             "epsilon_end": 0.01,
             "exploration_fraction": 0.35,
             "double_q": False,
+            "n_step": 1,  # the table sets none: one-step targets, as CleanRL's dqn.py
             **NO_INTRINSIC,
             **CRM_MIX,
         },
