@@ -12,8 +12,6 @@ checkpoints and metrics) and replaces only the glue (:mod:`harness.rl.lean_repla
 
 from __future__ import annotations
 
-import logging
-
 import torch
 from ray.rllib.algorithms.dqn import DQN, DQNConfig
 from ray.rllib.algorithms.dqn.dqn_learner import (ATOMS, QF_LOGITS, QF_LOSS_KEY, QF_MEAN_KEY,
@@ -23,17 +21,14 @@ from ray.rllib.algorithms.dqn.torch.dqn_torch_learner import DQNTorchLearner
 from ray.rllib.core.columns import Columns
 from torch import nn
 
-from .lean_replay import TD_ERROR_KEY, LeanReplayStep, LeanStepConfig
-
-logger = logging.getLogger(__name__)
+from .lean_replay import TD_ERROR_KEY, LeanLearner, LeanReplayStep, LeanStepConfig
 
 
-class LeanDQNTorchLearner(DQNTorchLearner):
-    """RLlib's DQN learner with its per-update costs made flat: one fused finiteness check of
-    all gradients (RLlib checks each parameter twice: 1.3 ms an update here), Adam's fused
-    step (0.20 ms on Rainbow's xland-10 module here, against 0.52 for its multi-tensor step and
-    0.59 for the default one), and the loss of :meth:`compute_loss_for_module`. An update
-    whose gradients are not finite is skipped."""
+class LeanDQNTorchLearner(LeanLearner, DQNTorchLearner):
+    """RLlib's DQN learner with its per-update costs made flat: :class:`LeanLearner`'s
+    gradient check and target update, Adam's fused step (0.20 ms on Rainbow's xland-10 module
+    here, against 0.52 for its multi-tensor step and 0.59 for the default one), and the loss of
+    :meth:`compute_loss_for_module`."""
 
     def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
         """RLlib's DQN / Rainbow loss (double Q, n-step, importance weights; for a
@@ -87,20 +82,10 @@ class LeanDQNTorchLearner(DQNTorchLearner):
                                 optimizer=torch.optim.Adam(params, fused=True),
                                 params=params, lr_or_lr_schedule=config.lr)
 
-    def apply_gradients(self, gradients_dict) -> None:
-        grads = [g for g in gradients_dict.values() if g is not None]
-        if grads and not bool(torch.isfinite(torch.stack(torch._foreach_norm(grads))).all()):
-            logger.warning("skipping an update whose gradients are not finite")
-            return
-        super().apply_gradients(gradients_dict)  # its own checks are off (see the config)
-
 
 class LeanDQNConfig(LeanStepConfig, DQNConfig):
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or LeanDQN)
-        # The lean learner checks gradients itself; this turns RLlib's per-parameter checks
-        # off (with it on they would run again).
-        self.torch_skip_nan_gradients = True
         self._lean_defaults()
 
     def get_default_learner_class(self):

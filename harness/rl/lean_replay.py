@@ -37,11 +37,13 @@ from typing import Any, Self
 import gymnasium as gym
 import numpy as np
 import torch
+from ray.rllib.algorithms.dqn.dqn_learner import DQNLearner
 from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.core.columns import Columns
-from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS,
-                                     NUM_ENV_STEPS_SAMPLED_LIFETIME,
-                                     NUM_ENV_STEPS_TRAINED_LIFETIME)
+from ray.rllib.core.rl_module.apis import TargetNetworkAPI
+from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LAST_TARGET_UPDATE_TS,
+                                     LEARNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME,
+                                     NUM_ENV_STEPS_TRAINED_LIFETIME, NUM_TARGET_UPDATES)
 
 from .crm import CRMError, CRMMachines
 from .encoders import is_product_space
@@ -350,10 +352,53 @@ class TransitionReplay:
         self.tree.update(index, priority ** self.alpha)
 
 
+class LeanLearner:
+    """The per-update costs the lean DQN and SAC learners share, made flat (a mixin before
+    RLlib's learner class):
+
+    - one fused finiteness check of all gradients, where RLlib checks each parameter twice
+      (1.3 ms an update on Rainbow's module; 6 ms of SAC's 177 ms env step under cProfile);
+      an update whose gradients are not finite is skipped;
+    - the target networks' update in place: RLlib's ``DQNLearner.after_gradient_based_update``
+      (every ``target_network_update_freq`` env steps, Polyak's average with ``tau``, its
+      counters) with one ``lerp_`` over the tensors, where RLlib builds a new state dict and
+      loads it (5 ms of SAC's env step, where the targets follow every update).
+    """
+
+    def apply_gradients(self, gradients_dict) -> None:
+        grads = [g for g in gradients_dict.values() if g is not None]
+        if grads and not bool(torch.isfinite(torch.stack(torch._foreach_norm(grads))).all()):
+            logger.warning("skipping an update whose gradients are not finite")
+            return
+        super().apply_gradients(gradients_dict)  # its own checks are off (LeanStepConfig)
+
+    def after_gradient_based_update(self, *, timesteps) -> None:
+        super(DQNLearner, self).after_gradient_based_update(timesteps=timesteps)
+        timestep = timesteps.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)
+        for module_id, module in self.module._rl_modules.items():
+            config = self.config.get_config_for_module(module_id)
+            last = self.last_update_ts_by_mid[module_id]
+            if (timestep - last < config.target_network_update_freq
+                    or not isinstance(module.unwrapped(), TargetNetworkAPI)):
+                continue
+            pairs = [(w, t) for main, target in module.unwrapped().get_target_network_pairs()
+                     for w, t in zip(main.state_dict().values(), target.state_dict().values())
+                     if t.is_floating_point()]
+            with torch.no_grad():
+                torch._foreach_lerp_([t for _, t in pairs], [w for w, _ in pairs],
+                                     float(config.tau))
+            self.metrics.log_value((module_id, NUM_TARGET_UPDATES), 1, reduce="lifetime_sum")
+            self.last_update_ts_by_mid[module_id] = timestep
+            self.metrics.log_value((module_id, LAST_TARGET_UPDATE_TS), timestep, reduce="max")
+
+
 class LeanStepConfig:
     """What the lean off-policy step reads, for DQN's config and SAC's (a mixin)."""
 
     def _lean_defaults(self) -> None:
+        # The lean learners check gradients themselves (LeanLearner); this turns RLlib's
+        # per-parameter checks off (with it on they would run again).
+        self.torch_skip_nan_gradients = True
         self.beta_final = 1.0  # prioritized replay's beta at the end of the run
         self.total_timesteps = 0  # the run's length, for beta's schedule
         self.lean_step = True  # False: RLlib's own training step (for comparisons)

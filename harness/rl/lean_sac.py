@@ -25,7 +25,7 @@ from ray.rllib.algorithms.sac import SAC, SACConfig
 from ray.rllib.algorithms.sac.torch.sac_torch_learner import SACTorchLearner
 from ray.rllib.core import ALL_MODULES
 
-from .lean_replay import LeanReplayStep, LeanStepConfig
+from .lean_replay import LeanLearner, LeanReplayStep, LeanStepConfig
 
 #: The optimizers the delay holds back (RLlib's names for them).
 DELAYED = ("policy", "alpha")
@@ -51,7 +51,7 @@ class LeanSAC(LeanReplayStep, SAC):
         return LeanSACConfig()
 
 
-class LeanSACTorchLearner(SACTorchLearner):
+class LeanSACTorchLearner(LeanLearner, SACTorchLearner):
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
         """RLlib's four optimizers (critic, twin critic, policy, temperature: its names, order,
         eps and learning rates), each Adam stepped fused: a step of all the table's module's
@@ -80,28 +80,24 @@ class LeanSACTorchLearner(SACTorchLearner):
         self.policy_updates = 0
 
     def compute_gradients(self, loss_per_module, **kwargs):
+        """The gradients of this update's losses (the critics', and on every
+        ``policy_frequency``-th update the policy's and alpha's too) in one backward pass of
+        their sum, as CleanRL's loop takes them. RLlib takes one pass per loss, through a
+        retained graph; the sum gives each parameter the same gradient, because the losses
+        share no parameter (the critics' target is detached, the policy's loss reads them
+        through ``q_curr``, formed with their gradients off, and alpha's reads the detached
+        log-probabilities). A held-back optimizer's parameters keep no gradient, so the
+        step leaves them as they are."""
         self.critic_updates += 1
         step_policy = (self.critic_updates - 1) % max(1, self.config.policy_frequency) == 0
-        if not step_policy:  # drop the held-back losses; their params keep no gradient
-            for module_id in set(loss_per_module) - {ALL_MODULES}:
-                for name, optim in self.get_optimizers_for_module(module_id):
-                    if name in DELAYED:
-                        self._temp_losses.pop((module_id, name + "_loss"), None)
-                        optim.zero_grad(set_to_none=True)
-            return self._critic_gradients(loss_per_module)
-        self.policy_updates += 1
-        return super().compute_gradients(loss_per_module, **kwargs)
-
-    def _critic_gradients(self, loss_per_module):
-        """The critics' gradients only. RLlib's apply_gradients then steps every optimizer,
-        and Adam leaves a parameter without a gradient as it is: the held-back ones stay."""
-        grads = {}
+        self.policy_updates += step_policy
+        grads, losses = {}, []
         for module_id in set(loss_per_module) - {ALL_MODULES}:
             for name, optim in self.get_optimizers_for_module(module_id):
-                if name in DELAYED:
-                    continue
                 optim.zero_grad(set_to_none=True)
-                self._temp_losses.pop((module_id, name + "_loss")).backward(retain_graph=True)
-                grads.update({pid: p.grad for pid, p in self.filter_param_dict_for_optimizer(
-                    self._params, optim).items()})
-        return grads
+                loss = self._temp_losses.pop((module_id, name + "_loss"))
+                if step_policy or name not in DELAYED:
+                    losses.append(loss)
+                    grads.update(self.filter_param_dict_for_optimizer(self._params, optim))
+        sum(losses).backward()
+        return {pid: p.grad for pid, p in grads.items()}

@@ -1,0 +1,100 @@
+"""The lean SAC learner (harness.rl.lean_sac) against RLlib's own: the same gradients from its
+one backward pass, the table's policy delay, the in-place target update, on a real Meta-World
+product env's replayed batches."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from ray.rllib.algorithms.sac.torch.sac_torch_learner import SACTorchLearner
+from ray.rllib.core import DEFAULT_MODULE_ID
+from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
+
+from harness.rl.tensors import to_torch
+from harness.rl.train import TrainConfig, build_algorithm
+
+
+def _sac(tmp_path):
+    from tasksets.registry import load_taskset
+
+    task = load_taskset("metaworld-5").split("train")[0].id
+    cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=10**6,
+                      intrinsic="none", num_env_runners=0, out=str(tmp_path),
+                      overrides={"learning_starts": 10**6, "batch_size": 64})
+    algo, _ = build_algorithm(cfg)
+    while len(algo.replay) < 64:  # sample only: learning starts past the run
+        algo.train()
+    return algo
+
+
+def _gradients(learner, batch, compute_gradients, seed: int = 0) -> dict:
+    """One forward (its resampled actions seeded), the losses, then ``compute_gradients``'s
+    gradients, cloned, by parameter name."""
+    torch.manual_seed(seed)
+    fwd = learner.module.forward_train({DEFAULT_MODULE_ID: batch})
+    losses = learner.compute_losses(fwd_out=fwd, batch={DEFAULT_MODULE_ID: batch})
+    grads = compute_gradients(learner, losses)
+    names = {learner.get_param_ref(p): name
+             for name, p in learner.module[DEFAULT_MODULE_ID].named_parameters()}
+    names[learner.get_param_ref(learner.curr_log_alpha[DEFAULT_MODULE_ID])] = "alpha"
+    learner.metrics.reduce()
+    return {names[pid]: g.clone() for pid, g in grads.items() if g is not None}
+
+
+def test_the_lean_sac_gradients_are_rllibs_and_the_delay_holds_the_policy_back(local_ray,
+                                                                               tmp_path):
+    algo = _sac(tmp_path)
+    try:
+        learner = algo.learner_group._learner
+        assert learner.config.policy_frequency == 2  # the table's delay
+        _, batch = algo.replay.sample(64)
+        batch = to_torch(batch, "cpu")
+        rllib = _gradients(learner, batch, SACTorchLearner.compute_gradients)
+        lean = _gradients(learner, batch, type(learner).compute_gradients)  # update 1: full
+        assert set(lean) == set(rllib) and "alpha" in lean
+        assert any(k.startswith("pi") for k in lean) and any(k.startswith("qf_twin") for k in lean)
+        for name in rllib:
+            assert torch.allclose(lean[name], rllib[name], atol=1e-6, rtol=1e-4), name
+        critic_only = _gradients(learner, batch, type(learner).compute_gradients)  # update 2
+        assert critic_only and all(k.startswith("qf") for k in critic_only), sorted(critic_only)
+        for name in critic_only:
+            assert torch.allclose(critic_only[name], rllib[name], atol=1e-6, rtol=1e-4), name
+        assert (learner.critic_updates, learner.policy_updates) == (2, 1)
+        # the held-back parameters keep no gradient, so the optimizers' step leaves them
+        module = learner.module[DEFAULT_MODULE_ID]
+        before = {k: v.clone() for k, v in module.state_dict().items()}
+        learner.apply_gradients({pid: p.grad for pid, p in learner._params.items()})
+        after = module.state_dict()
+        assert all(torch.equal(before[k], after[k]) for k in after if k.startswith("pi"))
+        assert not all(torch.equal(before[k], after[k]) for k in after if k.startswith("qf."))
+    finally:
+        algo.stop()
+
+
+def test_the_in_place_target_update_is_rllibs_polyak_average(local_ray, tmp_path):
+    from ray.rllib.core.learner.utils import update_target_network
+
+    algo = _sac(tmp_path)
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[DEFAULT_MODULE_ID]
+        tau = learner.config.get_config_for_module(DEFAULT_MODULE_ID).tau
+        assert 0 < tau < 1
+        with torch.no_grad():  # targets apart from their nets, so the average shows
+            for main, _ in module.get_target_network_pairs():
+                for p in main.parameters():
+                    p.add_(torch.randn_like(p))
+        pairs = module.get_target_network_pairs()
+        before = [copy.deepcopy(target) for _, target in pairs]
+        expected = [copy.deepcopy(target) for _, target in pairs]
+        for (main, _), target in zip(pairs, expected):
+            update_target_network(main_net=main, target_net=target, tau=tau)
+        learner.after_gradient_based_update(timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: 10**6})
+        for (_, target), want, old in zip(pairs, expected, before):
+            new = target.state_dict()
+            for got, ref in zip(new.values(), want.state_dict().values()):
+                assert torch.allclose(got, ref, atol=1e-6)
+            assert not all(torch.equal(new[k], v) for k, v in old.state_dict().items())
+    finally:
+        algo.stop()
