@@ -184,6 +184,30 @@ def test_a_policy_finds_its_larms_beside_it_and_else_says_it_uses_the_reference(
     assert "the task set's reference LARMs" in notes[0]
 
 
+def test_a_missing_larm_falls_back_to_the_reference_and_a_broken_one_is_an_error(tiny):
+    """A policy's LARM folder that lacks a task's artifact gives a note and the reference
+    LARMs; one whose artifact is there but broken stays an error that names the file, even
+    in a folder whose name has "artifact" in it (the fallback goes by the error's type)."""
+    from harness.eval.rollout import EvalError, evaluate
+
+    larms = tiny["root"] / "artifacts" / "fm"
+    larms.mkdir(parents=True)
+    policy = _copy_policy(tiny, "artifact-larms")
+    spec = json.loads((policy / SPEC_FILE).read_text())
+    (policy / SPEC_FILE).write_text(json.dumps({**spec, "larms": "../artifacts/fm"}))
+    notes: list[str] = []
+    ev = evaluate(str(policy), tiny["taskset"], "train", seeds=(0,), episodes=1,
+                  progress=False, on_note=notes.append)
+    assert len(ev.results) == 1 and len(notes) == 1, notes
+    assert "has no LARM for a task of" in notes[0] and "no finished artifact" in notes[0]
+    (larms / "doorkey-5x5").mkdir()
+    (larms / "doorkey-5x5" / "manifest.json").write_text("{not json")
+    with pytest.raises(EvalError, match="doorkey-5x5/manifest.json: unreadable manifest"):
+        evaluate(str(policy), tiny["taskset"], "train", seeds=(0,), episodes=1,
+                 progress=False, on_note=notes.append)
+    assert len(notes) == 1
+
+
 def test_one_checkpoint_is_one_entry_across_run_and_submit(tiny, tmp_path):
     """A run's entry of one training seed has its policy's own digest, and a run's entry over
     several seeds lists theirs: submitting any of those policies finds the entry, by name,

@@ -288,6 +288,7 @@ def _with_policy_larms(files, taskset: str, split: str | None, tasks: Sequence[s
     is found relative to the policy folder (where training wrote it); where it is gone (the
     run moved without it) or lacks a task of this set (another task set, zero-shot), the task
     set's reference LARMs stand in, and ``note`` says so."""
+    from harness.generation.artifacts import ArtifactMissing
     from harness.rl.policy import spec_larms
 
     larms = spec_larms(files.spec.larms, files.folder)
@@ -298,12 +299,21 @@ def _with_policy_larms(files, taskset: str, split: str | None, tasks: Sequence[s
         try:
             return split_pairs(taskset, split, larms, tasks)
         except EvalError as e:
-            if "artifact" not in str(e):
+            if not _caused_by(e, ArtifactMissing):  # a broken artifact stays an error
                 raise
             why = f"{larms} has no LARM for a task of {taskset} ({e})"
     note(f"the policy's LARMs: {why}; evaluating with the task set's reference LARMs "
          "(--larms names others)")
     return split_pairs(taskset, split, "reference", tasks)
+
+
+def _caused_by(error: BaseException, kind: type) -> bool:
+    """Whether ``error`` or an error it was raised from is a ``kind``."""
+    while error is not None:
+        if isinstance(error, kind):
+            return True
+        error = error.__cause__
+    return False
 
 
 def split_pairs(taskset: str, split: str | None, larms: str, tasks: Sequence[str] = ()):
@@ -320,14 +330,15 @@ def split_pairs(taskset: str, split: str | None, larms: str, tasks: Sequence[str
         split = split or ("held-out" if ts.split("held-out") else "train")
         pairs = []
         for s in (["train", "held-out"] if split == "all" else [split]):
-            if not ts.split(s):
+            ids = {x.id for x in ts.split(s)}
+            if not ids:
                 continue
-            only = [t for t in tasks if t in {x.id for x in ts.split(s)}]
+            only = [t for t in tasks if t in ids]
             if tasks and not only:
                 continue
             pairs += [(s, triple) for triple in task_larms(ts, larms, only, s)]
     except (TrainError, TaskSetError) as e:
-        raise EvalError(str(e)) from None
+        raise EvalError(str(e)) from e  # chained: _with_policy_larms reads the cause's type
     if not pairs:
         there = [f"{s} ({len(ts.split(s))} task{'s' * (len(ts.split(s)) != 1)})"
                  for s in ("train", "held-out") if ts.split(s)]

@@ -54,6 +54,11 @@ class ArtifactError(HarnessError, ValueError):
     """An artifact folder that cannot be read; the message names the file."""
 
 
+class ArtifactMissing(ArtifactError):
+    """No finished artifact for the task in the folder: none was generated there, or its
+    writing never finished. A reader may stand another LARM in; a broken one it may not."""
+
+
 class ArtifactWriteError(HarnessError, OSError):
     """Artifacts that could not be written (a full disk, a file-size limit, no permission):
     nothing half-written is left where a re-run would trust it."""
@@ -205,7 +210,7 @@ def read_artifact(out: str, fm: str, task_id: str) -> Artifact:
         with open(mpath, encoding="utf-8") as f:
             manifest = json.load(f)
     except FileNotFoundError:
-        raise ArtifactError(f"{path}: no finished artifact (no {MANIFEST})") from None
+        raise ArtifactMissing(f"{path}: no finished artifact (no {MANIFEST})") from None
     except (OSError, ValueError) as e:
         raise ArtifactError(f"{mpath}: unreadable manifest: {e}") from None
     if not isinstance(manifest, dict) or manifest.get("task_id") != task_id:

@@ -73,8 +73,8 @@ def task_larms(taskset, larms: str, only: Sequence[str] = (), split: str = "trai
         folder = os.path.normpath(larms)
         try:
             art = read_artifact(os.path.dirname(folder), os.path.basename(folder), task.id)
-        except ArtifactError as e:
-            raise TrainError(f"--larms {larms}: {e}") from None
+        except ArtifactError as e:  # chained: evaluation tells a missing one by its type
+            raise TrainError(f"--larms {larms}: {e}") from e
         if art.status != "verified" or art.larm is None or art.labeling_source is None:
             raise TrainError(f"--larms {larms}: task {task.id}'s LARM is {art.status}; "
                              "only verified LARMs can be trained on or evaluated")
