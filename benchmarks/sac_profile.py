@@ -103,7 +103,8 @@ def cleanrl_rate(env_steps: int, starts: int = 1_000, seed: int = 0) -> float:
     """CleanRL's ``sac_continuous_action.py`` loop on the same Meta-World product env and the
     same RLlib SAC module (a policy, twin critics and their targets over the product encoder):
     a numpy replay, one update of the table's 512 per env step, the policy and the temperature
-    on every ``policy_frequency``-th update, a Polyak target update after each, CleanRL's
+    on every ``policy_frequency``-th update (the others forward only what the critics' losses
+    read, as CleanRL's do), a Polyak target update after each, CleanRL's
     default Adam; none of RLlib's runner, connectors, replay buffer or Learner. Env steps/s
     from ``starts`` on (the step after an episode's end is gymnasium's reset step, which
     starts no transition)."""
@@ -153,6 +154,8 @@ def cleanrl_rate(env_steps: int, starts: int = 1_000, seed: int = 0) -> float:
         if t < starts:
             continue
         i = rng.integers(size, size=p["batch_size"])
+        step_policy = updates % p["policy_frequency"] == 0
+        module.critic_only = not step_policy  # CleanRL forms the policy's part on its steps
         fwd = module.forward_train({
             Columns.OBS: {k: torch.from_numpy(v[i]) for k, v in store.items()},
             Columns.NEXT_OBS: {k: torch.from_numpy(v[i]) for k, v in nxt.items()},
@@ -165,7 +168,6 @@ def cleanrl_rate(env_steps: int, starts: int = 1_000, seed: int = 0) -> float:
         # and the loop keeps the harness's objective
         loss = (torch.nn.functional.huber_loss(fwd[QF_PREDS], y)
                 + torch.nn.functional.huber_loss(fwd[QF_TWIN_PREDS], y))
-        step_policy = updates % p["policy_frequency"] == 0
         if step_policy:  # q_curr reads the critics without their gradients (RLlib's module)
             loss = loss + (alpha * fwd["logp_resampled"] - fwd["q_curr"]).mean()
         for opt in opts.values():

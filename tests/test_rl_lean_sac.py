@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 
+import pytest
 import torch
 from ray.rllib.algorithms.sac.torch.sac_torch_learner import SACTorchLearner
 from ray.rllib.core import DEFAULT_MODULE_ID
@@ -96,5 +97,52 @@ def test_the_in_place_target_update_is_rllibs_polyak_average(local_ray, tmp_path
             for got, ref in zip(new.values(), want.state_dict().values()):
                 assert torch.allclose(got, ref, atol=1e-6)
             assert not all(torch.equal(new[k], v) for k, v in old.state_dict().items())
+    finally:
+        algo.stop()
+
+
+def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_loss(local_ray,
+                                                                                    tmp_path):
+    """On an update the delay holds back, the module forms only what the critics' losses read
+    (the critics on the batch's actions: the same numbers as the full forward), the learner's
+    critic loss is RLlib's on it, and through ``Learner._update`` the policy stays as it was."""
+    from ray.rllib.algorithms.sac.sac_learner import QF_PREDS, QF_TWIN_PREDS
+
+    algo = _sac(tmp_path)
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[DEFAULT_MODULE_ID].unwrapped()
+        config = learner.config.get_config_for_module(DEFAULT_MODULE_ID)
+        _, batch = algo.replay.sample(64)
+        batch = to_torch(batch, "cpu")
+        full = module.forward_train(batch)
+        module.critic_only = True
+        part = module.forward_train(batch)
+        module.critic_only = False
+        assert "q_curr" in full
+        assert set(part) == {QF_PREDS, QF_TWIN_PREDS, "logp_next_resampled", "q_target_next"}
+        assert torch.equal(part[QF_PREDS], full[QF_PREDS])
+        losses = []
+        for loss_of, fwd in ((type(learner).compute_loss_for_module, part),
+                             (SACTorchLearner.compute_loss_for_module,
+                              {**part, "q_curr": torch.zeros(64),
+                               "logp_resampled": torch.zeros(64)})):
+            loss_of(learner, module_id=DEFAULT_MODULE_ID, config=config, batch=batch,
+                    fwd_out=fwd)
+            losses.append({k: float(learner._temp_losses[(DEFAULT_MODULE_ID, k)])
+                           for k in ("qf_loss", "qf_twin_loss")})
+            learner._temp_losses.clear()
+            learner.metrics.reduce()
+        assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+        assert losses[0]["qf_loss"] > 0
+        learner._update({DEFAULT_MODULE_ID: batch})  # update 1: the policy steps
+        pi = {k: v.clone() for k, v in module.state_dict().items() if k.startswith("pi")}
+        qf = {k: v.clone() for k, v in module.state_dict().items() if k.startswith("qf.")}
+        learner._update({DEFAULT_MODULE_ID: batch})  # update 2: critics only
+        after = module.state_dict()
+        assert (learner.critic_updates, learner.policy_updates) == (2, 1)
+        assert module.critic_only is False
+        assert all(torch.equal(after[k], v) for k, v in pi.items())
+        assert not all(torch.equal(after[k], v) for k, v in qf.items())
     finally:
         algo.stop()
