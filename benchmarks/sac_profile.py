@@ -1,6 +1,6 @@
 """Where SAC's learner update on Meta-World spends its time, and the bound it sets.
 
-    python benchmarks/sac_profile.py [--updates 20] [--env-steps 0]
+    python benchmarks/sac_profile.py [--updates 20] [--env-steps 0] [--save PATH.json]
 
 One process, one torch thread, the ``sac`` preset's module (RLlib's SAC: a policy, twin
 critics and their targets, each over the product encoder) on the first train task of
@@ -220,8 +220,25 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--updates", type=int, default=20)
     p.add_argument("--env-steps", type=int, default=0)
+    p.add_argument("--save", metavar="PATH", help="also keep the result as a record (command, "
+                   "sha, date, host, protocol) at PATH, a docs/results/*.json")
     args = p.parse_args()
-    print(json.dumps(profile(args.updates, args.env_steps)))
+    out = profile(args.updates, args.env_steps)
+    from record import save
+
+    save(args.save, what="SAC (the sac preset: batch 512, one update per env step, policy and "
+         "temperature every second update; RLlib's SAC module over the product encoder) on "
+         f"Meta-World's {out['task']} task: the learner update timed alone, the bound the "
+         "table's ratio allows, and a real run's rate against it and against a CleanRL-style "
+         "loop",
+         protocol="one process, one torch thread, no exploration bonus; update = "
+         "Learner._update on a random batch of 512 from the module's spaces, median over "
+         f"{args.updates} pairs (critic-only and full update alternate under the policy "
+         "delay); env step = the product env's step, mean over 300; bound = 1 / (update x "
+         "updates per env step + env step); run = harness train --algo sac --intrinsic none, "
+         f"env steps/s from 1,000 steps of warm-up over {args.env_steps} more; loop = "
+         "cleanrl_rate on the same steps", result=out)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
