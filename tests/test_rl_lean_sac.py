@@ -20,9 +20,16 @@ def _sac(tmp_path):
     from tasksets.registry import load_taskset
 
     task = load_taskset("metaworld-5").split("train")[0].id
-    cfg = TrainConfig(taskset="metaworld-5", tasks=[task], algo="sac", steps=10**6,
-                      intrinsic="none", num_env_runners=0, out=str(tmp_path),
-                      overrides={"learning_starts": 10**6, "batch_size": 64})
+    cfg = TrainConfig(
+        taskset="metaworld-5",
+        tasks=[task],
+        algo="sac",
+        steps=10**6,
+        intrinsic="none",
+        num_env_runners=0,
+        out=str(tmp_path),
+        overrides={"learning_starts": 10**6, "batch_size": 64},
+    )
     algo, _ = build_algorithm(cfg)
     while len(algo.replay) < 64:  # sample only: learning starts past the run
         algo.train()
@@ -36,15 +43,16 @@ def _gradients(learner, batch, compute_gradients, seed: int = 0) -> dict:
     fwd = learner.module.forward_train({DEFAULT_MODULE_ID: batch})
     losses = learner.compute_losses(fwd_out=fwd, batch={DEFAULT_MODULE_ID: batch})
     grads = compute_gradients(learner, losses)
-    names = {learner.get_param_ref(p): name
-             for name, p in learner.module[DEFAULT_MODULE_ID].named_parameters()}
+    names = {
+        learner.get_param_ref(p): name
+        for name, p in learner.module[DEFAULT_MODULE_ID].named_parameters()
+    }
     names[learner.get_param_ref(learner.curr_log_alpha[DEFAULT_MODULE_ID])] = "alpha"
     learner.metrics.reduce()
     return {names[pid]: g.clone() for pid, g in grads.items() if g is not None}
 
 
-def test_the_lean_sac_gradients_are_rllibs_and_the_delay_holds_the_policy_back(local_ray,
-                                                                               tmp_path):
+def test_the_lean_sac_gradients_are_rllibs_and_the_delay_holds_the_policy_back(local_ray, tmp_path):
     algo = _sac(tmp_path)
     try:
         learner = algo.learner_group._learner
@@ -101,8 +109,9 @@ def test_the_in_place_target_update_is_rllibs_polyak_average(local_ray, tmp_path
         algo.stop()
 
 
-def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_loss(local_ray,
-                                                                                    tmp_path):
+def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_loss(
+    local_ray, tmp_path
+):
     """On an update the delay holds back, the module forms only what the critics' losses read
     (the critics on the batch's actions: the same numbers as the full forward), the learner's
     critic loss is RLlib's on it, and through ``Learner._update`` the policy stays as it was."""
@@ -123,14 +132,20 @@ def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_l
         assert set(part) == {QF_PREDS, QF_TWIN_PREDS, "logp_next_resampled", "q_target_next"}
         assert torch.equal(part[QF_PREDS], full[QF_PREDS])
         losses = []
-        for loss_of, fwd in ((type(learner).compute_loss_for_module, part),
-                             (SACTorchLearner.compute_loss_for_module,
-                              {**part, "q_curr": torch.zeros(64),
-                               "logp_resampled": torch.zeros(64)})):
-            loss_of(learner, module_id=DEFAULT_MODULE_ID, config=config, batch=batch,
-                    fwd_out=fwd)
-            losses.append({k: float(learner._temp_losses[(DEFAULT_MODULE_ID, k)])
-                           for k in ("qf_loss", "qf_twin_loss")})
+        for loss_of, fwd in (
+            (type(learner).compute_loss_for_module, part),
+            (
+                SACTorchLearner.compute_loss_for_module,
+                {**part, "q_curr": torch.zeros(64), "logp_resampled": torch.zeros(64)},
+            ),
+        ):
+            loss_of(learner, module_id=DEFAULT_MODULE_ID, config=config, batch=batch, fwd_out=fwd)
+            losses.append(
+                {
+                    k: float(learner._temp_losses[(DEFAULT_MODULE_ID, k)])
+                    for k in ("qf_loss", "qf_twin_loss")
+                }
+            )
             learner._temp_losses.clear()
             learner.metrics.reduce()
         assert losses[0] == pytest.approx(losses[1], rel=1e-6)
