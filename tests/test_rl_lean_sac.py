@@ -125,9 +125,8 @@ def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_l
         _, batch = algo.replay.sample(64)
         batch = to_torch(batch, "cpu")
         full = module.forward_train(batch)
-        module.critic_only = True
+        module.critic_only = True  # as the learner sets it, for the forward and the loss
         part = module.forward_train(batch)
-        module.critic_only = False
         assert "q_curr" in full
         assert set(part) == {QF_PREDS, QF_TWIN_PREDS, "logp_next_resampled", "q_target_next"}
         assert torch.equal(part[QF_PREDS], full[QF_PREDS])
@@ -148,6 +147,7 @@ def test_a_critics_only_update_forms_the_critics_part_alone_with_rllibs_critic_l
             )
             learner._temp_losses.clear()
             learner.metrics.reduce()
+        module.critic_only = False
         assert losses[0] == pytest.approx(losses[1], rel=1e-6)
         assert losses[0]["qf_loss"] > 0
         learner._update({DEFAULT_MODULE_ID: batch})  # update 1: the policy steps

@@ -23,6 +23,7 @@ The networks, loss, optimizers and checkpoints are RLlib's; the learner's per-up
 
 from __future__ import annotations
 
+import gymnasium as gym
 import torch
 from ray.rllib.algorithms.sac import SAC, SACConfig
 from ray.rllib.algorithms.sac.sac_learner import (QF_LOSS_KEY, QF_PREDS, QF_TWIN_LOSS_KEY,
@@ -73,8 +74,14 @@ class LeanSACTorchRLModule(DefaultSACTorchRLModule):
 
     critic_only = False
 
+    @property
+    def forms_critics_only(self) -> bool:
+        """Whether ``forward_train`` forms the critics' part alone now (continuous actions:
+        the discrete loss reads the policy's probabilities in its critics' target)."""
+        return self.critic_only and isinstance(self.action_space, gym.spaces.Box)
+
     def _forward_train(self, batch):
-        if not self.critic_only or not self._continuous:
+        if not self.forms_critics_only:
             return super()._forward_train(batch)
         obs, next_obs = batch[Columns.OBS], batch[Columns.NEXT_OBS]
         curr = {Columns.OBS: obs, Columns.ACTIONS: batch[Columns.ACTIONS]}
@@ -89,12 +96,6 @@ class LeanSACTorchRLModule(DefaultSACTorchRLModule):
             {Columns.OBS: next_obs, Columns.ACTIONS: actions.detach()}).detach()
         return out
 
-    @property
-    def _continuous(self) -> bool:
-        import gymnasium as gym
-
-        return isinstance(self.action_space, gym.spaces.Box)
-
 
 class LeanSACTorchLearner(LeanLearner, SACTorchLearner):
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
@@ -102,8 +103,6 @@ class LeanSACTorchLearner(LeanLearner, SACTorchLearner):
         eps and learning rates), each Adam stepped fused: a step of all the table's module's
         1.7M parameters took 1.0 ms here against 3.5 for torch's default step, which RLlib's
         own optimizers take."""
-        import torch
-
         module = self._module[module_id]
         groups = [("qf", (module.qf_encoder, module.qf), config.critic_lr)]
         if config.twin_q:
@@ -144,7 +143,8 @@ class LeanSACTorchLearner(LeanLearner, SACTorchLearner):
         """RLlib's SAC loss; on a critics-only forward (:class:`LeanSACTorchRLModule`), its
         critics' part alone: the same Bellman target, Huber losses, importance weights and
         TD error (tests/test_rl_lean_sac.py)."""
-        if "q_curr" in fwd_out or QF_PREDS not in fwd_out:
+        module = self.module[module_id].unwrapped()
+        if not getattr(module, "forms_critics_only", False):
             return super().compute_loss_for_module(module_id=module_id, config=config,
                                                    batch=batch, fwd_out=fwd_out)
         alpha = torch.exp(self.curr_log_alpha[module_id]).detach()
