@@ -77,31 +77,30 @@ def bound(algo, calls: int = 20) -> dict:
 
     from rainbow_profile import timed
 
-    from harness.cluster import usable_cores
+    from harness.rl.lean_ppo import torch_threads
     from harness.rl.tensors import map_nested, to_torch
 
     cfg, env, learner = algo.config, algo._env, algo._learner
     if algo._memory:
         raise ValueError("bound: a recurrent module's minibatches are whole columns; "
                          "time a feed-forward one")
-    threads = torch.get_num_threads()
-    if cfg.torch_threads:  # as the training step sets them
-        torch.set_num_threads(min(cfg.torch_threads, len(usable_cores())))
-    try:
-        steps, n = algo.rollout_steps, env.num_envs
-        env.unwrapped.precompile()
-        rng = np.random.default_rng(0)
-        env_ms = timed(lambda: env.step(rng.integers(0, env.single_action_space.n, n)),
-                            calls)
-        obs = env.step(np.zeros(n, np.int64))[0]
+    # each part on the torch threads the training step gives it
+    steps, n = algo.rollout_steps, env.num_envs
+    env.unwrapped.precompile()
+    rng = np.random.default_rng(0)
+    env_ms = timed(lambda: env.step(rng.integers(0, env.single_action_space.n, n)), calls)
+    obs = env.step(np.zeros(n, np.int64))[0]
+    with torch_threads(cfg.torch_threads), torch_threads(cfg.sample_threads):
         forward_ms = timed(lambda: algo._policy(obs, commit=False), calls)
+    with torch_threads(cfg.torch_threads):
         batch, size = algo.batch_of(algo._rollout(steps))
         minibatches = algo.minibatches
         rows = torch.arange(size // minibatches)
-        mb = map_nested(to_torch(batch, learner._device), lambda x: x[rows])
-        update_ms = timed(lambda: learner._update({DEFAULT_MODULE_ID: mb}), calls)
-    finally:
-        torch.set_num_threads(threads)
+        tensors = to_torch(batch, learner._device)
+        # each call takes its rows afresh, as the training step does: a minibatch is a new
+        # tensor, so nothing the encoder derives from one batch carries to the next
+        update_ms = timed(lambda: learner._update(
+            {DEFAULT_MODULE_ID: map_nested(tensors, lambda x: x[rows])}), calls)
     updates = cfg.num_epochs * minibatches
     per_iteration = steps * env_ms + updates * update_ms
     return {"envs": n, "rollout_steps": steps, "updates_per_iteration": updates,

@@ -106,14 +106,33 @@ def test_minigrid_ppo_takes_the_lean_step_on_rllib_s_sync_vector_env(local_ray, 
     from harness.rl.lean_ppo import LeanPPO
     from harness.rl.train import TrainConfig, build_algorithm
 
+    import torch
+
+    from harness.cluster import usable_cores
+
     algo, _ = build_algorithm(TrainConfig(taskset="minigrid-doorkey", tasks=["doorkey-5x5"],
                                           algo="ppo", steps=256, out=str(tmp_path),
-                                          overrides={"num_envs": 2, "rollout_steps": 64}))
+                                          overrides={"num_envs": 2, "rollout_steps": 64,
+                                                     "torch_threads": 2}))
+    # torch's threads as each part runs: sampling on the preset's one, updates on two
+    seen = {"sample": set(), "update": set()}
+    policy, update = algo._policy, algo._learner._update
+
+    def spy(part, fn):
+        def call(*a, **k):
+            seen[part].add(torch.get_num_threads())
+            return fn(*a, **k)
+        return call
+
+    algo._policy, algo._learner._update = spy("sample", policy), spy("update", update)
     try:
         assert isinstance(algo, LeanPPO) and algo._lean
         assert algo._env.num_envs == 2
+        before = torch.get_num_threads()
         result = algo.train()
         assert result["env_runners"]["num_env_steps_sampled_lifetime"] == 128
         assert algo.timings["learn"] > 0 and algo.timings["env"] > 0
+        assert seen == {"sample": {1}, "update": {min(2, len(usable_cores()))}}
+        assert torch.get_num_threads() == before  # given back after the step
     finally:
         algo.stop()

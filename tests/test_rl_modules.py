@@ -200,3 +200,59 @@ def test_sac_twin_q_and_policy_on_the_product_encoder(envs):
     other = {**batch, Columns.OBS: {**batch[Columns.OBS],
                                     "larm": torch.ones_like(batch[Columns.OBS]["larm"])}}
     assert not torch.allclose(q, module.compute_q_values(other))  # the critic reads z_u
+
+
+def _craftax_like_batch(rows: int, seed: int = 0) -> torch.Tensor:
+    """Craftax-Classic's symbolic view in shape: 63 map cells of 17 one-hot block channels
+    and 4 mob channels, then 22 inventory/status floats (about 5% nonzero)."""
+    rng = np.random.default_rng(seed)
+    cells = np.zeros((rows, 63, 21), np.float32)
+    cells[np.arange(rows)[:, None], np.arange(63)[None], rng.integers(0, 17, (rows, 63))] = 1
+    cells[..., 17:] = rng.random((rows, 63, 4)) < 0.02
+    status = np.round(rng.random((rows, 22)) * (rng.random((rows, 22)) < 0.5), 1)
+    return torch.from_numpy(np.concatenate([cells.reshape(rows, -1), status], 1)
+                            .astype(np.float32))
+
+
+def test_a_sparse_wide_observation_s_first_layer_equals_the_dense_linear():
+    from harness.rl.encoders import SPARSE_MAX_DENSITY, SparseInputLinear
+
+    torch.manual_seed(0)
+    sparse, dense = SparseInputLinear(1345, 256), torch.nn.Linear(1345, 256)
+    dense.load_state_dict(sparse.state_dict())  # the same parameters, the same checkpoint
+    x = _craftax_like_batch(300)
+    assert (x != 0).float().mean() < SPARSE_MAX_DENSITY
+    grad = torch.randn(300, 256)
+    ys = sparse(x)
+    assert type(ys.grad_fn).__name__.startswith("_SparseRowsLinear")  # the nonzeros' path
+    yd = dense(x)
+    (ys * grad).sum().backward()
+    (yd * grad).sum().backward()
+    torch.testing.assert_close(ys, yd, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(sparse.weight.grad, dense.weight.grad, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(sparse.bias.grad, dense.bias.grad)
+    # the second read of one batch (the critic's encoder after the actor's) reuses its
+    # nonzeros; an in-place write to the batch is seen, not the old nonzeros
+    torch.testing.assert_close(sparse(x), yd.detach(), rtol=1e-5, atol=1e-5)
+    x[:, :21] = 0
+    x[:, 5] = 1.0
+    torch.testing.assert_close(sparse(x), dense(x), rtol=1e-5, atol=1e-5)
+    # a dense batch, or one whose gradient is wanted, takes the plain matmul
+    assert "Addmm" in type(sparse(torch.rand(4, 1345)).grad_fn).__name__
+    wanted = x.clone().requires_grad_()
+    assert "Addmm" in type(sparse(wanted).grad_fn).__name__
+    assert sparse(x[:0]).shape == (0, 256)
+
+
+def test_only_a_wide_vector_observation_gets_the_sparse_first_layer(envs):
+    import gymnasium as gym
+
+    from harness.rl.encoders import SparseInputLinear
+
+    def first(space):
+        return ProductEncoderConfig.for_space(space).build().obs_net[0]
+
+    larm = gym.spaces.Box(-np.inf, np.inf, (384,), np.float32)
+    craftax = gym.spaces.Dict({"obs": gym.spaces.Box(0, 1, (1345,), np.float32), "larm": larm})
+    assert isinstance(first(craftax), SparseInputLinear)
+    assert not isinstance(first(envs["metaworld-5"].observation_space), SparseInputLinear)

@@ -54,6 +54,8 @@ def test_ppo_on_xland_takes_xland_minigrids_settings_and_the_lean_step():
     assert cfg.num_epochs == 1 and cfg.clip_param == 0.2 and cfg.lr == [[0, 1e-3],
                                                                         [1_000_000, 0.0]]
     assert cfg.lean_step and cfg.torch_threads == 2
+    # sampling: two threads for XLand's CNN over 1,024 rows; one for the Craftax/MiniGrid table
+    assert cfg.sample_threads == 0 and rllib_config("ppo").sample_threads == 1
     assert set(PRESETS["ppo-xland"]) == set(PRESETS["ppo"])  # one override vocabulary
     # two encoders by default (they learned faster per step); one shared, as upstream's
     # ActorCriticRNN, on request, with an optional hidden layer per head

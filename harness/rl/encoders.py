@@ -24,6 +24,7 @@ a flag per row where an episode starts and the state is zeroed (``MEMORY_RESET``
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -112,7 +113,96 @@ def _observation_net(cfg: ProductEncoderConfig) -> tuple[nn.Module, int]:
             width = net(torch.zeros(1, 16, h, w)).shape[1]
         return net, width
     (d,) = cfg.obs_shape
-    return nn.Sequential(nn.Linear(d, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU()), 256
+    first = SparseInputLinear(d, 256) if d >= SPARSE_MIN_FEATURES else nn.Linear(d, 256)
+    return nn.Sequential(first, nn.ReLU(), nn.Linear(256, 256), nn.ReLU()), 256
+
+
+# A wide vector observation may be mostly zeros (Craftax's symbolic view: one-hot maps, about
+# 5% nonzero); its first layer then reads only the nonzeros. Narrow ones (Meta-World's 39
+# floats) stay plain nn.Linear.
+SPARSE_MIN_FEATURES = 512
+#: the largest share of nonzeros at which the sparse path is taken (it is about 2x faster
+#: at 5% on 2 cores; the dense matmul wins past about 10%)
+SPARSE_MAX_DENSITY = 0.1
+
+
+class _Nonzeros:
+    """A 2-D batch's nonzeros, row-major (the forward's bags) and, when first asked for,
+    column-major (the weight gradient's bags)."""
+
+    def __init__(self, x: torch.Tensor):
+        self.shape = x.shape
+        flat = x.reshape(-1)
+        self.index = flat.nonzero().squeeze(1)  # row-major: each row's nonzeros together
+        self.values = flat.index_select(0, self.index)
+        self.rows = self.index.div(x.shape[1], rounding_mode="floor")
+        self.cols = self.index - self.rows * x.shape[1]
+        self.row_starts = torch.searchsorted(self.rows, torch.arange(x.shape[0]))
+        self._by_col: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def by_col(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(rows, values, column starts) with the nonzeros ordered by column."""
+        if self._by_col is None:
+            order = torch.argsort(self.cols, stable=True)
+            starts = torch.searchsorted(self.cols.index_select(0, order),
+                                        torch.arange(self.shape[1]))
+            self._by_col = (self.rows.index_select(0, order),
+                            self.values.index_select(0, order), starts)
+        return self._by_col
+
+
+# The last batch's nonzeros, or None where it was too dense: an actor and a critic encoder
+# read the same observation tensor, so the second reuses the first's. The weak reference
+# (and the tensor's version, which in-place writes bump) keeps a new batch that happens to
+# reuse the old one's memory from matching.
+_last_batch: tuple[weakref.ref, int, _Nonzeros | None] | None = None
+
+
+def _nonzeros(x: torch.Tensor) -> _Nonzeros | None:
+    global _last_batch
+    if _last_batch is not None:
+        ref, version, nz = _last_batch
+        if version == x._version and ref() is x:
+            return nz
+    sparse = torch.count_nonzero(x) <= SPARSE_MAX_DENSITY * x.numel()
+    nz = _Nonzeros(x) if sparse else None
+    _last_batch = (weakref.ref(x), x._version, nz)
+    return nz
+
+
+class _SparseRowsLinear(torch.autograd.Function):
+    """``x @ weight.T + bias`` from ``x``'s nonzeros: the forward is an embedding bag of the
+    weight's columns (one bag per row of ``x``, weighted by its values), and the weight's
+    gradient the same bag over the nonzeros by column. The input takes no gradient."""
+
+    @staticmethod
+    def forward(ctx, nz: _Nonzeros, weight, bias):
+        # embedding_bag's fast kernel needs a contiguous table (a transposed view is 30x slower)
+        y = nn.functional.embedding_bag(nz.cols, weight.t().contiguous(), nz.row_starts,
+                                        mode="sum", per_sample_weights=nz.values)
+        ctx.nz = nz
+        return y + bias
+
+    @staticmethod
+    def backward(ctx, grad):
+        rows, values, starts = ctx.nz.by_col()
+        grad_weight_t = nn.functional.embedding_bag(rows, grad.contiguous(), starts,
+                                                    mode="sum", per_sample_weights=values)
+        return None, grad_weight_t.t(), grad.sum(0)
+
+
+class SparseInputLinear(nn.Linear):
+    """``nn.Linear`` (the same parameters and state dict) that reads only the nonzeros of a
+    CPU batch with at most ``SPARSE_MAX_DENSITY`` of them; otherwise, on a GPU, or where
+    the input needs a gradient, the dense matmul."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if (x.dim() == 2 and len(x) and x.device.type == "cpu" and not x.requires_grad
+                and x.dtype == self.weight.dtype and self.bias is not None):
+            nz = _nonzeros(x)
+            if nz is not None:
+                return _SparseRowsLinear.apply(nz, self.weight, self.bias)
+        return super().forward(x)
 
 
 class ProductEncoder(TorchModel, Encoder):

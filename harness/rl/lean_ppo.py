@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import defaultdict, deque
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numpy as np
@@ -98,16 +99,20 @@ class LeanPPOConfig(PPOConfig):
         super().__init__(algo_class=algo_class or LeanPPO)
         self.lean_step = True  # False: RLlib's own training step (for comparisons)
         self.torch_threads = 0  # torch's threads during the training step (0: leave as set)
+        self.sample_threads = 0  # torch's threads while sampling (0: as torch_threads)
         self.intrinsic_reward, self.intrinsic_coef = "none", 0.0  # harness.rl.intrinsic
         self.intrinsic_decay = 0.0
 
     def lean(self, *, lean_step: bool | None = None, torch_threads: int | None = None,
-             intrinsic_reward: str | None = None, intrinsic_coef: float | None = None,
+             sample_threads: int | None = None, intrinsic_reward: str | None = None,
+             intrinsic_coef: float | None = None,
              intrinsic_decay: float | None = None) -> "LeanPPOConfig":
         if lean_step is not None:
             self.lean_step = lean_step
         if torch_threads is not None:
             self.torch_threads = torch_threads
+        if sample_threads is not None:
+            self.sample_threads = sample_threads
         if intrinsic_reward is not None:
             self.intrinsic_reward = intrinsic_reward
         if intrinsic_coef is not None:
@@ -282,13 +287,8 @@ class LeanPPO(PPO):
     def training_step(self) -> None:
         if not self._lean:
             return super().training_step()
-        threads = torch.get_num_threads()
-        if self.config.torch_threads:  # no more than the cores it may run on
-            torch.set_num_threads(min(self.config.torch_threads, len(usable_cores())))
-        try:
+        with torch_threads(self.config.torch_threads):
             self._lean_step()
-        finally:
-            torch.set_num_threads(threads)
 
     @property
     def rollout_steps(self) -> int:
@@ -305,7 +305,8 @@ class LeanPPO(PPO):
 
     def _lean_step(self) -> None:
         t0 = time.perf_counter()
-        roll = self._rollout(self.rollout_steps)
+        with torch_threads(self.config.sample_threads):
+            roll = self._rollout(self.rollout_steps)
         t1 = time.perf_counter()
         batch, size = self.batch_of(roll)
         t2 = time.perf_counter()
@@ -373,6 +374,18 @@ class LeanPPO(PPO):
         learner.metrics.log_value(NUM_ENV_STEPS_TRAINED_LIFETIME, size * cfg.num_epochs,
                                   reduce="lifetime_sum")
         self.metrics.aggregate([learner.metrics.reduce()], key=LEARNER_RESULTS)
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch on ``n`` threads (no more than the cores this process may run on; 0: as set)."""
+    threads = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(min(n, len(usable_cores())))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _reshape(value, lead: tuple[int, int]):

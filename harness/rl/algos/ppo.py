@@ -55,6 +55,11 @@ class PPO(Algorithm):
             # and CI's two workers share 2 cores; --hp torch_threads=2 makes a lone Craftax
             # run 1.3x faster here, benchmarks/train_throughput.py --part craftax)
             "torch_threads": 1,
+            # not the table's: torch's threads in sampling's forward passes (0: torch_threads).
+            # One: a forward over a few hundred rows gains nothing from a second thread, whose
+            # spinning between calls takes a core from the JAX env step (Craftax, 256 envs x
+            # 32 steps, torch_threads 2: 3,700-3,850 env steps/s with one, 2,900-3,050 with two)
+            "sample_threads": 1,
             **_COMMON,
         },
         # From xland-minigrid's own baseline (training/train_single_task.py: 8,192 envs x 16
@@ -80,6 +85,9 @@ class PPO(Algorithm):
             "anneal_lr": True,
             "clip_coef": 0.2,
             "torch_threads": 2,
+            # XLand's CNN over 1,024 rows does gain from two (xland-10: 11.4-12.6k env steps/s
+            # against 10.2-11.1k with one)
+            "sample_threads": 0,
             **_COMMON,
         },
     }
@@ -89,6 +97,7 @@ class PPO(Algorithm):
         "num_minibatches": (1, 1 << 12),
         "update_epochs": (1, 1000),
         "torch_threads": (0, 512),
+        "sample_threads": (0, 512),
         "head_hidden": (0, 4096),
         "memory": (0, 4096),
         "latent": (1, 4096),
@@ -124,7 +133,9 @@ class PPO(Algorithm):
         lr = [[0, p["lr"]], [total, 0.0]] if p["anneal_lr"] else p["lr"]
         return (
             LeanPPOConfig()
-            .lean(torch_threads=p["torch_threads"], **intrinsic(p))
+            .lean(
+                torch_threads=p["torch_threads"], sample_threads=p["sample_threads"], **intrinsic(p)
+            )
             .env_runners(
                 num_envs_per_env_runner=p["num_envs"], rollout_fragment_length=p["rollout_steps"]
             )
