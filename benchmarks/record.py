@@ -32,7 +32,10 @@ def save(path: str | None, what: str, protocol: str, result) -> None:
     """Write the record to ``path`` (nothing when None) and say where."""
     if not path:
         return
+    # the record first: opening the file empties it, and a kept record's own file, emptied,
+    # would make the commit read dirty
+    kept = record(what, protocol, result)
     with open(path, "w") as f:
-        json.dump(record(what, protocol, result), f, indent=1)
+        json.dump(kept, f, indent=1)
         f.write("\n")
     print(f"kept in {path}", file=sys.stderr)  # the last stdout line stays the JSON

@@ -283,6 +283,16 @@ def test_a_kept_record_says_what_ran_where_and_how(tmp_path, monkeypatch):
     assert record["command"] == "python benchmarks/x.py --steps '3 4'"
     assert set(record) == {"what", "command", "git_sha", "date", "host", "protocol", "result"}
     assert record["result"] == {"rate": 1.5} and "usable cores" in record["host"]
+    # the commit is read before the old record is overwritten: a record kept over itself
+    # (its file tracked) must not see its own emptied file as a local change
+    import harness.provenance as provenance
+
+    seen = []
+    monkeypatch.setattr(provenance, "git_sha",
+                        lambda: seen.append((tmp_path / "r.json").read_text()) or "abc")
+    save(str(tmp_path / "r.json"), what="again", protocol="none", result={"rate": 2.0})
+    assert seen and json.loads(seen[0])["what"] == "a test"
+    assert json.loads((tmp_path / "r.json").read_text())["git_sha"] == "abc"
 
 
 @pytest.mark.slow  # compiles the anchor's whole training step (about a minute)
