@@ -62,6 +62,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--hp", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", default="runs/craftax-chain")
+    parser.add_argument("--save", metavar="PATH.json",
+                        help="keep the figures as a record (command, commit, date, host, "
+                             "protocol) for docs/results/, and the plot beside it (PATH.png)")
     args = parser.parse_args()
 
     import matplotlib
@@ -71,14 +74,15 @@ def main() -> None:
     import numpy as np
     import torch
 
-    from harness.eval.rollout import evaluate
+    from harness.eval.rollout import EvalResult, evaluate
+    from harness.eval.stats import estimate, mean_sd
     from harness.rl.config import TrainConfig
     from harness.rl.train import train
 
     overrides = dict(item.split("=", 1) for item in args.hp)
     start = time.perf_counter()
     rows: dict[str, list[dict[str, float]]] = {}
-    runs = []
+    runs, evals = [], {}
     for variant in args.variants:
         for seed in args.seeds:
             cfg = TrainConfig(taskset=args.taskset, algo="ppo", variant=variant,
@@ -88,6 +92,7 @@ def main() -> None:
             result = train(cfg, progress=False)
             ev = evaluate(result["policy"], split="train", seeds=(0,),
                           episodes=args.episodes, progress=False)
+            evals.setdefault(variant, []).append(ev)
             fractions = chain_fractions(ev)
             rows.setdefault(variant, []).append(fractions)
             success = float(np.mean([s for r in ev.results for s in r.success]))
@@ -110,15 +115,35 @@ def main() -> None:
                  "evaluated episodes, mean ± sd over seeds")
     ax.legend()
     os.makedirs(args.out, exist_ok=True)
-    png = os.path.join(args.out, "craftax-chain.png")
+    png = (os.path.splitext(args.save)[0] + ".png" if args.save  # kept beside its record
+           else os.path.join(args.out, "craftax-chain.png"))
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     markdown = table(rows)
     print(markdown)
-    print(json.dumps({"benchmark": "craftax_chain", "taskset": args.taskset,
-                      "steps": args.steps, "seeds": args.seeds, "overrides": overrides,
-                      "episodes": args.episodes, "runs": runs, "table": markdown,
-                      "wall_s": round(time.perf_counter() - start, 1), "plot": png}))
+    # the diamond (the task's success) per variant: IQM with its interval over training
+    # seeds (one seed: over its one policy's evaluation, and labelled so), and mean ± sd
+    success = {}
+    for variant, evs in evals.items():
+        merged = EvalResult.merge(evs)
+        est, spread = estimate(merged), mean_sd(merged.per_train_seed("success"))
+        success[variant] = {"iqm": est.point, "ci95": [est.low, est.high], "over": est.over,
+                            "runs": est.runs, "mean": spread.mean, "sd": spread.sd}
+        print(f"{variant}: diamond IQM {est} ({est.label}), mean ± sd {spread}", flush=True)
+    out = {"benchmark": "craftax_chain", "taskset": args.taskset, "steps": args.steps,
+           "seeds": args.seeds, "overrides": overrides, "episodes": args.episodes,
+           "runs": runs, "success": success, "table": markdown,
+           "wall_s": round(time.perf_counter() - start, 1), "plot": png}
+    from record import save
+
+    save(args.save, what=f"the diamond chain on {args.taskset}: {', '.join(rows)}",
+         protocol=(f"ppo, {args.steps} env steps a run, overrides {overrides or 'none'}, "
+                   f"training seeds {', '.join(map(str, args.seeds))}; each policy evaluated "
+                   f"on the train split, eval seed 0 x {args.episodes} episodes, actions "
+                   "sampled; a link's share from the env's achievements, mean ± sd over "
+                   "training seeds; the diamond's IQM with its interval over training seeds"),
+         result=out)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
