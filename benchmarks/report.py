@@ -176,9 +176,46 @@ def render_run_tasks(rec: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def render_craftax_chain(rec: dict) -> str:
+    """One row per link of the diamond's chain: the share of evaluated episodes reaching it,
+    mean ± sd (population, as the script prints) over training seeds per variant; then the
+    diamond's IQM with its interval and what the interval is over."""
+    runs, success = rec.get("runs", []), rec.get("success", {})
+    variants = list(dict.fromkeys(r["variant"] for r in runs))
+    if not variants:
+        raise ReportError("no run in 'runs'")
+    by = {v: [r for r in runs if r["variant"] == v] for v in variants}
+    links = list(by[variants[0]][0]["chain"])
+    rows = [
+        "| link | " + " | ".join(f"`{v}` ({len(by[v])} seeds)" for v in variants) + " |",
+        "|---|" + "---|" * len(variants),
+    ]
+    for link in links:
+        cells = []
+        for v in variants:
+            xs = [r["chain"][link] for r in by[v]]
+            mean = sum(xs) / len(xs)
+            sd = (sum((x - mean) ** 2 for x in xs) / len(xs)) ** 0.5
+            cells.append(f"{mean:.2f} ± {sd:.2f}")
+        rows.append(f"| {link.replace('_', ' ')} | " + " | ".join(cells) + " |")
+    cells = []
+    for v in variants:
+        ev = success.get(v)
+        cells.append(
+            f"{ev['iqm']:.3f} [{ev['ci95'][0]:.3f}, {ev['ci95'][1]:.3f}] ({interval_note(ev)})"
+            if ev
+            else "not evaluated"
+        )
+    rows.append("| diamond (success): IQM [95% CI] | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
 def kind(rec: Any) -> str | None:
     if not isinstance(rec, dict):
         return None
+    result = rec["result"] if isinstance(rec.get("result"), dict) else {}
+    if "craftax_chain" in (rec.get("benchmark"), result.get("benchmark")):
+        return "craftax_chain"
     if (
         rec.get("benchmark") == "learning_check"
         or isinstance(rec.get("result"), dict)
@@ -193,6 +230,7 @@ def kind(rec: Any) -> str | None:
 #: (kind of record, view) -> its table; a region names a view as ``NAME.json#view``.
 RENDERERS: dict[tuple[str, str], Callable[[dict], str]] = {
     ("learning_check", ""): render_learning_check,
+    ("craftax_chain", ""): render_craftax_chain,
     ("run_summary", ""): render_run_summary,
     ("run_summary", "tasks"): render_run_tasks,
 }

@@ -154,3 +154,35 @@ def test_a_run_summary_renders_per_variant_and_per_task(docs):
         "docs/tiny.md: docs/results/run.json: no table is rendered "
         "from this kind of record as 'nope'"
     ), found
+
+
+def test_a_craftax_chain_record_renders_its_links_and_the_diamond_s_interval(docs):
+    root, page = docs
+    runs = [
+        {"variant": v, "seed": s, "chain": {"collect_wood": w, "collect_diamond": 0.0}}
+        for v, shares in (("full", (1.0, 0.5)), ("baseline", (0.25, 0.25)))
+        for s, w in enumerate(shares)
+    ]
+    interval = {"over": "training-seeds", "runs": 2, "mean": 0.0, "sd": 0.0}
+    record = {
+        "what": "chain",
+        "result": {
+            "benchmark": "craftax_chain",
+            "runs": runs,
+            "success": {
+                "full": {"iqm": 0.0, "ci95": [0.0, 0.1], **interval},
+                "baseline": {"iqm": 0.0, "ci95": [0.0, 0.0], **interval},
+            },
+        },
+    }
+    (root / "docs" / "results" / "chain.json").write_text(json.dumps(record))
+    page.write_text("<!-- data: docs/results/chain.json -->\n<!-- /data -->\n")
+    report.write(str(root))
+    text = page.read_text()
+    assert "| link | `full` (2 seeds) | `baseline` (2 seeds) |" in text
+    assert "| collect wood | 0.75 ± 0.25 | 0.25 ± 0.00 |" in text
+    assert (
+        "| diamond (success): IQM [95% CI] | 0.000 [0.000, 0.100] (2 training seeds) "
+        "| 0.000 [0.000, 0.000] (2 training seeds) |" in text
+    )
+    assert report.problems(str(root)) == []
