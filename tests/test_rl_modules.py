@@ -242,6 +242,9 @@ def test_a_sparse_wide_observation_s_first_layer_equals_the_dense_linear():
     wanted = x.clone().requires_grad_()
     assert "Addmm" in type(sparse(wanted).grad_fn).__name__
     assert sparse(x[:0]).shape == (0, 256)
+    with torch.inference_mode():  # its tensors keep no version: read afresh, never remembered
+        batch = x.clone()
+        torch.testing.assert_close(sparse(batch), dense(batch), rtol=1e-5, atol=1e-5)
 
 
 def test_only_a_wide_vector_observation_gets_the_sparse_first_layer(envs):

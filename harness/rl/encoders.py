@@ -160,13 +160,16 @@ _last_batch: tuple[weakref.ref, int, _Nonzeros | None] | None = None
 
 def _nonzeros(x: torch.Tensor) -> _Nonzeros | None:
     global _last_batch
-    if _last_batch is not None:
-        ref, version, nz = _last_batch
-        if version == x._version and ref() is x:
-            return nz
+    # a tensor made under torch.inference_mode keeps no version, so it is never remembered
+    version = None if x.is_inference() else x._version
+    if version is not None and _last_batch is not None:
+        ref, last_version, last = _last_batch
+        if last_version == version and ref() is x:
+            return last
     sparse = torch.count_nonzero(x) <= SPARSE_MAX_DENSITY * x.numel()
     nz = _Nonzeros(x) if sparse else None
-    _last_batch = (weakref.ref(x), x._version, nz)
+    if version is not None:
+        _last_batch = (weakref.ref(x), version, nz)
     return nz
 
 
