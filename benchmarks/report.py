@@ -62,12 +62,12 @@ def _num(x: Any, digits: int = 2) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def _mean_sd(xs: list[float]) -> str:
+def _mean_sd(xs: list[float], ddof: int = 1) -> str:
     import numpy as np
 
     if not xs:
         return "-"
-    sd = float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
+    sd = float(np.std(xs, ddof=ddof)) if len(xs) > 1 else 0.0
     return f"{np.mean(xs):.2f} ± {sd:.2f}"
 
 
@@ -191,12 +191,7 @@ def render_craftax_chain(rec: dict) -> str:
         "|---|" + "---|" * len(variants),
     ]
     for link in links:
-        cells = []
-        for v in variants:
-            xs = [r["chain"][link] for r in by[v]]
-            mean = sum(xs) / len(xs)
-            sd = (sum((x - mean) ** 2 for x in xs) / len(xs)) ** 0.5
-            cells.append(f"{mean:.2f} ± {sd:.2f}")
+        cells = [_mean_sd([r["chain"][link] for r in by[v]], ddof=0) for v in variants]
         rows.append(f"| {link.replace('_', ' ')} | " + " | ".join(cells) + " |")
     cells = []
     for v in variants:

@@ -133,10 +133,10 @@ class _Nonzeros:
     def __init__(self, x: torch.Tensor):
         self.shape = x.shape
         flat = x.reshape(-1)
-        self.index = flat.nonzero().squeeze(1)  # row-major: each row's nonzeros together
-        self.values = flat.index_select(0, self.index)
-        self.rows = self.index.div(x.shape[1], rounding_mode="floor")
-        self.cols = self.index - self.rows * x.shape[1]
+        index = flat.nonzero().squeeze(1)  # row-major: each row's nonzeros together
+        self.values = flat.index_select(0, index)
+        self.rows = index.div(x.shape[1], rounding_mode="floor")
+        self.cols = index - self.rows * x.shape[1]
         self.row_starts = torch.searchsorted(self.rows, torch.arange(x.shape[0]))
         self._by_col: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
